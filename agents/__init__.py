@@ -1,0 +1,1 @@
+"""Reinforcement-learning agents: training scripts and policy loading (stable-baselines3)."""

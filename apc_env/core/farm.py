@@ -1,0 +1,571 @@
+"""The batched farm simulator: B farms of N turbines step together in one call.
+
+Two clocks. The *control step* (``control_dt_s``, the paper's T_s = 0.1 s) is when a farm
+controller sets the power demands and reads measurements. Inside it the rotor, the torque
+and pitch controllers integrate over ``n_substeps`` physics substeps. The dynamic wake
+updates on a slower *wake clock* (``wake_dt_s``): every tick it stores each turbine's thrust
+coefficient and turbulence intensity in a history, and computes every downstream rotor's
+wind for the *next* tick from the upstream states at ``t - dx / U_adv`` (the time the air
+now arriving left the upstream rotor); between ticks the rotor wind is interpolated
+linearly. Advection delays of 5 D at ~12 m/s are ~50 s, far longer than the tick, so this
+look-ahead is exact to the interpolation.
+
+Arrays carry a leading batch axis B; per-turbine arrays are (B, N). ``reset`` builds a state
+at the steady state of the initial demands (wakes included); ``step`` advances it in place
+(the wake history is a large ring buffer that a pure function would have to copy).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import wake as wk
+from .controller import ControllerParams, TorqueCurve, pitch_gain_schedule
+from .estimator import EstimatorParams, available_power_w, estimator_step
+from .inflow import InflowParams, kaimal_series, lanes, wind_frame
+from .turbine import AeroTable, TurbineParams, aero_torque_thrust, load_aero_table
+
+
+@dataclass(frozen=True)
+class SimParams:
+    """Everything that is the same for all farms of a batch: models, constants and clocks."""
+
+    turbine: TurbineParams = field(default_factory=TurbineParams)
+    controller: ControllerParams = field(default_factory=ControllerParams)
+    estimator: EstimatorParams = field(default_factory=EstimatorParams)
+    wake: WakeParams = field(default_factory=lambda: wk.WakeParams())
+    inflow: InflowParams = field(default_factory=InflowParams)
+    control_dt_s: float = 0.1
+    n_substeps: int = 1
+    wake_dt_s: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.control_dt_s) and self.control_dt_s > 0):
+            raise ValueError(f"control_dt_s: must be positive, got {self.control_dt_s}")
+        if int(self.n_substeps) != self.n_substeps or self.n_substeps < 1:
+            raise ValueError(f"n_substeps: must be a positive integer, got {self.n_substeps}")
+        ratio = self.wake_dt_s / self.control_dt_s
+        if ratio < 1 or abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(
+                f"wake_dt_s: must be a whole multiple of control_dt_s ({self.control_dt_s}), got {self.wake_dt_s}"
+            )
+
+    @property
+    def physics_dt_s(self) -> float:
+        return self.control_dt_s / self.n_substeps
+
+    @property
+    def steps_per_wake_tick(self) -> int:
+        return int(round(self.wake_dt_s / self.control_dt_s))
+
+
+WakeParams = wk.WakeParams
+
+
+@dataclass(frozen=True)
+class FarmConditions:
+    """Per-farm inputs of a batch: layout and ambient wind, each with a leading axis B."""
+
+    turbine_xy_m: np.ndarray  # (B, N, 2), x east, y north
+    wind_speed_m_s: np.ndarray  # (B,)
+    wind_direction_deg: np.ndarray  # (B,), meteorological: 270 blows from the west
+    turbulence_intensity: np.ndarray  # (B,), ambient, wake-expansion input
+    fluctuation_intensity: np.ndarray  # (B,), std of seeded longitudinal fluctuations / mean
+
+    def __post_init__(self) -> None:
+        xy = np.asarray(self.turbine_xy_m, dtype=float)
+        if xy.ndim != 3 or xy.shape[-1] != 2 or xy.shape[1] < 1:
+            raise ValueError(f"turbine_xy_m: expected shape (B, N, 2), got {xy.shape}")
+        b = xy.shape[0]
+        object.__setattr__(self, "turbine_xy_m", xy)
+        checks = {
+            "wind_speed_m_s": (3.0, 25.0),
+            "wind_direction_deg": (-360.0, 720.0),
+            "turbulence_intensity": (0.0, 0.5),
+            "fluctuation_intensity": (0.0, 0.5),
+        }
+        for name, (lo, hi) in checks.items():
+            v = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (b,)).copy()
+            if not np.all(np.isfinite(v)):
+                raise ValueError(f"{name}: must be finite, got {v}")
+            if np.any(v < lo) or np.any(v > hi):
+                raise ValueError(f"{name}: must lie in [{lo}, {hi}], got {v}")
+            object.__setattr__(self, name, v)
+        if not np.all(np.isfinite(xy)):
+            raise ValueError("turbine_xy_m: must be finite")
+        d = np.linalg.norm(xy[:, :, None, :] - xy[:, None, :, :], axis=-1)
+        d[:, np.arange(xy.shape[1]), np.arange(xy.shape[1])] = np.inf
+        if np.any(d < 1.0):
+            raise ValueError("turbine_xy_m: two turbines of a farm are closer than 1 m")
+
+    @property
+    def batch_size(self) -> int:
+        return self.turbine_xy_m.shape[0]
+
+    @property
+    def n_turbines(self) -> int:
+        return self.turbine_xy_m.shape[1]
+
+    def select(self, idx: np.ndarray) -> "FarmConditions":
+        """The conditions of a subset of farms."""
+        return FarmConditions(
+            self.turbine_xy_m[idx],
+            self.wind_speed_m_s[idx],
+            self.wind_direction_deg[idx],
+            self.turbulence_intensity[idx],
+            self.fluctuation_intensity[idx],
+        )
+
+
+def grid_layout(rows: int, cols: int, spacing_d: float, diameter_m: float = 126.0) -> np.ndarray:
+    """(N, 2) positions of a rows x cols grid, turbine i in row i // cols, column i % cols.
+
+    Rows are stacked eastwards, so with wind from 270 deg row 0 faces the free stream.
+    """
+    if rows < 1 or cols < 1:
+        raise ValueError(f"rows and cols: must be at least 1, got {rows} x {cols}")
+    if not (np.isfinite(spacing_d) and spacing_d > 0):
+        raise ValueError(f"spacing_d: must be positive, got {spacing_d}")
+    r, c = np.divmod(np.arange(rows * cols), cols)
+    return np.stack([r, c], axis=-1).astype(float) * spacing_d * diameter_m
+
+
+@dataclass
+class WakeGeometry:
+    """The (upstream j, downstream i) pairs that can interact, flattened over the batch."""
+
+    farm: np.ndarray  # (K,) farm index b
+    up: np.ndarray  # (K,) flat index b * N + j
+    down: np.ndarray  # (K,) flat index b * N + i
+    dx_m: np.ndarray  # (K,)
+    r2_points_m2: np.ndarray  # (K, P) squared distance of each downstream rotor point from the wake axis
+    point_index: np.ndarray  # (K * P,) flat (downstream turbine, point) index, for the reductions
+    lag_ticks: np.ndarray  # (K,) advection delay in wake ticks, minus the one-tick look-ahead
+    history_len: int
+    lag_whole: np.ndarray = field(init=False)  # (K,) whole ticks of the lag
+    lag_frac: np.ndarray = field(init=False)  # (K,) fraction of a tick
+
+    def __post_init__(self) -> None:
+        self.lag_whole = np.floor(self.lag_ticks).astype(np.intp)
+        self.lag_frac = self.lag_ticks - self.lag_whole
+
+
+@dataclass
+class FarmState:
+    """The complete dynamic state of a batch of farms. Per-turbine arrays are (B, N)."""
+
+    time_s: np.ndarray
+    steps: np.ndarray  # control steps since reset, per farm
+    rotor_speed_rad_s: np.ndarray
+    gen_speed_filt_rad_s: np.ndarray
+    gen_torque_nm: np.ndarray
+    pitch_rad: np.ndarray
+    pitch_integral: np.ndarray
+    est_rotor_speed_rad_s: np.ndarray
+    est_integral_m_s: np.ndarray
+    wind_speed_est_m_s: np.ndarray
+    power_demand_w: np.ndarray
+    power_w: np.ndarray
+    thrust_n: np.ndarray
+    ct: np.ndarray
+    saturated: np.ndarray
+    wind_speed_m_s: np.ndarray  # rotor-effective, true
+    available_power_w: np.ndarray
+    # wake
+    wind_factor_prev: np.ndarray  # rotor-effective wind / ambient at the last tick
+    wind_factor_next: np.ndarray  # ... at the next tick
+    wind_factor: np.ndarray  # ... now, stepped linearly from prev to next
+    wind_factor_rate: np.ndarray  # ... change per control step
+    ti_now: np.ndarray  # turbulence intensity at each rotor, for the current tick
+    ti_next: np.ndarray
+    hist_ct: np.ndarray  # (B, N, L) ring buffer of thrust coefficients at the wake ticks
+    hist_ti: np.ndarray  # (B, N, L)
+    head: np.ndarray  # (B,) ring position of the newest sample
+    geometry: WakeGeometry
+    # inflow
+    conditions: FarmConditions
+    ambient_m_s: np.ndarray  # (B, N) ambient speed at each rotor now
+    fluct: np.ndarray | None  # (B, lanes, S) fluctuation series or None
+    fluct_lane: np.ndarray | None  # (B, N) flat index b * lanes + lane
+    fluct_offset_s: np.ndarray | None  # (B, N) time shift of each turbine into its series
+
+
+class FarmModel:
+    """Loads the tables once and binds the models of :class:`SimParams` for stepping."""
+
+    def __init__(self, sim: SimParams | None = None) -> None:
+        self.sim = sim or SimParams()
+        self.table: AeroTable = load_aero_table()
+        self.curve = TorqueCurve.from_params(self.sim.controller)
+        t = self.sim.turbine
+        c = self.sim.controller
+        self.points = wk.rotor_points(self.sim.wake, t.rotor_radius_m)
+        self._dt = self.sim.physics_dt_s
+        self._filter_alpha = 1.0 - np.exp(-self._dt * c.speed_filter_corner_rad_s)
+        self._max_pitch = np.deg2rad(c.max_pitch_deg)
+        self._min_pitch = np.deg2rad(c.min_pitch_deg)
+        self._pitch_step = np.deg2rad(c.max_pitch_rate_deg_s) * self._dt
+        self._torque_step = c.max_torque_rate_nm_s * self._dt
+        self._q_coef = 0.5 * t.air_density_kg_m3 * t.rotor_area_m2
+        self._dt_over_j = self._dt / t.drivetrain_inertia_kg_m2
+        self._knee = np.deg2rad(c.pitch_gain_knee_deg)
+
+    # ------------------------------------------------------------------ stepping
+    def step(self, state: FarmState, power_demand_w: np.ndarray) -> FarmState:
+        """Advance every farm by one control step with the given (B, N) power demands (W).
+
+        Demands are clipped to [0, rated power]: a turbine cannot be asked for more.
+        """
+        demand = np.asarray(power_demand_w, dtype=float)
+        if demand.shape != state.power_w.shape:
+            raise ValueError(f"power_demand_w: expected shape {state.power_w.shape}, got {demand.shape}")
+        if not np.isfinite(demand).all():
+            raise ValueError("power_demand_w: contains NaN or inf")
+        sim = self.sim
+        t = sim.turbine
+        c = sim.controller
+        demand = np.minimum(np.maximum(demand, 0.0), t.rated_power_w)
+        k = sim.steps_per_wake_tick
+        if state.fluct is not None:
+            state.ambient_m_s = self._ambient(state, state.time_s)
+        v = state.ambient_m_s * state.wind_factor
+        q = self._q_coef * v * v
+        qv = q * v
+        r_over_v = t.rotor_radius_m / v
+        p_over_eta = demand / t.generator_efficiency
+        n = t.gearbox_ratio
+        omega = state.rotor_speed_rad_s
+        wf = state.gen_speed_filt_rad_s
+        torque = state.gen_torque_nm
+        pitch = state.pitch_rad
+        pint = state.pitch_integral
+        w_rated = c.rated_gen_speed_rad_s
+        for _ in range(sim.n_substeps):
+            cp, ct = self.table.lookup(omega * r_over_v, pitch)
+            aero = qv * cp / omega
+            wf = wf + self._filter_alpha * (n * omega - wf)
+            greedy = self.curve.greedy_torque(wf, pitch)
+            track = p_over_eta / wf
+            cmd = np.minimum(np.minimum(greedy, track), c.max_torque_nm)
+            torque = torque + np.minimum(np.maximum(cmd - torque, -self._torque_step), self._torque_step)
+            err = wf - w_rated
+            gk = 1.0 / (1.0 + pitch / self._knee)
+            gki = gk * c.pitch_ki
+            pint = np.minimum(np.maximum(pint + err * self._dt, self._min_pitch / gki), self._max_pitch / gki)
+            pcmd = np.minimum(np.maximum(gk * (c.pitch_kp_s * err) + gki * pint, self._min_pitch), self._max_pitch)
+            pitch = pitch + np.minimum(np.maximum(pcmd - pitch, -self._pitch_step), self._pitch_step)
+            omega = omega + self._dt_over_j * (aero - n * torque)
+        omega = np.maximum(omega, 1e-2)
+        state.rotor_speed_rad_s = omega
+        state.gen_speed_filt_rad_s = wf
+        state.gen_torque_nm = torque
+        state.pitch_rad = pitch
+        state.pitch_integral = pint
+        state.ct = ct
+        state.thrust_n = q * ct
+        state.power_w = torque * (n * omega) * t.generator_efficiency
+        state.power_demand_w = demand
+        state.wind_speed_m_s = v
+        state.saturated = (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad)
+        est_w, est_i, v_hat = estimator_step(
+            t, self.table, sim.estimator, state.est_rotor_speed_rad_s, state.est_integral_m_s,
+            omega, torque, pitch, sim.control_dt_s,
+        )
+        state.est_rotor_speed_rad_s = est_w
+        state.est_integral_m_s = est_i
+        state.wind_speed_est_m_s = v_hat
+        state.available_power_w = available_power_w(t, self.table, v_hat)
+        state.steps = state.steps + 1
+        state.time_s = state.time_s + sim.control_dt_s
+        due = state.steps % k == 0
+        if due.all():
+            self._wake_tick(state, None)
+        elif due.any():
+            self._wake_tick(state, due)
+        else:
+            state.wind_factor = state.wind_factor + state.wind_factor_rate
+        return state
+
+    def _ambient(self, state: FarmState, time_s: np.ndarray) -> np.ndarray:
+        """Ambient speed at each rotor: mean plus the advected fluctuation (B, N)."""
+        u = state.conditions.wind_speed_m_s[:, None]
+        if state.fluct is None:
+            return np.broadcast_to(u, state.power_w.shape).copy()
+        dt = self.sim.inflow.sample_dt_s
+        s = state.fluct.shape[-1]
+        pos = np.minimum(np.maximum((time_s[:, None] + state.fluct_offset_s) / dt, 0.0), s - 1.000001)
+        i0 = pos.astype(np.intp)
+        f = pos - i0
+        flat = state.fluct.reshape(-1)
+        base = state.fluct_lane * s + i0
+        return u + (1.0 - f) * flat[base] + f * flat[base + 1]
+
+    # ------------------------------------------------------------------ wake
+    def _wake_tick(self, state: FarmState, mask: np.ndarray | None) -> None:
+        """Store this tick's Ct and TI and compute every rotor's wind for the next tick."""
+        b_all = np.arange(state.head.size)
+        farms = b_all if mask is None else b_all[mask]
+        head = (state.head[farms] + 1) % state.hist_ct.shape[-1]
+        state.head[farms] = head
+        state.hist_ct[farms, :, head] = state.ct[farms]
+        state.hist_ti[farms, :, head] = state.ti_next[farms]
+        state.ti_now[farms] = state.ti_next[farms]
+        g = state.geometry
+        sel = slice(None) if mask is None else mask[g.farm]
+        ct_up, ti_up = self._delayed(state, g, sel)
+        fac, ti = self._rotor_wind(state, g, sel, ct_up, ti_up)
+        state.wind_factor_prev[farms] = state.wind_factor_next[farms]
+        state.wind_factor_next[farms] = fac[farms]
+        state.ti_next[farms] = ti[farms]
+        k = self.sim.steps_per_wake_tick
+        rate = (state.wind_factor_next - state.wind_factor_prev) / k
+        state.wind_factor_rate[farms] = rate[farms]
+        state.wind_factor[farms] = state.wind_factor_prev[farms]
+        if mask is not None:
+            rest = ~mask
+            state.wind_factor[rest] = state.wind_factor[rest] + state.wind_factor_rate[rest]
+
+    def _delayed(self, state: FarmState, g: WakeGeometry, sel) -> tuple[np.ndarray, np.ndarray]:
+        """Upstream Ct and TI of each pair at the time its air left the upstream rotor."""
+        f = g.lag_frac[sel]
+        length = state.hist_ct.shape[-1]
+        pos = (state.head[g.farm[sel]] - g.lag_whole[sel]) % length
+        i0 = g.up[sel] * length + pos
+        i1 = i0 + np.where(pos == 0, length - 1, -1)
+        hct = state.hist_ct.reshape(-1)
+        hti = state.hist_ti.reshape(-1)
+        ct = (1.0 - f) * hct.take(i0) + f * hct.take(i1)
+        ti = (1.0 - f) * hti.take(i0) + f * hti.take(i1)
+        return ct, ti
+
+    def _rotor_wind(self, state: FarmState, g: WakeGeometry, sel, ct_up: np.ndarray, ti_up: np.ndarray):
+        """Rotor-effective wind factor and turbulence intensity of every rotor, (B, N) each.
+
+        Sum-of-squares superposition of relative deficits at each rotor point, rotor
+        effective speed as the cube root of the mean cube over the points (FLORIS's
+        ``average_velocity``), added turbulence as FLORIS: the largest of
+        sqrt(TI0^2 + (overlap * TI_add)^2) over upstream turbines.
+        """
+        sim = self.sim
+        shape = state.power_w.shape
+        nflat = shape[0] * shape[1]
+        npts = self.points.shape[0]
+        d = sim.turbine.rotor_diameter_m
+        dx = g.dx_m[sel]
+        down = g.down[sel]
+        farm = g.farm[sel]
+        deficit = wk.gauss_deficit(sim.wake, ct_up, ti_up, dx, g.r2_points_m2[sel], d)
+        threshold = sim.wake.overlap_threshold_m_s / state.conditions.wind_speed_m_s[farm]
+        overlap = np.count_nonzero(deficit > threshold[:, None], axis=1) * (1.0 / npts)
+        ti0 = state.conditions.turbulence_intensity
+        ti_add = overlap * wk.added_turbulence(sim.wake, ct_up, ti0[farm], dx, d)
+        ti_max = np.zeros(nflat)
+        np.maximum.at(ti_max, down, ti_add)
+        ti = np.sqrt(ti0[:, None] ** 2 + ti_max.reshape(shape) ** 2)
+        idx = g.point_index if isinstance(sel, slice) else g.point_index.reshape(-1, npts)[sel].ravel()
+        sumsq = np.bincount(idx, weights=(deficit * deficit).ravel(), minlength=nflat * npts).reshape(nflat, npts)
+        u_rel = np.maximum(1.0 - np.sqrt(sumsq), 0.0)
+        fac = np.cbrt(np.mean(u_rel * u_rel * u_rel, axis=1)).reshape(shape)
+        return fac, ti
+
+    def _geometry(self, cond: FarmConditions) -> WakeGeometry:
+        """Pairs that can interact, with their distances, rotor-point offsets and delays."""
+        sim = self.sim
+        r = sim.turbine.rotor_radius_m
+        stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
+        dx = stream[:, None, :] - stream[:, :, None]  # [b, j, i]: i downstream of j
+        dy = cross[:, None, :] - cross[:, :, None]
+        keep = (dx > 1.0) & (np.abs(dy) < wk.cutoff_distance_m(sim.wake, dx, r))
+        b, j, i = np.nonzero(keep)
+        nt = cond.n_turbines
+        dxk = dx[b, j, i]
+        u_adv = sim.wake.advection_factor * cond.wind_speed_m_s[b]
+        lag = np.maximum(dxk / u_adv / sim.wake_dt_s - 1.0, 0.0)
+        extent = np.max(np.linalg.norm(cond.turbine_xy_m[:, :, None] - cond.turbine_xy_m[:, None], axis=-1))
+        slowest = sim.wake.advection_factor * 3.0
+        length = int(np.ceil(max(extent / slowest / sim.wake_dt_s, lag.max(initial=0.0)))) + 3
+        return WakeGeometry(
+            farm=b,
+            up=b * nt + j,
+            down=b * nt + i,
+            dx_m=dxk,
+            r2_points_m2=(dy[b, j, i][:, None] + self.points[None, :, 0]) ** 2 + self.points[None, :, 1] ** 2,
+            point_index=((b * nt + i)[:, None] * self.points.shape[0] + np.arange(self.points.shape[0])).ravel(),
+            lag_ticks=lag,
+            history_len=length,
+        )
+
+    # ------------------------------------------------------------------ reset
+    def reset(
+        self,
+        cond: FarmConditions,
+        power_demand_w: np.ndarray,
+        rngs: list[np.random.Generator] | None = None,
+        duration_s: float = 1000.0,
+    ) -> FarmState:
+        """A new state at the steady state of the given demands, wakes included.
+
+        ``rngs`` gives one generator per farm (used only for inflow fluctuations), so that
+        farm b of a batch draws exactly what a single farm with the same generator draws.
+        """
+        bsz, nt = cond.batch_size, cond.n_turbines
+        demand = np.asarray(power_demand_w, dtype=float)
+        if demand.shape != (bsz, nt):
+            raise ValueError(f"power_demand_w: expected shape {(bsz, nt)}, got {demand.shape}")
+        if not np.isfinite(demand).all():
+            raise ValueError("power_demand_w: contains NaN or inf")
+        demand = np.clip(demand, 0.0, self.sim.turbine.rated_power_w)
+        geo = self._geometry(cond)
+        fluct, lane_idx, offset = self._fluctuations(cond, rngs, duration_s)
+        zeros = np.zeros((bsz, nt))
+        state = FarmState(
+            time_s=np.zeros(bsz), steps=np.zeros(bsz, dtype=np.int64),
+            rotor_speed_rad_s=zeros.copy(), gen_speed_filt_rad_s=zeros.copy(), gen_torque_nm=zeros.copy(),
+            pitch_rad=zeros.copy(), pitch_integral=zeros.copy(), est_rotor_speed_rad_s=zeros.copy(),
+            est_integral_m_s=zeros.copy(), wind_speed_est_m_s=zeros.copy(), power_demand_w=demand,
+            power_w=zeros.copy(), thrust_n=zeros.copy(), ct=zeros.copy(), saturated=np.zeros((bsz, nt), bool),
+            wind_speed_m_s=zeros.copy(), available_power_w=zeros.copy(),
+            wind_factor_prev=np.ones((bsz, nt)), wind_factor_next=np.ones((bsz, nt)),
+            wind_factor=np.ones((bsz, nt)), wind_factor_rate=np.zeros((bsz, nt)),
+            ti_now=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
+            ti_next=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
+            hist_ct=np.zeros((bsz, nt, geo.history_len)), hist_ti=np.zeros((bsz, nt, geo.history_len)),
+            head=np.zeros(bsz, dtype=np.int64), geometry=geo, conditions=cond,
+            ambient_m_s=zeros.copy(), fluct=fluct, fluct_lane=lane_idx, fluct_offset_s=offset,
+        )
+        state.ambient_m_s = self._ambient(state, state.time_s)
+        self._settle(state, demand)
+        return state
+
+    def _fluctuations(self, cond: FarmConditions, rngs, duration_s: float):
+        if not np.any(cond.fluctuation_intensity > 0):
+            return None, None, None
+        if rngs is None or len(rngs) != cond.batch_size:
+            raise ValueError("rngs: one numpy Generator per farm is needed when fluctuation_intensity > 0")
+        d = self.sim.turbine.rotor_diameter_m
+        stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
+        lane = lanes(cross, d)
+        lane -= lane.min(axis=1, keepdims=True)
+        nlanes = int(lane.max()) + 1
+        u = cond.wind_speed_m_s[:, None]
+        lead = (stream - stream.min(axis=1, keepdims=True)) / u
+        offset = lead.max(axis=1, keepdims=True) - lead
+        total = duration_s + float(offset.max()) + 10.0
+        series = np.zeros((cond.batch_size, nlanes, int(np.ceil(total / self.sim.inflow.sample_dt_s)) + 2))
+        for b in range(cond.batch_size):
+            if cond.fluctuation_intensity[b] > 0:
+                s = kaimal_series(rngs[b], nlanes, total, float(u[b, 0]), float(cond.fluctuation_intensity[b]), self.sim.inflow)
+                series[b] = s[:, : series.shape[-1]]
+        lane_flat = np.arange(cond.batch_size)[:, None] * nlanes + lane
+        return series, lane_flat, offset
+
+    def _settle(self, state: FarmState, demand: np.ndarray) -> None:
+        """Put every turbine at the steady state of its demand in the steady wake field."""
+        g = state.geometry
+        shape = demand.shape
+        nt = shape[1]
+        fac = np.ones(shape)
+        ti = state.ti_now.copy()
+        for _ in range(nt + 1):
+            v = state.ambient_m_s * fac
+            op = self.steady_operating_point(v, demand)
+            # steady wake: every history sample equals the present
+            ct_up = op["ct"].reshape(-1)[g.up]
+            ti_up = ti.reshape(-1)[g.up]
+            new_fac, new_ti = self._rotor_wind(state, g, slice(None), ct_up, ti_up)
+            done = np.allclose(new_fac, fac, rtol=0, atol=1e-12) and np.allclose(new_ti, ti, rtol=0, atol=1e-12)
+            fac, ti = new_fac, new_ti
+            if done:
+                break
+        v = state.ambient_m_s * fac
+        op = self.steady_operating_point(v, demand)
+        t = self.sim.turbine
+        state.rotor_speed_rad_s = op["rotor_speed_rad_s"]
+        state.gen_speed_filt_rad_s = op["rotor_speed_rad_s"] * t.gearbox_ratio
+        state.gen_torque_nm = op["gen_torque_nm"]
+        state.pitch_rad = op["pitch_rad"]
+        state.pitch_integral = op["pitch_integral"]
+        state.ct = op["ct"]
+        state.thrust_n = op["thrust_n"]
+        state.power_w = op["power_w"]
+        state.saturated = op["saturated"]
+        state.wind_speed_m_s = v
+        state.est_rotor_speed_rad_s = op["rotor_speed_rad_s"].copy()
+        state.est_integral_m_s = v.copy()
+        state.wind_speed_est_m_s = v.copy()
+        state.available_power_w = available_power_w(t, self.table, v)
+        state.wind_factor_prev = fac.copy()
+        state.wind_factor_next = fac.copy()
+        state.wind_factor = fac.copy()
+        state.wind_factor_rate = np.zeros_like(fac)
+        state.ti_now = ti.copy()
+        state.ti_next = ti.copy()
+        state.hist_ct[:] = op["ct"][:, :, None]
+        state.hist_ti[:] = ti[:, :, None]
+
+    def steady_operating_point(self, wind_speed_m_s: np.ndarray, power_demand_w: np.ndarray) -> dict[str, np.ndarray]:
+        """Steady state of turbines in uniform wind under the tracking law, by bisection.
+
+        At rated generator speed the pitch PI holds the speed if the rotor can give more
+        than the demanded torque there; then pitch solves the torque balance on the
+        falling side of T_aero(pitch). Otherwise pitch stays at its fine limit and the
+        rotor speed solves T_aero(w) = N min(T_greedy, P_dem / (w eta)), whose net torque
+        falls through zero exactly once above the greedy (optimal tip-speed) point.
+        """
+        t = self.sim.turbine
+        c = self.sim.controller
+        v = np.asarray(wind_speed_m_s, dtype=float)
+        p_dem = np.broadcast_to(np.asarray(power_demand_w, dtype=float), v.shape)
+        n = t.gearbox_ratio
+        wg_rated = c.rated_gen_speed_rad_s
+        w_rated = wg_rated / n
+        fine = np.full(v.shape, self._min_pitch)
+
+        def gen_torque(wg):
+            return np.minimum(np.minimum(self.curve.greedy_torque(wg, fine), p_dem / (wg * t.generator_efficiency)), c.max_torque_nm)
+
+        t_req = gen_torque(np.full(v.shape, wg_rated))
+        w_r = np.full(v.shape, w_rated)
+        aero0, _, _ = aero_torque_thrust(t, self.table, w_r, v, fine)
+        pitched = aero0 >= n * t_req
+        # pitched branch: bisection between the pitch of peak torque and 30 deg
+        grid = np.deg2rad(np.linspace(0.0, 30.0, 61)).reshape((-1,) + (1,) * v.ndim)
+        tq, _, _ = aero_torque_thrust(t, self.table, w_r, v, np.broadcast_to(grid, grid.shape[:1] + v.shape))
+        lo = np.take(grid.ravel(), np.argmax(tq, axis=0))
+        hi = np.full(v.shape, grid.ravel()[-1])
+        # unpitched branch: bisection on rotor speed; both branches share one table lookup
+        wlo = np.full(v.shape, 0.05)
+        whi = np.full(v.shape, w_rated)
+        speeds = np.stack([w_r, w_r])
+        winds = np.stack([v, v])
+        pitches = np.stack([fine, fine])
+        for _ in range(45):
+            speeds[1] = 0.5 * (wlo + whi)
+            pitches[0] = 0.5 * (lo + hi)
+            a, _, _ = aero_torque_thrust(t, self.table, speeds, winds, pitches)
+            above = a[0] > n * t_req
+            lo = np.where(above, pitches[0], lo)
+            hi = np.where(above, hi, pitches[0])
+            acc = a[1] > n * gen_torque(speeds[1] * n)
+            wlo = np.where(acc, speeds[1], wlo)
+            whi = np.where(acc, whi, speeds[1])
+        pitch = np.where(pitched, 0.5 * (lo + hi), self._min_pitch)
+        omega = np.where(pitched, w_rated, 0.5 * (wlo + whi))
+        wg = omega * n
+        torque = gen_torque(wg)
+        _, thrust, ct = aero_torque_thrust(t, self.table, omega, v, pitch)
+        greedy = self.curve.greedy_torque(wg, pitch)
+        track = p_dem / (wg * t.generator_efficiency)
+        gk = pitch_gain_schedule(c, pitch)
+        return {
+            "rotor_speed_rad_s": omega,
+            "pitch_rad": pitch,
+            "gen_torque_nm": torque,
+            "power_w": torque * wg * t.generator_efficiency,
+            "thrust_n": thrust,
+            "ct": ct,
+            "pitch_integral": pitch / (gk * c.pitch_ki),
+            "saturated": (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad),
+        }

@@ -1,0 +1,64 @@
+"""Ambient inflow: mean speed and direction, with optional seeded longitudinal fluctuations.
+
+Fluctuations follow the Kaimal spectrum of IEC 61400-1 (ed. 3, annex C) for the longitudinal
+component, ``S(f) = 4 sigma^2 (L/U) / (1 + 6 f L/U)^(5/3)`` with L = 8.1 Lambda = 340.2 m at
+hub heights above 60 m. One series is drawn per *lateral lane* (turbines whose crosswind
+positions lie within half a rotor diameter share a lane) and advected downstream with
+Taylor's frozen-turbulence hypothesis, so a downstream turbine sees what its upstream
+neighbour saw ``dx / U`` seconds earlier. Lanes are independent: no lateral coherence model.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class InflowParams:
+    """Fluctuation synthesis settings."""
+
+    kaimal_length_m: float = 340.2
+    sample_dt_s: float = 0.5
+
+
+def wind_frame(turbine_xy_m: np.ndarray, wind_direction_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Streamwise and crosswind coordinates (m) of turbines for a meteorological wind direction.
+
+    ``turbine_xy_m`` is (B, N, 2) with x east and y north; a direction of 270 deg blows from
+    the west, towards +x. Returns (B, N) streamwise and crosswind coordinates.
+    """
+    phi = np.deg2rad(wind_direction_deg)[:, None]
+    ux, uy = -np.sin(phi), -np.cos(phi)
+    x, y = turbine_xy_m[..., 0], turbine_xy_m[..., 1]
+    return x * ux + y * uy, -x * uy + y * ux
+
+
+def lanes(crosswind_m: np.ndarray, diameter_m: float) -> np.ndarray:
+    """Integer lane index per turbine: crosswind position rounded to half a diameter."""
+    return np.round(crosswind_m / (0.5 * diameter_m)).astype(np.int64)
+
+
+def kaimal_series(
+    rng: np.random.Generator,
+    n_series: int,
+    duration_s: float,
+    mean_speed_m_s: float,
+    intensity: float,
+    p: InflowParams,
+) -> np.ndarray:
+    """Zero-mean Kaimal fluctuations (m/s), shape (n_series, n_samples), std = intensity * U."""
+    n = int(np.ceil(duration_s / p.sample_dt_s)) + 2
+    n_fft = 1 << int(np.ceil(np.log2(max(n, 16))))
+    f = np.fft.rfftfreq(n_fft, p.sample_dt_s)[1:]
+    lu = p.kaimal_length_m / mean_speed_m_s
+    s = 4.0 * lu / (1.0 + 6.0 * f * lu) ** (5.0 / 3.0)
+    amp = np.sqrt(s)
+    phase = rng.uniform(0.0, 2.0 * np.pi, size=(n_series, f.size))
+    spec = np.zeros((n_series, f.size + 1), dtype=complex)
+    spec[:, 1:] = amp * np.exp(1j * phase)
+    u = np.fft.irfft(spec, n=n_fft, axis=1)[:, :n]
+    u -= u.mean(axis=1, keepdims=True)
+    std = u.std(axis=1, keepdims=True)
+    return u * (intensity * mean_speed_m_s / np.where(std > 0, std, 1.0))

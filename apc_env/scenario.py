@@ -1,0 +1,881 @@
+"""Scenarios: the farm, the wind, the grid reference and the clocks of an episode.
+
+A scenario is a YAML file in ``configs/scenarios/`` loaded strictly into
+frozen dataclasses (``Scenario`` holding ``Layout``, ``Wind``, ``Reference``
+and, for training scenarios, ``Randomization``).  Strict means: an unknown
+key, a missing key, a duplicate key, a wrong type, NaN or inf, or a value out
+of range raises ``ValueError`` whose message names the scenario and the
+dotted field, e.g. ``scenario 'x': wind.wind_speed_m_s: must be within
+[3, 25] m/s (...), got 40``.  YAML is parsed with a ``yaml.SafeLoader``
+subclass that only adds the duplicate-key check; nothing is evaluated.
+
+File format, version 1 (all keys required unless marked optional)::
+
+    version: 1                      # file format version
+    name: paper_12.75               # must equal the file name for shipped files
+    description: text
+    layout:                         # either rows + cols + spacing_d ...
+      rows: 3                       #   turbine i in row i // cols, column i % cols
+      cols: 3
+      spacing_d: 5.0                #   rotor diameters (D = 126 m), rows and columns
+      # turbine_xy_m: [[0, 0], [630, 0]]   # ... or explicit x (east), y (north) in m
+    wind:
+      wind_speed_m_s: 12.75         # mean hub-height speed, [3, 25]
+      wind_direction_deg: 270.0     # meteorological: 270 = from the west, [0, 360)
+      turbulence_intensity: 0.08    # ambient TI, fraction, [0, 0.5]: wake expansion
+      fluctuation_intensity: 0.0    # std of longitudinal fluctuations / mean, 0 = off
+    reference:
+      initial_fraction: 0.5         # farm derate before the signal, of N P_rated
+      signal_start_s: 300.0
+      base_fraction: 0.5            # P_ref = N P_rated (base + amplitude r(t - start))
+      amplitude_fraction: 0.2
+      signal: {kind: agc, offset_s: 0.0}   # a spec for apc_env.signals.make_signal
+    episode_s: 1000.0
+    eval_start_s: 300.0             # metrics over [eval_start_s, episode_s)
+    control_dt_s: 0.1
+    randomize:                      # optional; each entry optional: [low, high]
+      wind_speed_m_s: [10.0, 16.0]  #   also wind_direction_deg, turbulence_intensity,
+      base_fraction: [0.4, 0.6]     #   fluctuation_intensity, amplitude_fraction
+      signal:                       #   a new signal per draw
+        kinds: [agc, synthetic]
+        agc_offset_s: [0.0, 700.0]          # needed if kinds has agc
+        synthetic_styles: [fast, slow]      # needed if kinds has synthetic
+        synthetic_seed: [0, 999999]         # integers, both ends included
+
+With a ``randomize`` block the concrete values are the nominal scenario and
+``Scenario.draw(rng)`` replaces the randomised ones by uniform draws.
+
+Where the shipped files are found (``scenarios_dir``): first
+``apc_env/_configs/scenarios`` inside the installed package, which is where a
+wheel puts them (pyproject.toml maps the repository's top-level ``configs/``
+into the package as ``apc_env._configs``); otherwise ``configs/scenarios``
+beside the package, which is the source checkout, also under ``pip install
+-e .``.  The top-level ``configs/scenarios`` is the single source of truth.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+import os
+from collections.abc import Iterator, Mapping, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, fields, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar
+
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike
+
+from apc_env.signals import AGC_RECORD_S, SYNTHETIC_BANDS_HZ, Signal, make_signal
+
+__all__ = [
+    "FORMAT_VERSION",
+    "OVERRIDE_KEYS",
+    "RATED_POWER_W",
+    "ROTOR_DIAMETER_M",
+    "WIND_SPEED_RANGE_M_S",
+    "Layout",
+    "Randomization",
+    "Reference",
+    "Scenario",
+    "SignalRandomization",
+    "Wind",
+    "list_scenarios",
+    "load_scenario",
+    "scenarios_dir",
+]
+
+FORMAT_VERSION = 1
+"""The scenario file format version this module reads."""
+ROTOR_DIAMETER_M = 126.0
+"""NREL 5 MW rotor diameter (Jonkman et al. 2009); the unit of ``spacing_d``."""
+RATED_POWER_W = 5e6
+"""NREL 5 MW rated electrical power."""
+WIND_SPEED_RANGE_M_S = (3.0, 25.0)
+"""Cut-in to cut-out, and the range of the Cp/Ct table."""
+
+
+# --------------------------------------------------------------------------- checks
+
+
+class _FieldError(ValueError):
+    """A config error at a dotted field path; ``str()`` is ``'path: reason'``."""
+
+    def __init__(self, path: str, reason: str) -> None:
+        self.path, self.reason = path, reason
+        super().__init__(f"{path}: {reason}" if path else reason)
+
+    def under(self, prefix: str) -> _FieldError:
+        """The same error one level down, at ``prefix.path``."""
+        return _FieldError(f"{prefix}.{self.path}" if self.path else prefix, self.reason)
+
+
+@contextmanager
+def _under(prefix: str) -> Iterator[None]:
+    """Prefix the field path of any ValueError raised inside with ``prefix``."""
+    try:
+        yield
+    except _FieldError as err:
+        raise err.under(prefix) from None
+    except ValueError as err:
+        raise _FieldError(prefix, str(err)) from None
+
+
+def _real(key: str, value: Any) -> float:
+    """``value`` as a finite float (bools and strings are refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise _FieldError(key, f"must be a number, got {type(value).__name__} {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise _FieldError(key, f"must be finite, got {out}")
+    return out
+
+
+def _within(key: str, value: Any, lo: float, hi: float, unit: str = "", why: str = "") -> float:
+    """A finite float within [lo, hi]; the message gives unit and reason."""
+    out = _real(key, value)
+    if not lo <= out <= hi:
+        tail = f" ({why})" if why else ""
+        raise _FieldError(key, f"must be within [{lo:g}, {hi:g}]{unit}{tail}, got {out:g}")
+    return out
+
+
+def _positive(key: str, value: Any, unit: str = "") -> float:
+    """A finite float > 0."""
+    out = _real(key, value)
+    if out <= 0.0:
+        raise _FieldError(key, f"must be > 0{unit}, got {out:g}")
+    return out
+
+
+def _integer(key: str, value: Any, lo: int) -> int:
+    """An integer >= lo (a float such as 3.0 is refused)."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise _FieldError(key, f"must be an integer, got {type(value).__name__} {value!r}")
+    if value < lo:
+        raise _FieldError(key, f"must be >= {lo}, got {value}")
+    return int(value)
+
+
+def _text(key: str, value: Any) -> str:
+    if not isinstance(value, str):
+        raise _FieldError(key, f"must be a string, got {type(value).__name__} {value!r}")
+    return value
+
+
+def _pair(key: str, value: Any) -> tuple[float, float]:
+    """A ``[low, high]`` range of finite numbers with low <= high."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
+        raise _FieldError(key, f"must be a [low, high] list, got {value!r}")
+    lo, hi = _real(f"{key}[0]", value[0]), _real(f"{key}[1]", value[1])
+    if lo > hi:
+        raise _FieldError(key, f"low must be <= high, got [{lo:g}, {hi:g}]")
+    return lo, hi
+
+
+def _choices(key: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
+    """A non-empty list of distinct names from ``allowed``."""
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
+        raise _FieldError(key, f"must be a non-empty list of names from {list(allowed)}, got {value!r}")
+    for item in value:
+        if item not in allowed:
+            raise _FieldError(key, f"unknown name {item!r} (allowed: {', '.join(allowed)})")
+    if len(set(value)) != len(value):
+        raise _FieldError(key, f"names must be distinct, got {list(value)}")
+    return tuple(value)
+
+
+def _check_keys(data: Any, required: Sequence[str], optional: Sequence[str] = ()) -> None:
+    """``data`` is a mapping with every required key and no unknown one."""
+    if not isinstance(data, Mapping):
+        raise _FieldError("", f"must be a mapping, got {type(data).__name__} {data!r}")
+    allowed = (*required, *optional)
+    for key in data:
+        if key not in allowed:
+            raise _FieldError(str(key), f"unknown key (allowed: {', '.join(allowed)})")
+    for key in required:
+        if key not in data:
+            raise _FieldError(key, "missing key")
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    """Normalise a field of a frozen dataclass in ``__post_init__``."""
+    object.__setattr__(obj, name, value)
+
+
+def _check_version(value: Any) -> None:
+    """The file format version must be the one this module reads."""
+    if _integer("version", value, 1) != FORMAT_VERSION:
+        raise _FieldError("version", f"unsupported file format version {value!r} (supported: {FORMAT_VERSION})")
+
+
+def _whole_steps(key: str, duration_s: float, dt_s: float) -> int:
+    """``duration_s / dt_s`` as an int, if it is whole (to 1e-6 of a step)."""
+    steps = duration_s / dt_s
+    if abs(steps - round(steps)) > 1e-6:
+        raise _FieldError(key, f"must be a whole number of control steps of {dt_s:g} s, got {duration_s:g}")
+    return round(steps)
+
+
+# --------------------------------------------------------------------------- sections
+
+
+@dataclass(frozen=True)
+class Layout:
+    """Turbine positions: a rows x cols grid, or explicit coordinates.
+
+    Grid: ``rows``, ``cols`` and ``spacing_d`` (rotor diameters, the same
+    along rows and columns); turbine i sits in row i // cols at x = row
+    spacing D and in column i % cols at y = col spacing D, so that row 0 is
+    upstream for wind from 270 deg (x points east, y north).  Explicit:
+    ``turbine_xy_m``, a list of [x, y] in metres, in turbine order.  Exactly
+    one of the two forms.
+    """
+
+    rows: int | None = None
+    cols: int | None = None
+    spacing_d: float | None = None
+    turbine_xy_m: tuple[tuple[float, float], ...] | None = None
+    rotor_diameter_m: ClassVar[float] = ROTOR_DIAMETER_M
+    GRID_KEYS: ClassVar[tuple[str, ...]] = ("rows", "cols", "spacing_d")
+
+    def __post_init__(self) -> None:
+        grid = [k for k in self.GRID_KEYS if getattr(self, k) is not None]
+        if self.turbine_xy_m is not None:
+            if grid:
+                raise _FieldError(grid[0], "give either rows, cols and spacing_d or turbine_xy_m, not both")
+            _set(self, "turbine_xy_m", self._checked_xy(self.turbine_xy_m))
+            return
+        for key in self.GRID_KEYS:
+            if getattr(self, key) is None:
+                raise _FieldError(key, "missing key (give rows, cols and spacing_d, or turbine_xy_m)")
+        _set(self, "rows", _integer("rows", self.rows, 1))
+        _set(self, "cols", _integer("cols", self.cols, 1))
+        _set(self, "spacing_d", _positive("spacing_d", self.spacing_d, " rotor diameters"))
+
+    @staticmethod
+    def _checked_xy(value: Any) -> tuple[tuple[float, float], ...]:
+        """Explicit positions as a tuple of (x, y): shape (N, 2), finite, distinct."""
+        key = "turbine_xy_m"
+        if isinstance(value, np.ndarray):
+            value = value.tolist()
+        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
+            raise _FieldError(key, f"must be a non-empty list of [x, y] pairs, got {value!r}")
+        points = []
+        for i, point in enumerate(value):
+            if isinstance(point, (str, bytes)) or not isinstance(point, Sequence) or len(point) != 2:
+                raise _FieldError(f"{key}[{i}]", f"must be an [x, y] pair, got {point!r}")
+            points.append((_real(f"{key}[{i}][0]", point[0]), _real(f"{key}[{i}][1]", point[1])))
+        xy = np.array(points)
+        dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+        same = np.argwhere(np.triu(dist < 1e-6, k=1))
+        if same.size:
+            i, j = same[0]
+            raise _FieldError(key, f"turbines {i} and {j} are at the same point {points[i]}")
+        return tuple(points)
+
+    @property
+    def is_grid(self) -> bool:
+        """True for a rows x cols layout."""
+        return self.turbine_xy_m is None
+
+    @property
+    def n_turbines(self) -> int:
+        """Number of turbines."""
+        if self.turbine_xy_m is not None:
+            return len(self.turbine_xy_m)
+        return int(self.rows) * int(self.cols)  # type: ignore[arg-type]
+
+    def xy_m(self) -> np.ndarray:
+        """Turbine positions, shape (N, 2), columns x (east) and y (north), metres."""
+        if self.turbine_xy_m is not None:
+            return np.array(self.turbine_xy_m, dtype=float)
+        i = np.arange(self.n_turbines)
+        step = float(self.spacing_d) * self.rotor_diameter_m  # type: ignore[arg-type]
+        return np.column_stack([(i // self.cols) * step, (i % self.cols) * step]).astype(float)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``layout`` block of a scenario file."""
+        if self.turbine_xy_m is not None:
+            return {"turbine_xy_m": [list(p) for p in self.turbine_xy_m]}
+        return {"rows": self.rows, "cols": self.cols, "spacing_d": self.spacing_d}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Layout:
+        """Read a ``layout`` block strictly."""
+        if isinstance(data, Mapping) and "turbine_xy_m" in data:
+            _check_keys(data, ("turbine_xy_m",), cls.GRID_KEYS)
+        else:
+            _check_keys(data, cls.GRID_KEYS, ("turbine_xy_m",))
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class Wind:
+    """Ambient wind at hub height.
+
+    ``turbulence_intensity`` is the ambient intensity that sets the wake
+    expansion in the wake model; ``fluctuation_intensity`` the standard
+    deviation of seeded longitudinal fluctuations (Kaimal spectrum) over the
+    mean speed, 0 for a steady inflow.  The seed comes from the env's reset.
+    """
+
+    wind_speed_m_s: float
+    wind_direction_deg: float
+    turbulence_intensity: float
+    fluctuation_intensity: float
+
+    def __post_init__(self) -> None:
+        lo, hi = WIND_SPEED_RANGE_M_S
+        why = "the Cp/Ct table and the operating range"
+        _set(self, "wind_speed_m_s", _within("wind_speed_m_s", self.wind_speed_m_s, lo, hi, " m/s", why))
+        direction = _real("wind_direction_deg", self.wind_direction_deg)
+        if not 0.0 <= direction < 360.0:
+            reason = f"must be within [0, 360) deg (270 = from the west), got {direction:g}"
+            raise _FieldError("wind_direction_deg", reason)
+        _set(self, "wind_direction_deg", direction)
+        ti = _within("turbulence_intensity", self.turbulence_intensity, 0.0, 0.5, "", "a fraction, not a percentage")
+        _set(self, "turbulence_intensity", ti)
+        fi = _within("fluctuation_intensity", self.fluctuation_intensity, 0.0, 0.5, "", "a fraction; 0 disables")
+        _set(self, "fluctuation_intensity", fi)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``wind`` block of a scenario file."""
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Wind:
+        """Read a ``wind`` block strictly."""
+        _check_keys(data, [f.name for f in fields(cls)])
+        return cls(**data)
+
+
+@dataclass(frozen=True)
+class Reference:
+    """The farm power reference the grid operator asks for.
+
+    P_ref(t) = N P_rated initial_fraction before ``signal_start_s``, then
+    N P_rated (base_fraction + amplitude_fraction r(t - signal_start_s)),
+    clipped to [0, N P_rated].  ``signal`` is a signal object, made from the
+    file's spec by ``apc_env.signals.make_signal``.
+    """
+
+    initial_fraction: float
+    signal_start_s: float
+    base_fraction: float
+    amplitude_fraction: float
+    signal: Signal
+
+    KEYS: ClassVar[tuple[str, ...]] = (
+        "initial_fraction",
+        "signal_start_s",
+        "base_fraction",
+        "amplitude_fraction",
+        "signal",
+    )
+
+    def __post_init__(self) -> None:
+        for key in ("initial_fraction", "base_fraction", "amplitude_fraction"):
+            _set(self, key, _within(key, getattr(self, key), 0.0, 1.0, "", "a fraction of N P_rated"))
+        start = _real("signal_start_s", self.signal_start_s)
+        if start < 0.0:
+            raise _FieldError("signal_start_s", f"must be >= 0 s, got {start:g}")
+        _set(self, "signal_start_s", start)
+        with _under("signal"):
+            _set(self, "signal", make_signal(self.signal))
+
+    def farm_w(self, t_s: ArrayLike, n_turbines: int, rated_power_w: float = RATED_POWER_W) -> np.ndarray:
+        """P_ref at times ``t_s`` (s since the episode start), watts.
+
+        The result has the shape of ``t_s`` (a numpy float for a scalar).
+        """
+        t = np.asarray(t_s, dtype=float)
+        total = n_turbines * rated_power_w
+        r = self.signal.value(t - self.signal_start_s)
+        fraction = np.where(
+            t < self.signal_start_s, self.initial_fraction, self.base_fraction + self.amplitude_fraction * r
+        )
+        return (total * np.clip(fraction, 0.0, 1.0))[()]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``reference`` block of a scenario file."""
+        out = {k: getattr(self, k) for k in self.KEYS if k != "signal"}
+        return {**out, "signal": self.signal.to_spec()}
+
+    @classmethod
+    def from_dict(cls, data: Any, base_dir: Path | None = None) -> Reference:
+        """Read a ``reference`` block strictly; a csv signal's path is relative to ``base_dir``."""
+        _check_keys(data, cls.KEYS)
+        with _under("signal"):
+            signal = make_signal(data["signal"], base_dir=base_dir)
+        return cls(**{**data, "signal": signal})
+
+
+# --------------------------------------------------------------------------- randomisation
+
+
+@dataclass(frozen=True)
+class SignalRandomization:
+    """A new reference signal per draw: a kind from ``kinds``, then its parameters.
+
+    ``agc``: ``offset_s`` uniform in ``agc_offset_s``.  ``synthetic``: a style
+    from ``synthetic_styles`` and an integer seed uniform in ``synthetic_seed``
+    (both ends included).  Every draw takes the same random numbers whatever
+    kind comes out, so draws stay aligned across kinds.
+    """
+
+    kinds: tuple[str, ...]
+    agc_offset_s: tuple[float, float] | None = None
+    synthetic_styles: tuple[str, ...] | None = None
+    synthetic_seed: tuple[int, int] | None = None
+
+    KINDS: ClassVar[tuple[str, ...]] = ("agc", "synthetic")
+
+    def __post_init__(self) -> None:
+        _set(self, "kinds", _choices("kinds", self.kinds, self.KINDS))
+        needs = {"agc": ("agc_offset_s",), "synthetic": ("synthetic_styles", "synthetic_seed")}
+        for kind, keys in needs.items():
+            for key in keys:
+                if (kind in self.kinds) != (getattr(self, key) is not None):
+                    state = "needed" if kind in self.kinds else "not allowed"
+                    raise _FieldError(key, f"{state} when kinds is {list(self.kinds)}")
+        if self.agc_offset_s is not None:
+            lo, hi = _pair("agc_offset_s", self.agc_offset_s)
+            _within("agc_offset_s", lo, 0.0, AGC_RECORD_S, " s", "the AGC record")
+            _within("agc_offset_s", hi, 0.0, AGC_RECORD_S, " s", "the AGC record")
+            _set(self, "agc_offset_s", (lo, hi))
+        if self.synthetic_styles is not None:
+            styles = _choices("synthetic_styles", self.synthetic_styles, tuple(SYNTHETIC_BANDS_HZ))
+            _set(self, "synthetic_styles", styles)
+        if self.synthetic_seed is not None:
+            seeds = self.synthetic_seed
+            if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) != 2:
+                raise _FieldError("synthetic_seed", f"must be a [low, high] list of integers, got {seeds!r}")
+            lo_s, hi_s = _integer("synthetic_seed[0]", seeds[0], 0), _integer("synthetic_seed[1]", seeds[1], 0)
+            if lo_s > hi_s:
+                raise _FieldError("synthetic_seed", f"low must be <= high, got [{lo_s}, {hi_s}]")
+            _set(self, "synthetic_seed", (lo_s, hi_s))
+
+    def draw(self, rng: np.random.Generator) -> dict[str, Any]:
+        """A concrete signal spec."""
+        kind = self.kinds[int(rng.integers(len(self.kinds)))]
+        offset = float(rng.uniform(*self.agc_offset_s)) if self.agc_offset_s else 0.0
+        style = self.synthetic_styles[int(rng.integers(len(self.synthetic_styles)))] if self.synthetic_styles else ""
+        seed = int(rng.integers(*self.synthetic_seed, endpoint=True)) if self.synthetic_seed else 0
+        if kind == "agc":
+            return {"kind": "agc", "offset_s": offset}
+        return {"kind": "synthetic", "style": style, "seed": seed}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``randomize.signal`` block of a scenario file."""
+        return {f.name: list(getattr(self, f.name)) for f in fields(self) if getattr(self, f.name) is not None}
+
+    @classmethod
+    def from_dict(cls, data: Any) -> SignalRandomization:
+        """Read a ``randomize.signal`` block strictly."""
+        _check_keys(data, ("kinds",), ("agc_offset_s", "synthetic_styles", "synthetic_seed"))
+        return cls(**data)
+
+
+_RANDOM_FIELDS: tuple[tuple[str, str], ...] = (  # (field, section), in draw order
+    ("wind_speed_m_s", "wind"),
+    ("wind_direction_deg", "wind"),
+    ("turbulence_intensity", "wind"),
+    ("fluctuation_intensity", "wind"),
+    ("base_fraction", "reference"),
+    ("amplitude_fraction", "reference"),
+)
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """Ranges [low, high] drawn uniformly by ``Scenario.draw``; None keeps the value.
+
+    Each end of each range must be a valid value of its field (checked when
+    the scenario is made).  Wind direction ranges must not wrap past 360.
+    """
+
+    wind_speed_m_s: tuple[float, float] | None = None
+    wind_direction_deg: tuple[float, float] | None = None
+    turbulence_intensity: tuple[float, float] | None = None
+    fluctuation_intensity: tuple[float, float] | None = None
+    base_fraction: tuple[float, float] | None = None
+    amplitude_fraction: tuple[float, float] | None = None
+    signal: SignalRandomization | None = None
+
+    def __post_init__(self) -> None:
+        for key, _ in _RANDOM_FIELDS:
+            if getattr(self, key) is not None:
+                _set(self, key, _pair(key, getattr(self, key)))
+        if isinstance(self.signal, Mapping):
+            with _under("signal"):
+                _set(self, "signal", SignalRandomization.from_dict(self.signal))
+        elif self.signal is not None and not isinstance(self.signal, SignalRandomization):
+            raise _FieldError("signal", f"must be a mapping, got {type(self.signal).__name__}")
+        if all(getattr(self, f.name) is None for f in fields(self)):
+            raise _FieldError("", "must randomise at least one field (or leave the block out)")
+
+    def ranges(self) -> Iterator[tuple[str, str, tuple[float, float]]]:
+        """``(field, section, (low, high))`` of each randomised number, in draw order."""
+        for key, section in _RANDOM_FIELDS:
+            bounds = getattr(self, key)
+            if bounds is not None:
+                yield key, section, bounds
+
+    def to_dict(self) -> dict[str, Any]:
+        """The ``randomize`` block of a scenario file."""
+        out: dict[str, Any] = {key: list(bounds) for key, _, bounds in self.ranges()}
+        if self.signal is not None:
+            out["signal"] = self.signal.to_dict()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any) -> Randomization:
+        """Read a ``randomize`` block strictly."""
+        _check_keys(data, (), [f.name for f in fields(cls)])
+        return cls(**data)
+
+
+# --------------------------------------------------------------------------- scenario
+
+_OVERRIDES: dict[str, str] = {  # override keyword -> section ("" = the scenario itself)
+    "wind_speed_m_s": "wind",
+    "wind_direction_deg": "wind",
+    "turbulence_intensity": "wind",
+    "fluctuation_intensity": "wind",
+    "rows": "layout",
+    "cols": "layout",
+    "spacing_d": "layout",
+    "turbine_xy_m": "layout",
+    "initial_fraction": "reference",
+    "signal_start_s": "reference",
+    "base_fraction": "reference",
+    "amplitude_fraction": "reference",
+    "signal": "reference",
+    "episode_s": "",
+    "eval_start_s": "",
+    "control_dt_s": "",
+}
+OVERRIDE_KEYS: tuple[str, ...] = tuple(_OVERRIDES)
+"""The keyword overrides that ``load_scenario`` and ``Scenario.with_overrides`` accept."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One benchmark scenario (see the module docstring for the file format).
+
+    Derived: ``n_turbines``, ``n_steps`` (control steps per episode) and
+    ``eval_start_step``.  ``episode_s`` and ``eval_start_s`` must be whole
+    numbers of control steps, and the evaluation window non-empty.
+    """
+
+    name: str
+    description: str
+    layout: Layout
+    wind: Wind
+    reference: Reference
+    episode_s: float
+    eval_start_s: float
+    control_dt_s: float
+    version: int = FORMAT_VERSION
+    randomize: Randomization | None = None
+
+    TOP_KEYS: ClassVar[tuple[str, ...]] = (
+        "version",
+        "name",
+        "description",
+        "layout",
+        "wind",
+        "reference",
+        "episode_s",
+        "eval_start_s",
+        "control_dt_s",
+    )
+
+    def __post_init__(self) -> None:
+        name = self.name if isinstance(self.name, str) else repr(self.name)
+        with _named(name):
+            self._validate()
+
+    def _validate(self) -> None:
+        _check_version(self.version)
+        if not _text("name", self.name).strip():
+            raise _FieldError("name", "must not be empty")
+        _text("description", self.description)
+        for key, cls in (("layout", Layout), ("wind", Wind), ("reference", Reference)):
+            if not isinstance(getattr(self, key), cls):
+                raise _FieldError(key, f"must be a {cls.__name__}, got {type(getattr(self, key)).__name__}")
+        dt = _positive("control_dt_s", self.control_dt_s, " s")
+        episode = _positive("episode_s", self.episode_s, " s")
+        start = _real("eval_start_s", self.eval_start_s)
+        if not 0.0 <= start < episode:
+            raise _FieldError("eval_start_s", f"must be within [0, episode_s = {episode:g}) s, got {start:g}")
+        _whole_steps("episode_s", episode, dt)
+        _whole_steps("eval_start_s", start, dt)
+        for key, value in (("control_dt_s", dt), ("episode_s", episode), ("eval_start_s", start)):
+            _set(self, key, value)
+        if self.randomize is not None:
+            self._validate_ranges()
+
+    def _validate_ranges(self) -> None:
+        """Each end of each randomised range must make a valid section."""
+        if not isinstance(self.randomize, Randomization):
+            raise _FieldError("randomize", f"must be a Randomization, got {type(self.randomize).__name__}")
+        for key, section, bounds in self.randomize.ranges():
+            for end in bounds:
+                try:
+                    replace(getattr(self, section), **{key: end})
+                except _FieldError as err:
+                    raise _FieldError(f"randomize.{key}", err.reason) from None
+
+    # ---------------------------------------------------------------- derived
+
+    @property
+    def n_turbines(self) -> int:
+        """Number of turbines."""
+        return self.layout.n_turbines
+
+    @property
+    def n_steps(self) -> int:
+        """Control steps in an episode."""
+        return round(self.episode_s / self.control_dt_s)
+
+    @property
+    def eval_start_step(self) -> int:
+        """Index of the first control step in the evaluation window."""
+        return round(self.eval_start_s / self.control_dt_s)
+
+    @property
+    def is_random(self) -> bool:
+        """True if ``draw`` changes anything."""
+        return self.randomize is not None
+
+    def farm_reference_w(
+        self, t_s: ArrayLike, n_turbines: int | None = None, rated_power_w: float = RATED_POWER_W
+    ) -> np.ndarray:
+        """Farm power reference at ``t_s`` (s since the episode start), watts.
+
+        N P_rated initial_fraction before the signal starts, then N P_rated
+        (base + amplitude r(t - start)), clipped to [0, N P_rated].
+        ``n_turbines`` defaults to the layout's.
+        """
+        n = self.n_turbines if n_turbines is None else n_turbines
+        return self.reference.farm_w(t_s, n, rated_power_w)
+
+    # ---------------------------------------------------------------- variants
+
+    def draw(self, rng: np.random.Generator) -> Scenario:
+        """A concrete scenario: each randomised field drawn uniformly from ``rng``.
+
+        The ``randomize`` block is removed from the result; a scenario without
+        one is returned as it is.  All randomness comes from ``rng``.
+        """
+        if self.randomize is None:
+            return self
+        drawn: dict[str, dict[str, Any]] = {"wind": {}, "reference": {}}
+        for key, section, (lo, hi) in self.randomize.ranges():
+            drawn[section][key] = float(rng.uniform(lo, hi))
+        if self.randomize.signal is not None:
+            drawn["reference"]["signal"] = make_signal(self.randomize.signal.draw(rng))
+        wind = replace(self.wind, **drawn["wind"])
+        reference = replace(self.reference, **drawn["reference"])
+        return replace(self, wind=wind, reference=reference, randomize=None)
+
+    def with_overrides(self, **overrides: Any) -> Scenario:
+        """This scenario with some fields replaced (keywords: ``OVERRIDE_KEYS``).
+
+        A value of None means no override.  An overridden field is no longer
+        randomised.  On an explicit layout, rows, cols and spacing_d must be
+        given together (the layout becomes a grid); turbine_xy_m makes a grid
+        explicit.  An unknown keyword raises ValueError naming it.
+        """
+        given = {k: v for k, v in overrides.items() if v is not None}
+        for key in given:
+            if key not in _OVERRIDES:
+                raise ValueError(
+                    f"scenario '{self.name}': unknown override {key!r} (allowed: {', '.join(OVERRIDE_KEYS)})"
+                )
+        if not given:
+            return self
+        with _named(self.name):
+            by_section: dict[str, dict[str, Any]] = {"wind": {}, "layout": {}, "reference": {}, "": {}}
+            for key, value in given.items():
+                by_section[_OVERRIDES[key]][key] = value
+            with _under("wind"):
+                wind = replace(self.wind, **by_section["wind"])
+            with _under("reference"):
+                reference = replace(self.reference, **by_section["reference"])
+            with _under("layout"):
+                layout = self._overridden_layout(by_section["layout"])
+            randomize = self._randomize_without(given)
+            return replace(self, layout=layout, wind=wind, reference=reference, randomize=randomize, **by_section[""])
+
+    def _overridden_layout(self, changes: dict[str, Any]) -> Layout:
+        if not changes:
+            return self.layout
+        if "turbine_xy_m" in changes:
+            if len(changes) > 1:
+                raise _FieldError("turbine_xy_m", "cannot be overridden together with rows, cols or spacing_d")
+            return Layout(turbine_xy_m=changes["turbine_xy_m"])
+        if self.layout.is_grid:
+            return replace(self.layout, **changes)
+        missing = [k for k in Layout.GRID_KEYS if k not in changes]
+        if missing:
+            reason = "needed: on an explicit turbine_xy_m layout override rows, cols and spacing_d together"
+            raise _FieldError(missing[0], reason)
+        return Layout(**changes)
+
+    def _randomize_without(self, given: Mapping[str, Any]) -> Randomization | None:
+        """The randomize block without the fields that were overridden."""
+        if self.randomize is None:
+            return None
+        dropped = {k: None for k in given if k in {f.name for f in fields(Randomization)}}
+        remaining = {f.name: getattr(self.randomize, f.name) for f in fields(Randomization)}
+        remaining.update(dropped)
+        if all(v is None for v in remaining.values()):
+            return None
+        return Randomization(**remaining)
+
+    # ---------------------------------------------------------------- dicts
+
+    def to_dict(self) -> dict[str, Any]:
+        """The scenario as a plain dict in the file format (YAML-safe); ``from_dict`` reads it back."""
+        out: dict[str, Any] = {
+            "version": self.version,
+            "name": self.name,
+            "description": self.description,
+            "layout": self.layout.to_dict(),
+            "wind": self.wind.to_dict(),
+            "reference": self.reference.to_dict(),
+            "episode_s": self.episode_s,
+            "eval_start_s": self.eval_start_s,
+            "control_dt_s": self.control_dt_s,
+        }
+        if self.randomize is not None:
+            out["randomize"] = self.randomize.to_dict()
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any, *, base_dir: str | Path | None = None, source: str = "?") -> Scenario:
+        """Read a scenario from a dict in the file format, strictly.
+
+        ``source`` names the scenario in error messages until its ``name`` is
+        known; ``base_dir`` resolves a relative csv signal path.
+        """
+        name = data.get("name") if isinstance(data, Mapping) else None
+        with _named(name if isinstance(name, str) else source):
+            if isinstance(data, Mapping) and "version" in data:  # first: another version has other keys
+                _check_version(data["version"])
+            _check_keys(data, cls.TOP_KEYS, ("randomize",))
+            _text("name", data["name"])
+            with _under("layout"):
+                layout = Layout.from_dict(data["layout"])
+            with _under("wind"):
+                wind = Wind.from_dict(data["wind"])
+            with _under("reference"):
+                reference = Reference.from_dict(data["reference"], Path(base_dir) if base_dir else None)
+            randomize = None
+            if data.get("randomize") is not None:
+                with _under("randomize"):
+                    randomize = Randomization.from_dict(data["randomize"])
+            top = {k: data[k] for k in ("version", "name", "description", "episode_s", "eval_start_s", "control_dt_s")}
+        return cls(layout=layout, wind=wind, reference=reference, randomize=randomize, **top)
+
+
+@contextmanager
+def _named(name: str) -> Iterator[None]:
+    """Prefix errors raised inside with ``scenario 'name': `` (once)."""
+    try:
+        yield
+    except ValueError as err:
+        if str(err).startswith("scenario '"):
+            raise
+        raise ValueError(f"scenario '{name}': {err}") from None
+
+
+# --------------------------------------------------------------------------- files
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses duplicate keys in a mapping."""
+
+
+def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    loader.flatten_mapping(node)
+    seen: set[Any] = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if key in seen:
+            raise yaml.constructor.ConstructorError(
+                "while reading a mapping", node.start_mark, f"duplicate key {key!r}", key_node.start_mark
+            )
+        seen.add(key)
+    return loader.construct_mapping(node, deep=True)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _construct_mapping)
+
+
+def scenarios_dir() -> Path:
+    """The folder of the shipped scenario files (see the module docstring)."""
+    packaged = resources.files("apc_env").joinpath("_configs", "scenarios")
+    if packaged.is_dir():
+        return Path(str(packaged))
+    checkout = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
+    if checkout.is_dir():
+        return checkout
+    raise FileNotFoundError(f"no scenario folder: neither {packaged} nor {checkout} exists")
+
+
+def list_scenarios() -> list[str]:
+    """Names of the shipped scenarios, sorted."""
+    return sorted(p.stem for p in scenarios_dir().glob("*.yaml"))
+
+
+def _read_file(path: Path, expect_name: str | None = None) -> Scenario:
+    """Load one scenario file; a shipped file's ``name`` must be its file name."""
+    try:
+        text = path.read_text()
+    except OSError as err:
+        raise ValueError(f"scenario file '{path}': cannot read it: {err.strerror}") from None
+    try:
+        data = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as err:
+        raise ValueError(f"scenario file '{path}': not valid YAML: {err}") from None
+    scenario = Scenario.from_dict(data, base_dir=path.parent, source=path.stem)
+    if expect_name is not None and scenario.name != expect_name:
+        raise ValueError(f"scenario '{scenario.name}': name: must equal the file name {expect_name!r} ({path})")
+    return scenario
+
+
+def load_scenario(spec: str | os.PathLike[str] | Scenario | Mapping[str, Any], **overrides: Any) -> Scenario:
+    """A scenario from a shipped name, a YAML path, a dict or a Scenario, with overrides.
+
+    ``spec`` is looked up first among ``list_scenarios()``; a string ending
+    in .yaml or .yml, naming an existing file, or a path object is read as a
+    file.  Keyword overrides (``OVERRIDE_KEYS``, e.g. ``wind_speed_m_s=13``)
+    replace fields; None means no override.  Raises ValueError for an unknown
+    name (listing the known ones), an invalid file or an unknown override.
+    """
+    if isinstance(spec, Scenario):
+        scenario = spec
+    elif isinstance(spec, Mapping):
+        scenario = Scenario.from_dict(spec, source="<dict>")
+    elif isinstance(spec, (str, os.PathLike)):
+        scenario = _resolve_name_or_path(spec)
+    else:
+        raise ValueError(f"scenario: expected a name, a path, a dict or a Scenario, got {type(spec).__name__}")
+    return scenario.with_overrides(**overrides)
+
+
+def _resolve_name_or_path(spec: str | os.PathLike[str]) -> Scenario:
+    names = list_scenarios()
+    if isinstance(spec, str) and spec in names:
+        return _read_file(scenarios_dir() / f"{spec}.yaml", expect_name=spec)
+    path = Path(spec).expanduser()
+    if not isinstance(spec, str) or path.suffix in (".yaml", ".yml") or path.is_file():
+        return _read_file(path)
+    raise ValueError(f"unknown scenario {spec!r}; known scenarios: {', '.join(names)} (or give a path to a .yaml file)")

@@ -1,0 +1,483 @@
+"""Normalised grid reference signals r(t).
+
+A signal is dimensionless and mostly within [-1, 1]; a scenario turns it into
+a farm power reference P_ref = N P_rated (base + amplitude r(t)).  Every
+signal is a frozen dataclass with the same small protocol:
+
+``value(t_s) -> np.ndarray``
+    Vectorised over ``t_s``, seconds since the signal started; the output has
+    the shape of the input.  Times before 0 give r(0).
+``to_spec() -> dict``
+    The spec dict that ``make_signal`` turns back into an equal signal (so a
+    resolved scenario can be written out and reloaded).
+
+Kinds (the ``kind`` key of a spec; keys marked * are optional):
+
+========== ======================================= ==============================
+kind       keys                                    r(t)
+========== ======================================= ==============================
+agc        offset_s* (0)                           TU Delft AGC test record,
+                                                   starting ``offset_s`` into it
+constant   level                                   level
+steps      times_s, levels                         levels[k] from times_s[k] on;
+                                                   times_s[0] must be 0
+ramp       start_s, duration_s, from, to           from, linear to ``to``, hold
+synthetic  style (fast|slow), seed, duration_s*    seeded regulation-like noise
+           (3600)
+csv        path, column*                           a user file, interpolated
+========== ======================================= ==============================
+
+``make_signal(spec)`` validates a spec strictly: an unknown or missing key, a
+wrong type, NaN or inf raises ``ValueError`` naming the key and the kind.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import math
+import numbers
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from functools import cache, lru_cache
+from importlib import resources
+from pathlib import Path
+from typing import Any, ClassVar, Protocol, runtime_checkable
+
+import numpy as np
+from numpy.typing import ArrayLike
+
+__all__ = [
+    "AGC_RECORD_S",
+    "AgcSignal",
+    "ConstantSignal",
+    "CsvSignal",
+    "RampSignal",
+    "Signal",
+    "SIGNAL_KINDS",
+    "StepsSignal",
+    "SyntheticSignal",
+    "agc_record",
+    "make_signal",
+    "synthetic_series",
+]
+
+AGC_RECORD_S = 2400.0
+"""Length of the AGC test record in seconds (1201 samples, 2 s apart)."""
+
+SYNTHETIC_BANDS_HZ: dict[str, tuple[float, float]] = {
+    "fast": (0.01, 0.1),  # PJM RegD-like: dynamic, energy-neutral, minutes
+    "slow": (0.001, 0.01),  # PJM RegA-like: traditional AGC, tens of minutes
+}
+"""Pass band of each synthetic style, Hz."""
+
+
+@runtime_checkable
+class Signal(Protocol):
+    """What every reference signal provides."""
+
+    kind: ClassVar[str]
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """r at ``t_s`` seconds since the signal started (r(0) for t < 0)."""
+        ...
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec dict that ``make_signal`` turns back into this signal."""
+        ...
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _fail(kind: str, key: str, reason: str) -> ValueError:
+    return ValueError(f"signal kind '{kind}': {key}: {reason}")
+
+
+def _real(kind: str, key: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
+    """``value`` as a finite float within [lo, hi], else a ValueError naming ``key``."""
+    if isinstance(value, bool) or not isinstance(value, numbers.Real):
+        raise _fail(kind, key, f"must be a number, got {type(value).__name__} {value!r}")
+    out = float(value)
+    if not math.isfinite(out):
+        raise _fail(kind, key, f"must be finite, got {out}")
+    if (lo is not None and out < lo) or (hi is not None and out > hi):
+        lo_s, hi_s = ("-inf" if lo is None else f"{lo:g}"), ("inf" if hi is None else f"{hi:g}")
+        raise _fail(kind, key, f"must be within [{lo_s}, {hi_s}], got {out:g}")
+    return out
+
+
+def _reals(kind: str, key: str, values: Any) -> tuple[float, ...]:
+    """A non-empty list of finite numbers as a tuple of floats."""
+    if isinstance(values, (str, bytes)) or not isinstance(values, (Sequence, np.ndarray)):
+        raise _fail(kind, key, f"must be a list of numbers, got {type(values).__name__}")
+    if len(values) == 0:
+        raise _fail(kind, key, "must not be empty")
+    return tuple(_real(kind, f"{key}[{i}]", v) for i, v in enumerate(values))
+
+
+def _clock(t_s: ArrayLike) -> np.ndarray:
+    """Signal time as a float array, with t < 0 mapped to 0 (r(t < 0) = r(0))."""
+    return np.maximum(np.asarray(t_s, dtype=float), 0.0)
+
+
+def _set(obj: Any, name: str, value: Any) -> None:
+    """Normalise a field of a frozen dataclass in ``__post_init__``."""
+    object.__setattr__(obj, name, value)
+
+
+# --------------------------------------------------------------------------- tables
+
+
+def _parse_table(text: str, source: str, column: str | None) -> tuple[np.ndarray, np.ndarray]:
+    """Read ``time_s`` and one value column from CSV text, strictly.
+
+    Raises ValueError naming the problem: a missing column, a row of the wrong
+    width, a field that is not a number, NaN or inf, fewer than two rows, or a
+    time column that is not strictly increasing.
+    """
+    rows = [row for row in csv.reader(io.StringIO(text)) if any(c.strip() for c in row)]
+    if not rows:
+        raise ValueError(f"{source}: empty file")
+    header = [h.strip() for h in rows[0]]
+    if "time_s" not in header:
+        raise ValueError(f"{source}: missing column 'time_s' (columns: {header})")
+    if column is None:
+        others = [h for h in header if h != "time_s"]
+        if len(others) != 1:
+            raise ValueError(f"{source}: give 'column', the file has value columns {others}")
+        column = others[0]
+    if column not in header:
+        raise ValueError(f"{source}: missing column '{column}' (columns: {header})")
+    i_t, i_v = header.index("time_s"), header.index(column)
+    data = np.empty((len(rows) - 1, 2))
+    for n, row in enumerate(rows[1:]):
+        if len(row) != len(header):
+            raise ValueError(f"{source}: line {n + 2}: {len(row)} fields, the header has {len(header)}")
+        for j, i in enumerate((i_t, i_v)):
+            try:
+                data[n, j] = float(row[i])
+            except ValueError:
+                raise ValueError(f"{source}: line {n + 2}: {header[i]}: not a number: {row[i]!r}") from None
+    t, v = data[:, 0], data[:, 1]
+    if len(t) < 2:
+        raise ValueError(f"{source}: needs at least two rows of data, got {len(t)}")
+    for name, col in (("time_s", t), (column, v)):
+        bad = np.flatnonzero(~np.isfinite(col))
+        if bad.size:
+            raise ValueError(f"{source}: line {bad[0] + 2}: {name}: NaN or inf")
+    back = np.flatnonzero(np.diff(t) <= 0)
+    if back.size:
+        k = back[0] + 1
+        raise ValueError(
+            f"{source}: line {k + 2}: time_s must be strictly increasing, got {t[k]:g} after {t[k - 1]:g}"
+        )
+    t.flags.writeable = False
+    v.flags.writeable = False
+    return t, v
+
+
+@cache
+def agc_record() -> tuple[np.ndarray, np.ndarray]:
+    """The AGC test record as read-only arrays ``(time_s, r)``, loaded once.
+
+    A 40-minute normalised regulation test signal at 2 s resolution (1201
+    samples, 0 to 2400 s, r within about [-0.93, 1]).  It is the signal of TU
+    Delft's active power control studies, and of Gonzalez Silva et al. (ECC
+    2021); it ships as AGCdata.mat in JeanGonzalezSilva/DR-basic (Apache-2.0)
+    and as P_reference.mat in TUDelft-DataDrivenControl/WFSim (MIT).  See
+    apc_env/data/NOTICE.md.
+    """
+    text = resources.files("apc_env").joinpath("data", "signals", "AGCdata.csv").read_text()
+    return _parse_table(text, "AGCdata.csv", "normalized_signal")
+
+
+@lru_cache(maxsize=64)
+def synthetic_series(style: str, seed: int, duration_s: float) -> np.ndarray:
+    """A seeded regulation-like signal at 1 s resolution, read-only, peak |r| = 1.
+
+    Gaussian white noise from ``numpy.random.default_rng(seed)`` is shaped in
+    the frequency domain to a 1/f power spectrum (equal power per octave)
+    inside the style's band ``SYNTHETIC_BANDS_HZ``, with a second-order
+    roll-off below it and a fourth-order one above, then made zero-mean and
+    scaled to a peak of 1.  Noise is drawn for twice the duration and the
+    first half kept, so that the end does not wrap round onto the start.
+    ``fast`` resembles PJM's dynamic regulation signal RegD (zero-mean,
+    energy-neutral-ish, frequent moves: about 300 zero crossings an hour);
+    ``slow`` resembles PJM's traditional signal RegA and the AGC record
+    (about 30 an hour; the record has 13 in 40 minutes).
+    Reference: PJM Manual 12, Balancing Operations (regulation signals RegA
+    and RegD, and PJM's normalised regulation test signals; the paper cites it
+    as Pilong 2013).  The bands are a reading of those signals, not PJM data.
+    Same arguments, same numbers; no global random state is used.
+    """
+    lo, hi = SYNTHETIC_BANDS_HZ[style]
+    n = int(math.floor(duration_s)) + 1
+    m = 2 * n
+    white = np.random.default_rng(seed).standard_normal(m)
+    f = np.fft.rfftfreq(m, d=1.0)
+    gain = np.zeros_like(f)
+    fp = f[1:]
+    gain[1:] = np.sqrt((lo / fp) / ((1.0 + (lo / fp) ** 4) * (1.0 + (fp / hi) ** 8)))
+    x = np.fft.irfft(np.fft.rfft(white) * gain, n=m)[:n]
+    x -= x.mean()
+    x /= np.max(np.abs(x))
+    x.flags.writeable = False
+    return x
+
+
+# --------------------------------------------------------------------------- kinds
+
+
+@dataclass(frozen=True)
+class AgcSignal:
+    """The AGC test record (see ``agc_record``), linearly interpolated.
+
+    ``offset_s`` is where in the 2400 s record the signal starts, so r(t) =
+    record(t + offset_s).  Beyond the end of the record the last value is
+    held (r = 0.379); choose ``offset_s <= 2400 - signal duration`` to avoid
+    that.  The paper uses ``offset_s = 0``.
+    """
+
+    kind: ClassVar[str] = "agc"
+    REQUIRED: ClassVar[tuple[str, ...]] = ()
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("offset_s",)
+
+    offset_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        _set(self, "offset_s", _real(self.kind, "offset_s", self.offset_s, 0.0, AGC_RECORD_S))
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """r(t) = record(t + offset_s); held at the ends of the record."""
+        t, r = agc_record()
+        return np.interp(_clock(t_s) + self.offset_s, t, r)
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal."""
+        return {"kind": self.kind, "offset_s": self.offset_s}
+
+
+@dataclass(frozen=True)
+class ConstantSignal:
+    """A constant level, e.g. a plain derate (r = 0 keeps P_ref at the base)."""
+
+    kind: ClassVar[str] = "constant"
+    REQUIRED: ClassVar[tuple[str, ...]] = ("level",)
+    OPTIONAL: ClassVar[tuple[str, ...]] = ()
+
+    level: float
+
+    def __post_init__(self) -> None:
+        _set(self, "level", _real(self.kind, "level", self.level))
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """``level`` everywhere."""
+        return np.full(np.shape(t_s), self.level)
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal."""
+        return {"kind": self.kind, "level": self.level}
+
+
+@dataclass(frozen=True)
+class StepsSignal:
+    """Piecewise constant: ``levels[k]`` from ``times_s[k]`` until the next time.
+
+    ``times_s`` starts at 0 and increases strictly; the lists have one length.
+    """
+
+    kind: ClassVar[str] = "steps"
+    REQUIRED: ClassVar[tuple[str, ...]] = ("times_s", "levels")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ()
+
+    times_s: tuple[float, ...]
+    levels: tuple[float, ...]
+
+    def __post_init__(self) -> None:
+        times = _reals(self.kind, "times_s", self.times_s)
+        levels = _reals(self.kind, "levels", self.levels)
+        if len(times) != len(levels):
+            raise _fail(self.kind, "levels", f"needs one level per time: {len(levels)} levels, {len(times)} times")
+        if times[0] != 0.0:
+            raise _fail(self.kind, "times_s", f"must start at 0, got {times[0]:g}")
+        if any(b <= a for a, b in zip(times, times[1:])):
+            raise _fail(self.kind, "times_s", "must be strictly increasing")
+        _set(self, "times_s", times)
+        _set(self, "levels", levels)
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """The level of the last step at or before t."""
+        idx = np.searchsorted(np.asarray(self.times_s), _clock(t_s), side="right") - 1
+        return np.asarray(self.levels)[idx]
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal."""
+        return {"kind": self.kind, "times_s": list(self.times_s), "levels": list(self.levels)}
+
+
+@dataclass(frozen=True)
+class RampSignal:
+    """``from`` until ``start_s``, linear to ``to`` over ``duration_s``, then ``to``."""
+
+    kind: ClassVar[str] = "ramp"
+    REQUIRED: ClassVar[tuple[str, ...]] = ("start_s", "duration_s", "from", "to")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ()
+
+    start_s: float
+    duration_s: float
+    from_level: float
+    to_level: float
+
+    def __post_init__(self) -> None:
+        _set(self, "start_s", _real(self.kind, "start_s", self.start_s, 0.0))
+        duration = _real(self.kind, "duration_s", self.duration_s, 0.0)
+        if duration <= 0.0:
+            raise _fail(self.kind, "duration_s", f"must be > 0, got {duration:g}")
+        _set(self, "duration_s", duration)
+        _set(self, "from_level", _real(self.kind, "from", self.from_level))
+        _set(self, "to_level", _real(self.kind, "to", self.to_level))
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """The ramp at t."""
+        frac = np.clip((_clock(t_s) - self.start_s) / self.duration_s, 0.0, 1.0)
+        return self.from_level + (self.to_level - self.from_level) * frac
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal (keys ``from`` and ``to``)."""
+        return {
+            "kind": self.kind,
+            "start_s": self.start_s,
+            "duration_s": self.duration_s,
+            "from": self.from_level,
+            "to": self.to_level,
+        }
+
+
+@dataclass(frozen=True)
+class SyntheticSignal:
+    """A seeded regulation-like signal (see ``synthetic_series``), 1 s samples.
+
+    ``style`` is ``fast`` (RegD-like, band 0.01 to 0.1 Hz) or ``slow``
+    (RegA-like, band 0.001 to 0.01 Hz); ``seed`` a non-negative integer;
+    ``duration_s`` the generated length (the peak of 1 is over it).  Beyond
+    ``duration_s`` the last value is held.
+    """
+
+    kind: ClassVar[str] = "synthetic"
+    REQUIRED: ClassVar[tuple[str, ...]] = ("style", "seed")
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("duration_s",)
+
+    style: str
+    seed: int
+    duration_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        if self.style not in SYNTHETIC_BANDS_HZ:
+            raise _fail(self.kind, "style", f"must be one of {sorted(SYNTHETIC_BANDS_HZ)}, got {self.style!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
+            raise _fail(self.kind, "seed", f"must be a non-negative integer, got {self.seed!r}")
+        _set(self, "seed", int(self.seed))
+        duration = _real(self.kind, "duration_s", self.duration_s, 1.0, 86400.0)
+        _set(self, "duration_s", duration)
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """The series, linearly interpolated between its 1 s samples."""
+        r = synthetic_series(self.style, self.seed, self.duration_s)
+        return np.interp(_clock(t_s), np.arange(r.size, dtype=float), r)
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal."""
+        return {"kind": self.kind, "style": self.style, "seed": self.seed, "duration_s": self.duration_s}
+
+
+@dataclass(frozen=True)
+class CsvSignal:
+    """A user file with a ``time_s`` column and a value column, interpolated.
+
+    ``column`` names the value column; it may be left out when the file has
+    exactly one column besides ``time_s``.  The file is read, strictly, when
+    the signal is made: a missing column, a NaN, or a time column that is not
+    strictly increasing raises ValueError.  r(t) holds the first value before
+    the first time and the last value after the last.  ``path`` is stored
+    absolute; ``make_signal`` resolves a relative one against ``base_dir``
+    (the scenario file's folder) or else the working directory.
+    """
+
+    kind: ClassVar[str] = "csv"
+    REQUIRED: ClassVar[tuple[str, ...]] = ("path",)
+    OPTIONAL: ClassVar[tuple[str, ...]] = ("column",)
+
+    path: str
+    column: str | None = None
+    _t: np.ndarray = field(init=False, repr=False, compare=False)
+    _r: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.path, (str, Path)):
+            raise _fail(self.kind, "path", f"must be a string, got {type(self.path).__name__}")
+        if self.column is not None and not isinstance(self.column, str):
+            raise _fail(self.kind, "column", f"must be a string, got {type(self.column).__name__}")
+        path = Path(self.path).expanduser().resolve()
+        try:
+            text = path.read_text()
+        except OSError as err:
+            raise _fail(self.kind, "path", f"cannot read {str(path)!r}: {err.strerror}") from None
+        try:
+            t, r = _parse_table(text, str(path), self.column)
+        except ValueError as err:
+            raise _fail(self.kind, "path", str(err)) from None
+        _set(self, "path", str(path))
+        _set(self, "_t", t)
+        _set(self, "_r", r)
+
+    def value(self, t_s: ArrayLike) -> np.ndarray:
+        """The file's values, linearly interpolated, held at the ends."""
+        return np.interp(_clock(t_s), self._t, self._r)
+
+    def to_spec(self) -> dict[str, Any]:
+        """The spec of this signal (with the absolute path)."""
+        spec: dict[str, Any] = {"kind": self.kind, "path": self.path}
+        if self.column is not None:
+            spec["column"] = self.column
+        return spec
+
+
+SIGNAL_KINDS: dict[str, type] = {
+    cls.kind: cls for cls in (AgcSignal, ConstantSignal, StepsSignal, RampSignal, SyntheticSignal, CsvSignal)
+}
+"""Each signal kind's class, by the spec's ``kind``."""
+
+_FIELD_OF_KEY = {"from": "from_level", "to": "to_level"}
+
+
+def make_signal(spec: Mapping[str, Any] | Signal, *, base_dir: str | Path | None = None) -> Signal:
+    """Make a signal from a spec dict such as ``{"kind": "agc", "offset_s": 0}``.
+
+    Keys are checked strictly against the kind (see the module docstring): an
+    unknown or missing key raises ValueError naming the key and the kind.  A
+    signal object is returned unchanged.  ``base_dir`` resolves a relative
+    ``path`` of a ``csv`` signal.
+    """
+    if isinstance(spec, tuple(SIGNAL_KINDS.values())):
+        return spec  # type: ignore[return-value]
+    known = ", ".join(SIGNAL_KINDS)
+    if not isinstance(spec, Mapping):
+        raise ValueError(f"signal: must be a mapping with a 'kind' key, got {type(spec).__name__}")
+    if "kind" not in spec:
+        raise ValueError(f"signal: missing key 'kind' (one of: {known})")
+    kind = spec["kind"]
+    cls = SIGNAL_KINDS.get(kind) if isinstance(kind, str) else None
+    if cls is None:
+        raise ValueError(f"signal: kind: unknown kind {kind!r} (one of: {known})")
+    params = {k: v for k, v in spec.items() if k != "kind"}
+    allowed = cls.REQUIRED + cls.OPTIONAL
+    for key in params:
+        if key not in allowed:
+            raise _fail(kind, str(key), f"unknown key (allowed: kind, {', '.join(allowed)})")
+    for key in cls.REQUIRED:
+        if key not in params:
+            raise _fail(kind, key, "missing key")
+    if cls is CsvSignal and base_dir is not None and isinstance(params["path"], str):
+        params["path"] = str(Path(base_dir) / Path(params["path"]).expanduser())
+    return cls(**{_FIELD_OF_KEY.get(k, k): v for k, v in params.items()})
