@@ -370,7 +370,7 @@ class FarmModel:
         fac = np.cbrt(np.mean(u_rel * u_rel * u_rel, axis=1)).reshape(shape)
         return fac, ti
 
-    def _geometry(self, cond: FarmConditions) -> WakeGeometry:
+    def _geometry(self, cond: FarmConditions, min_history: int = 0) -> WakeGeometry:
         """Pairs that can interact, with their distances, rotor-point offsets and delays."""
         sim = self.sim
         r = sim.turbine.rotor_radius_m
@@ -385,7 +385,7 @@ class FarmModel:
         lag = np.maximum(dxk / u_adv / sim.wake_dt_s - 1.0, 0.0)
         extent = np.max(np.linalg.norm(cond.turbine_xy_m[:, :, None] - cond.turbine_xy_m[:, None], axis=-1))
         slowest = sim.wake.advection_factor * 3.0
-        length = int(np.ceil(max(extent / slowest / sim.wake_dt_s, lag.max(initial=0.0)))) + 3
+        length = max(int(np.ceil(max(extent / slowest / sim.wake_dt_s, lag.max(initial=0.0)))) + 3, min_history)
         return WakeGeometry(
             farm=b,
             up=b * nt + j,
@@ -448,16 +448,26 @@ class FarmModel:
         stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
         lane = lanes(cross, d)
         lane -= lane.min(axis=1, keepdims=True)
-        nlanes = int(lane.max()) + 1
         u = cond.wind_speed_m_s[:, None]
         lead = (stream - stream.min(axis=1, keepdims=True)) / u
         offset = lead.max(axis=1, keepdims=True) - lead
-        total = duration_s + float(offset.max()) + 10.0
-        series = np.zeros((cond.batch_size, nlanes, int(np.ceil(total / self.sim.inflow.sample_dt_s)) + 2))
+        # each farm draws its own series from its own generator, sized by its own layout,
+        # so that farm b of a batch draws exactly what it would draw alone
+        per_farm = []
         for b in range(cond.batch_size):
             if cond.fluctuation_intensity[b] > 0:
-                s = kaimal_series(rngs[b], nlanes, total, float(u[b, 0]), float(cond.fluctuation_intensity[b]), self.sim.inflow)
-                series[b] = s[:, : series.shape[-1]]
+                total = duration_s + float(offset[b].max()) + 10.0
+                per_farm.append(
+                    kaimal_series(rngs[b], int(lane[b].max()) + 1, total, float(u[b, 0]),
+                                  float(cond.fluctuation_intensity[b]), self.sim.inflow)
+                )
+            else:
+                per_farm.append(np.zeros((1, 2)))
+        nlanes = max(p.shape[0] for p in per_farm)
+        samples = max(p.shape[1] for p in per_farm)
+        series = np.stack([
+            np.pad(p, ((0, nlanes - p.shape[0]), (0, samples - p.shape[1])), mode="edge") for p in per_farm
+        ])
         lane_flat = np.arange(cond.batch_size)[:, None] * nlanes + lane
         return series, lane_flat, offset
 
@@ -569,3 +579,149 @@ class FarmModel:
             "pitch_integral": pitch / (gk * c.pitch_ki),
             "saturated": (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad),
         }
+
+    # ------------------------------------------------------------------ partial reset
+    def reset_subset(
+        self,
+        state: FarmState,
+        mask: np.ndarray,
+        cond: FarmConditions,
+        power_demand_w: np.ndarray,
+        rngs: list[np.random.Generator] | None = None,
+        duration_s: float = 1000.0,
+    ) -> FarmState:
+        """The batch state with the farms where ``mask`` is true replaced by fresh steady states.
+
+        ``cond``, ``power_demand_w`` and ``rngs`` describe only the masked farms, in order.
+        The other farms continue untouched; a farm's future does not depend on its
+        neighbours in the batch, so this equals resetting it alone.
+        """
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != state.head.shape:
+            raise ValueError(f"mask: expected shape {state.head.shape}, got {mask.shape}")
+        if mask.all():
+            return self.reset(cond, power_demand_w, rngs, duration_s)
+        if not mask.any():
+            return state
+        fresh = self.reset(cond, power_demand_w, rngs, duration_s)
+        idx = np.flatnonzero(mask)
+        old = state.conditions
+        merged = FarmConditions(
+            *(np.array(getattr(old, f), copy=True) for f in ("turbine_xy_m", "wind_speed_m_s", "wind_direction_deg", "turbulence_intensity", "fluctuation_intensity"))
+        )
+        for f in ("turbine_xy_m", "wind_speed_m_s", "wind_direction_deg", "turbulence_intensity", "fluctuation_intensity"):
+            getattr(merged, f)[idx] = getattr(cond, f)
+        length = max(state.hist_ct.shape[-1], fresh.hist_ct.shape[-1])
+        out = _pad_history(state, length)
+        new = _pad_history(fresh, length)
+        for name in _PER_FARM_FIELDS:
+            arr = np.array(getattr(out, name), copy=True)
+            arr[idx] = getattr(new, name)
+            setattr(out, name, arr)
+        out.conditions = merged
+        out.geometry = self._geometry(merged, min_history=length)
+        out.hist_ct, out.hist_ti = _pad_rings(out, out.geometry.history_len)
+        out.fluct, out.fluct_lane, out.fluct_offset_s = _merge_fluct(state, fresh, idx)
+        return out
+
+    # ------------------------------------------------------------------ visualisation
+    def hub_height_field(self, state: FarmState, farm_index: int, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+        """Wind speed (m/s) at hub height on points (x east, y north) of one farm, now.
+
+        Each upstream turbine's deficit at a point uses the thrust coefficient and
+        turbulence intensity that turbine had when the air now at the point left it, read
+        from the same wake history as the simulation (so travelling wake fronts show).
+        Points upstream of a rotor get no deficit from it. Ambient fluctuations are shown
+        as the farm-mean ambient speed.
+        """
+        b = int(farm_index)
+        cond = state.conditions
+        x = np.asarray(x_m, dtype=float)
+        y = np.asarray(y_m, dtype=float)
+        pts = np.stack([x.ravel(), y.ravel()], axis=-1)[None]
+        s_p, c_p = wind_frame(pts, cond.wind_direction_deg[b : b + 1])
+        s_t, c_t = wind_frame(cond.turbine_xy_m[b : b + 1], cond.wind_direction_deg[b : b + 1])
+        dx = s_p[0][None, :] - s_t[0][:, None]  # (N, M)
+        dy = c_p[0][None, :] - c_t[0][:, None]
+        u = cond.wind_speed_m_s[b]
+        u_adv = self.sim.wake.advection_factor * u
+        length = state.hist_ct.shape[-1]
+        lag = np.clip(dx / u_adv / self.sim.wake_dt_s, 0.0, length - 2)
+        n0 = np.floor(lag).astype(np.intp)
+        f = lag - n0
+        j = np.broadcast_to(np.arange(dx.shape[0])[:, None], dx.shape)
+        i0 = (state.head[b] - n0) % length
+        i1 = (i0 - 1) % length
+        ct = (1 - f) * state.hist_ct[b, j, i0] + f * state.hist_ct[b, j, i1]
+        ti = (1 - f) * state.hist_ti[b, j, i0] + f * state.hist_ti[b, j, i1]
+        d = self.sim.turbine.rotor_diameter_m
+        valid = dx > 1.0
+        dxv = np.where(valid, dx, d)
+        deficit = wk.gauss_deficit(self.sim.wake, ct.ravel(), ti.ravel(), dxv.ravel(), (dy.ravel() ** 2)[:, None], d)[:, 0]
+        deficit = np.where(valid.ravel(), deficit, 0.0).reshape(dx.shape)
+        return (u * (1.0 - np.sqrt(np.sum(deficit**2, axis=0)))).reshape(x.shape)
+
+
+_PER_FARM_FIELDS = (
+    "time_s", "steps", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm", "pitch_rad",
+    "pitch_integral", "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w",
+    "power_w", "thrust_n", "ct", "saturated", "wind_speed_m_s", "available_power_w", "wind_factor_prev",
+    "wind_factor_next", "wind_factor", "wind_factor_rate", "ti_now", "ti_next", "hist_ct", "hist_ti", "head",
+    "ambient_m_s",
+)
+
+
+def _unrolled(ring: np.ndarray, head: np.ndarray, length: int) -> np.ndarray:
+    """Ring buffers (B, N, L) reordered oldest to newest and padded at the old end to ``length``."""
+    l0 = ring.shape[-1]
+    order = (head[:, None] + 1 + np.arange(l0)[None, :]) % l0
+    lin = np.take_along_axis(ring, order[:, None, :], axis=-1)
+    if length > l0:
+        lin = np.concatenate([np.repeat(lin[..., :1], length - l0, axis=-1), lin], axis=-1)
+    return lin
+
+
+def _pad_history(state: FarmState, length: int) -> FarmState:
+    """A shallow copy of ``state`` whose wake rings are unrolled to ``length`` (head at the end)."""
+    from copy import copy
+
+    out = copy(state)
+    out.hist_ct = _unrolled(state.hist_ct, state.head, length)
+    out.hist_ti = _unrolled(state.hist_ti, state.head, length)
+    out.head = np.full_like(state.head, length - 1)
+    return out
+
+
+def _pad_rings(state: FarmState, length: int) -> tuple[np.ndarray, np.ndarray]:
+    if state.hist_ct.shape[-1] == length:
+        return state.hist_ct, state.hist_ti
+    padded = _pad_history(state, length)
+    state.head = padded.head
+    return padded.hist_ct, padded.hist_ti
+
+
+def _merge_fluct(old: FarmState, new: FarmState, idx: np.ndarray):
+    """Combine the inflow fluctuation series of kept and freshly reset farms."""
+    if old.fluct is None and new.fluct is None:
+        return None, None, None
+    bsz, nt = old.power_w.shape
+    parts = []
+    for st, n in ((old, bsz), (new, idx.size)):
+        if st.fluct is None:
+            parts.append((np.zeros((n, 1, 2)), np.zeros((n, nt), dtype=np.int64), np.zeros((n, nt))))
+        else:
+            lanes_ = st.fluct.shape[1]
+            parts.append((st.fluct, st.fluct_lane - (np.arange(n) * lanes_)[:, None], st.fluct_offset_s))
+    lanes_max = max(p[0].shape[1] for p in parts)
+    samples = max(p[0].shape[2] for p in parts)
+
+    def fit(a: np.ndarray) -> np.ndarray:
+        return np.pad(a, ((0, 0), (0, lanes_max - a.shape[1]), (0, samples - a.shape[2])), mode="edge")
+
+    series = fit(parts[0][0]).copy()
+    local = parts[0][1].copy()
+    offset = parts[0][2].copy()
+    series[idx] = fit(parts[1][0])
+    local[idx] = parts[1][1]
+    offset[idx] = parts[1][2]
+    return series, np.arange(bsz)[:, None] * lanes_max + local, offset
