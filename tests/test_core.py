@@ -19,6 +19,16 @@ def model() -> FarmModel:
     return FarmModel()
 
 
+@pytest.fixture(scope="module")
+def calm_model() -> FarmModel:
+    """Without wake-generated turbulence: exact, noise-free checks of the mean dynamics."""
+    return FarmModel(SimParams(wake=WakeParams(wake_turbulence_gain=0.0)))
+
+
+def gens(n: int, seed: int = 0) -> list[np.random.Generator]:
+    return [np.random.default_rng(seed + b) for b in range(n)]
+
+
 def conditions(xy, speed, direction=270.0, ti=0.08, fluct=0.0) -> FarmConditions:
     xy = np.asarray(xy, dtype=float)
     if xy.ndim == 2:
@@ -103,7 +113,8 @@ def test_demand_above_available_saturates(model):
     np.testing.assert_allclose(state.power_w[0, 0], greedy["power_w"][0], rtol=2e-3)
 
 
-def test_available_power_estimate_tracks_true_wind(model):
+def test_available_power_estimate_tracks_true_wind(calm_model):
+    model = calm_model
     cond = conditions(grid_layout(3, 1, 5.0), 12.75)
     state = model.reset(cond, np.full((1, 3), 2.5e6))
     rng = np.random.default_rng(1)
@@ -118,7 +129,7 @@ def test_rate_limits_hold_at_every_step():
     sim = SimParams(n_substeps=2)
     model = FarmModel(sim)
     cond = conditions(grid_layout(3, 3, 5.0), 12.5, ti=0.07)
-    state = model.reset(cond, np.full((1, 9), 2.5e6))
+    state = model.reset(cond, np.full((1, 9), 2.5e6), gens(1))
     rng = np.random.default_rng(0)
     dt = sim.control_dt_s
     for k in range(3000):
@@ -132,7 +143,8 @@ def test_rate_limits_hold_at_every_step():
 
 
 # ---------------------------------------------------------------------- 4. wake delay
-def test_upstream_step_reaches_downstream_after_advection_delay(model):
+def test_upstream_step_reaches_downstream_after_advection_delay(calm_model):
+    model = calm_model
     speed, spacing_d = 12.0, 5.0
     cond = conditions(grid_layout(2, 1, spacing_d), speed)
     state = model.reset(cond, np.full((1, 2), 2.0e6))
@@ -158,7 +170,7 @@ def test_upstream_step_reaches_downstream_after_advection_delay(model):
 # ---------------------------------------------------------------------- 5. farm wakes
 def test_paper_farm_rows_see_less_wind_downstream(model):
     for speed in (12.25, 12.75, 13.0, 14.0):
-        state = model.reset(conditions(grid_layout(3, 3, 5.0), speed), np.full((1, 9), 2.5e6))
+        state = model.reset(conditions(grid_layout(3, 3, 5.0), speed), np.full((1, 9), 2.5e6), gens(1))
         rows = state.wind_speed_m_s[0].reshape(3, 3)
         assert np.allclose(rows[0], speed)
         assert np.all(rows[1] < rows[0]) and np.all(rows[2] < rows[1])
@@ -178,7 +190,7 @@ def test_steady_wake_matches_floris_v4(model):
         fm.set(layout_x=x, layout_y=y, wind_speeds=[speed], wind_directions=[270.0],
                turbulence_intensities=[ti], wind_shear=0.0)
         fm.run()
-        state = model.reset(conditions(grid_layout(3, 3, 5.0), speed, ti=ti), np.full((1, 9), P_RATED))
+        state = model.reset(conditions(grid_layout(3, 3, 5.0), speed, ti=ti), np.full((1, 9), P_RATED), gens(1))
         np.testing.assert_allclose(state.wind_speed_m_s[0], fm.turbine_average_velocities[0], rtol=0.01)
 
 
@@ -213,12 +225,12 @@ def test_reset_subset_equals_fresh_farm():
     xy = np.broadcast_to(grid_layout(3, 3, 5.0), (3, 9, 2))
     cond = FarmConditions(xy, np.array([12.0, 13.0, 14.0]), np.full(3, 270.0), np.full(3, 0.08), np.zeros(3))
     d = np.full((3, 9), 2.5e6)
-    state = model.reset(cond, d)
+    state = model.reset(cond, d, gens(3))
     run(model, state, d, 95)
     new = FarmConditions(xy[:1], np.array([11.0]), np.array([260.0]), np.array([0.06]), np.array([0.02]))
     state = model.reset_subset(state, np.array([False, True, False]), new, d[:1] * 1.2, [np.random.default_rng(9)], 100.0)
     alone = model.reset(new, d[:1] * 1.2, [np.random.default_rng(9)], 100.0)
-    untouched = model.reset(cond.select([0]), d[:1])
+    untouched = model.reset(cond.select([0]), d[:1], gens(1))
     run(model, untouched, d[:1], 95)
     run(model, state, d, 400)
     run(model, alone, d[:1], 400)
@@ -229,7 +241,7 @@ def test_reset_subset_equals_fresh_farm():
 
 
 def test_hub_height_field_matches_rotor_wind_at_steady_state(model):
-    state = model.reset(conditions(grid_layout(3, 1, 5.0), 13.0), np.full((1, 3), 3e6))
+    state = model.reset(conditions(grid_layout(3, 1, 5.0), 13.0), np.full((1, 3), 3e6), gens(1))
     x = np.array([0.0, -200.0, 5 * 126.0, 10 * 126.0])
     field = model.hub_height_field(state, 0, x, np.zeros(4))
     assert field[0] == pytest.approx(13.0) and field[1] == pytest.approx(13.0)

@@ -190,6 +190,8 @@ class FarmState:
     fluct: np.ndarray | None  # (B, lanes, S) fluctuation series or None
     fluct_lane: np.ndarray | None  # (B, N) flat index b * lanes + lane
     fluct_offset_s: np.ndarray | None  # (B, N) time shift of each turbine into its series
+    wake_sigma_m_s: np.ndarray  # (B, N) std of the wake-generated turbulence at each rotor
+    wake_xi: np.ndarray | None  # (B, N, S) unit-std wake turbulence series, or None when off
 
 
 class FarmModel:
@@ -231,6 +233,8 @@ class FarmModel:
         if state.fluct is not None:
             state.ambient_m_s = self._ambient(state, state.time_s)
         v = state.ambient_m_s * state.wind_factor
+        if state.wake_xi is not None:
+            v = np.maximum(v + state.wake_sigma_m_s * self._wake_noise(state), 1.0)
         q = self._q_coef * v * v
         qv = q * v
         r_over_v = t.rotor_radius_m / v
@@ -288,6 +292,26 @@ class FarmModel:
             state.wind_factor = state.wind_factor + state.wind_factor_rate
         return state
 
+    def _wake_noise(self, state: FarmState) -> np.ndarray:
+        """Unit-std wake turbulence of each rotor at the current time (B, N)."""
+        s = state.wake_xi.shape[-1]
+        pos = np.minimum(state.time_s * (1.0 / self.sim.inflow.sample_dt_s), s - 1.000001)
+        f, i0 = np.modf(pos)
+        base = self._xi_base(state.wake_xi.shape) + i0.astype(np.intp)[:, None]
+        flat = state.wake_xi.reshape(-1)
+        return (1.0 - f)[:, None] * flat.take(base) + f[:, None] * flat.take(base + 1)
+
+    @staticmethod
+    def _xi_base(shape: tuple[int, int, int]) -> np.ndarray:
+        b, n, s = shape
+        return (np.arange(b * n) * s).reshape(b, n)
+
+    def _wake_sigma(self, cond: FarmConditions, ti: np.ndarray) -> np.ndarray:
+        """Std (m/s) of wake-generated turbulence: gain * U * sqrt(TI^2 - TI0^2)."""
+        ti0 = cond.turbulence_intensity[:, None]
+        added = np.sqrt(np.maximum(ti * ti - ti0 * ti0, 0.0))
+        return self.sim.wake.wake_turbulence_gain * cond.wind_speed_m_s[:, None] * added
+
     def _ambient(self, state: FarmState, time_s: np.ndarray) -> np.ndarray:
         """Ambient speed at each rotor: mean plus the advected fluctuation (B, N)."""
         u = state.conditions.wind_speed_m_s[:, None]
@@ -319,6 +343,7 @@ class FarmModel:
         state.wind_factor_prev[farms] = state.wind_factor_next[farms]
         state.wind_factor_next[farms] = fac[farms]
         state.ti_next[farms] = ti[farms]
+        state.wake_sigma_m_s[farms] = self._wake_sigma(state.conditions, state.ti_now)[farms]
         k = self.sim.steps_per_wake_tick
         rate = (state.wind_factor_next - state.wind_factor_prev) / k
         state.wind_factor_rate[farms] = rate[farms]
@@ -419,6 +444,7 @@ class FarmModel:
         demand = np.clip(demand, 0.0, self.sim.turbine.rated_power_w)
         geo = self._geometry(cond)
         fluct, lane_idx, offset = self._fluctuations(cond, rngs, duration_s)
+        wake_xi = self._wake_turbulence(cond, geo, rngs, duration_s)
         zeros = np.zeros((bsz, nt))
         state = FarmState(
             time_s=np.zeros(bsz), steps=np.zeros(bsz, dtype=np.int64),
@@ -434,10 +460,33 @@ class FarmModel:
             hist_ct=np.zeros((bsz, nt, geo.history_len)), hist_ti=np.zeros((bsz, nt, geo.history_len)),
             head=np.zeros(bsz, dtype=np.int64), geometry=geo, conditions=cond,
             ambient_m_s=zeros.copy(), fluct=fluct, fluct_lane=lane_idx, fluct_offset_s=offset,
+            wake_sigma_m_s=zeros.copy(), wake_xi=wake_xi,
         )
         state.ambient_m_s = self._ambient(state, state.time_s)
         self._settle(state, demand)
         return state
+
+    def _wake_turbulence(self, cond: FarmConditions, geo: WakeGeometry, rngs, duration_s: float):
+        """Unit-std Kaimal series per rotor for wake-generated turbulence, or None when off.
+
+        Drawn after the inflow fluctuations from the same per-farm generator.
+        """
+        gain = self.sim.wake.wake_turbulence_gain
+        if gain == 0 or geo.up.size == 0:
+            return None
+        if rngs is None or len(rngs) != cond.batch_size:
+            raise ValueError(
+                "rngs: one numpy Generator per farm is needed for the wake turbulence "
+                "(or set WakeParams.wake_turbulence_gain = 0)"
+            )
+        total = duration_s + 10.0
+        series = [
+            kaimal_series(rngs[b], cond.n_turbines, total, float(cond.wind_speed_m_s[b]),
+                          1.0 / float(cond.wind_speed_m_s[b]), self.sim.inflow,
+                          length_m=self.sim.wake.wake_turbulence_length_m)
+            for b in range(cond.batch_size)
+        ]
+        return np.stack(series)
 
     def _fluctuations(self, cond: FarmConditions, rngs, duration_s: float):
         if not np.any(cond.fluctuation_intensity > 0):
@@ -514,6 +563,7 @@ class FarmModel:
         state.ti_next = ti.copy()
         state.hist_ct[:] = op["ct"][:, :, None]
         state.hist_ti[:] = ti[:, :, None]
+        state.wake_sigma_m_s = self._wake_sigma(state.conditions, ti)
 
     def steady_operating_point(self, wind_speed_m_s: np.ndarray, power_demand_w: np.ndarray) -> dict[str, np.ndarray]:
         """Steady state of turbines in uniform wind under the tracking law, by bisection.
@@ -622,6 +672,7 @@ class FarmModel:
         out.geometry = self._geometry(merged, min_history=length)
         out.hist_ct, out.hist_ti = _pad_rings(out, out.geometry.history_len)
         out.fluct, out.fluct_lane, out.fluct_offset_s = _merge_fluct(state, fresh, idx)
+        out.wake_xi = _merge_series(state.wake_xi, fresh.wake_xi, idx, state.power_w.shape)
         return out
 
     # ------------------------------------------------------------------ visualisation
@@ -667,7 +718,7 @@ _PER_FARM_FIELDS = (
     "pitch_integral", "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w",
     "power_w", "thrust_n", "ct", "saturated", "wind_speed_m_s", "available_power_w", "wind_factor_prev",
     "wind_factor_next", "wind_factor", "wind_factor_rate", "ti_now", "ti_next", "hist_ct", "hist_ti", "head",
-    "ambient_m_s",
+    "ambient_m_s", "wake_sigma_m_s",
 )
 
 
@@ -698,6 +749,18 @@ def _pad_rings(state: FarmState, length: int) -> tuple[np.ndarray, np.ndarray]:
     padded = _pad_history(state, length)
     state.head = padded.head
     return padded.hist_ct, padded.hist_ti
+
+
+def _merge_series(old: np.ndarray | None, new: np.ndarray | None, idx: np.ndarray, shape) -> np.ndarray | None:
+    """Per-rotor series (B, N, S) of kept farms with those of freshly reset ones."""
+    if old is None and new is None:
+        return None
+    old = np.zeros(shape + (2,)) if old is None else old
+    new = np.zeros((idx.size, shape[1], 2)) if new is None else new
+    s = max(old.shape[-1], new.shape[-1])
+    out = np.pad(old, ((0, 0), (0, 0), (0, s - old.shape[-1])), mode="edge")
+    out[idx] = np.pad(new, ((0, 0), (0, 0), (0, s - new.shape[-1])), mode="edge")
+    return out
 
 
 def _merge_fluct(old: FarmState, new: FarmState, idx: np.ndarray):

@@ -47,12 +47,17 @@ def kaimal_series(
     mean_speed_m_s: float,
     intensity: float,
     p: InflowParams,
+    length_m: float | None = None,
 ) -> np.ndarray:
-    """Zero-mean Kaimal fluctuations (m/s), shape (n_series, n_samples), std = intensity * U."""
+    """Zero-mean Kaimal fluctuations (m/s), shape (n_series, n_samples), std = intensity * U.
+
+    Random phases on the Kaimal amplitude spectrum, one inverse FFT per series; the std is
+    normalised exactly. ``length_m`` overrides the Kaimal length scale.
+    """
     n = int(np.ceil(duration_s / p.sample_dt_s)) + 2
     n_fft = 1 << int(np.ceil(np.log2(max(n, 16))))
     f = np.fft.rfftfreq(n_fft, p.sample_dt_s)[1:]
-    lu = p.kaimal_length_m / mean_speed_m_s
+    lu = (p.kaimal_length_m if length_m is None else length_m) / mean_speed_m_s
     s = 4.0 * lu / (1.0 + 6.0 * f * lu) ** (5.0 / 3.0)
     amp = np.sqrt(s)
     phase = rng.uniform(0.0, 2.0 * np.pi, size=(n_series, f.size))

@@ -33,11 +33,19 @@ class WakeParams:
     rotor_points_per_ring: int = 6  # for "disk"
 
     def __post_init__(self) -> None:
+        if not (0.0 <= self.wake_turbulence_gain <= 2.0):
+            raise ValueError(f"wake_turbulence_gain: must lie in [0, 2], got {self.wake_turbulence_gain}")
         if self.rotor_grid not in ("floris", "disk"):
             raise ValueError(f"rotor_grid: must be 'floris' or 'disk', got {self.rotor_grid!r}")
     lateral_cutoff_sigmas: float = 4.0  # pairs farther apart laterally are dropped (deficit < 1e-3)
     cutoff_turbulence_intensity: float = 0.25  # wake width bound used only for that cut-off
     advection_factor: float = 1.0  # wake advection speed as a fraction of the ambient mean speed
+    # Wake-generated turbulence seen by a downstream rotor: a seeded Kaimal series per rotor
+    # whose std is gain * U * TI_added (TI_added = sqrt(TI^2 - TI0^2) from Crespo-Hernandez);
+    # gain is the rotor-effective share of that point turbulence (rotor averaging removes
+    # the rest). 0 switches it off. See the README, "Where the simulator departs from LES".
+    wake_turbulence_gain: float = 0.5
+    wake_turbulence_length_m: float = 340.2  # Kaimal length scale, IEC 61400-1 at hub > 60 m
 
 
 def rotor_points(p: WakeParams, radius_m: float) -> np.ndarray:

@@ -17,9 +17,10 @@ wind:
   wind_direction_deg: 270.0
   # Ambient turbulence intensity: a calibration parameter of the wake model,
   # not a measured inflow property (the paper's LES imposed no inflow
-  # turbulence, yet its wakes recover). 0.08 is a placeholder within the
-  # 5 to 10 % range of DESIGN.md section 3; it is to be calibrated so that
-  # the steady wakes give the paper's saturation pattern.
+  # turbulence, yet its wakes recover). 0.08 was calibrated on the paper's
+  # saturation pattern (README, "Calibration"): with the Gaussian wake, FLORIS
+  # rotor grid and wake-generated turbulence gain 0.5 it gives third-row
+  # saturation at 12.75 m/s with CCL only and none at 13 m/s.
   turbulence_intensity: 0.08
   fluctuation_intensity: 0.0
 reference:
