@@ -1,1 +1,37 @@
-"""Reference controllers of the benchmark, as policies with the SB3-style predict interface."""
+"""Reference controllers of the benchmark, as policies with SB3's ``predict`` interface.
+
+``make_baseline(name, layout)`` builds one from its name: ``uniform``, ``proportional``,
+``ccl`` (the paper's setting case 1) and ``ccl_tcl`` (setting case 2).
+"""
+
+from __future__ import annotations
+
+from apc_env.envs.observation import ObservationLayout
+
+from .base import BaselinePolicy, Policy
+from .ccl import CCLPolicy, CompensationLoop
+from .ccl_tcl import CCLTCLPolicy, ThrustBalancer
+from .proportional import ProportionalPolicy
+from .uniform import UniformPolicy
+
+BASELINES: dict[str, type[BaselinePolicy]] = {
+    "uniform": UniformPolicy,
+    "proportional": ProportionalPolicy,
+    "ccl": CCLPolicy,
+    "ccl_tcl": CCLTCLPolicy,
+}
+
+
+def make_baseline(name: str, layout: ObservationLayout) -> BaselinePolicy:
+    """The baseline called ``name`` for observations of ``layout``."""
+    try:
+        cls = BASELINES[name]
+    except KeyError:
+        raise ValueError(f"unknown baseline {name!r}; known: {', '.join(BASELINES)}") from None
+    return cls(layout)
+
+
+__all__ = [
+    "BASELINES", "BaselinePolicy", "CCLPolicy", "CCLTCLPolicy", "CompensationLoop", "Policy",
+    "ProportionalPolicy", "ThrustBalancer", "UniformPolicy", "make_baseline",
+]

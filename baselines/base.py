@@ -1,0 +1,75 @@
+"""The one policy interface that baselines and trained agents share.
+
+It is stable-baselines3's ``predict(obs, state, episode_start, deterministic)`` (SB3
+``common/type_aliases.py`` ``PolicyPredictor``): the evaluation path, the leaderboard and the
+CLI only ever call ``predict``, so a heuristic controller and a trained network are compared
+on exactly the same footing. Baselines act from the observation alone, decoded to SI units
+with the env's :class:`~apc_env.envs.observation.ObservationLayout`; their controller memory
+(integrators) travels in ``state``, as an RNN's hidden state would.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from apc_env.envs.observation import ObservationLayout, demand_to_action
+
+
+class Policy(Protocol):
+    """Anything with SB3's ``predict``: baselines, SB3 models, loaded agents."""
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: Any = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, Any]: ...
+
+
+class BaselinePolicy:
+    """A farm controller acting on decoded observations; subclasses implement :meth:`dispatch`.
+
+    ``predict`` takes one observation ``(D,)`` or a batch ``(B, D)`` and returns actions of
+    the matching shape. ``state`` is a float array ``(B, state_size)``; it is reset to
+    zeros where ``episode_start`` is true (and when ``state`` is None).
+    """
+
+    name = "baseline"
+    state_size = 0
+
+    def __init__(self, layout: ObservationLayout) -> None:
+        self.layout = layout
+        self.n_turbines = layout.n_turbines
+        self.control_dt_s = layout.control_dt_s
+        self.rated_power_w = layout.rated_power_w
+
+    def predict(
+        self,
+        observation: np.ndarray,
+        state: np.ndarray | None = None,
+        episode_start: np.ndarray | None = None,
+        deterministic: bool = True,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        obs = np.asarray(observation, dtype=float)
+        single = obs.ndim == 1
+        batch = obs[None] if single else obs
+        if batch.ndim != 2 or batch.shape[1] != self.layout.size:
+            raise ValueError(f"observation: expected shape ({self.layout.size},) or (B, {self.layout.size}), got {obs.shape}")
+        b = batch.shape[0]
+        if state is None:
+            state = np.zeros((b, self.state_size))
+        else:
+            state = np.array(state, dtype=float, copy=True).reshape(b, self.state_size)
+        if episode_start is not None:
+            start = np.asarray(episode_start, dtype=bool).reshape(b)
+            state[start] = 0.0
+        demand, state = self.dispatch(self.layout.decode(batch), state)
+        action = demand_to_action(demand, self.rated_power_w).astype(np.float32)
+        return (action[0], state) if single else (action, state)
+
+    def dispatch(self, meas: dict[str, np.ndarray], state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Power demands (B, N) in W from decoded measurements, and the next state."""
+        raise NotImplementedError

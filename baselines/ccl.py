@@ -1,0 +1,53 @@
+"""The paper's compensation control loop (CCL), its "setting case 1".
+
+Gonzalez Silva, Doekemeijer, Ferrari and van Wingerden, "Active Power Control of Waked Wind
+Farms: Compensation of Turbine Saturation and Thrust Force Balance", ECC 2021, section III-A.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import BaselinePolicy
+
+
+class CompensationLoop:
+    """Integral action with positive feedback on the farm tracking error.
+
+    e_P^total = P_ref_WF - P_meas_WF (section III), and the discrete integrator of section
+    III-A: u_P(k) = u_P(k-1) + K_I e_P^total(k) T_s, with the paper's fixed gain
+    K_I = 1 / (T_s N_t) (rather than the "optimal" 1 / (T_s M), which switches with the
+    number M of unsaturated turbines and upsets small farms). u_P is added to every
+    turbine's set point; only unsaturated turbines can follow it. Anti-windup: when all
+    turbines are saturated the integrator may only decrease (the farm is over-producing).
+    The loops start with the AGC signal (300 s in the paper scenarios), as in the paper.
+    """
+
+    def __init__(self, n_turbines: int, control_dt_s: float) -> None:
+        self.gain = 1.0 / (control_dt_s * n_turbines)
+        self.dt = control_dt_s
+
+    def update(self, u_p: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
+        error = meas["farm_error_w"]
+        all_saturated = meas["saturated"].all(axis=1)
+        step = self.gain * error * self.dt
+        step = np.where(all_saturated & (step > 0), 0.0, step)
+        return np.where(meas["signal_started"], u_p + step, u_p)
+
+
+class CCLPolicy(BaselinePolicy):
+    """Uniform share plus the compensation loop: P_dem,i = P_ref / N_t + u_P."""
+
+    name = "ccl"
+    state_size = 1
+
+    def __init__(self, layout) -> None:
+        super().__init__(layout)
+        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s)
+
+    def dispatch(self, meas, state):
+        u_p = self.ccl.update(state[:, 0], meas)
+        share = meas["farm_reference_w"] / self.n_turbines + u_p
+        state = state.copy()
+        state[:, 0] = u_p
+        return np.repeat(share[:, None], self.n_turbines, axis=1), state

@@ -1,0 +1,62 @@
+"""The paper's compensation and thrust control loops together, its "setting case 2".
+
+Gonzalez Silva et al., ECC 2021, sections III and III-B.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .base import BaselinePolicy
+from .ccl import CompensationLoop
+
+THRUST_GAIN_W_PER_N_S = 0.5
+"""K_I^TCL = 0.5 I (section IV-A), in W of set point per N s of integrated thrust error.
+
+The paper places the poles of its identified first-order thrust model
+F_T / P_dem = K_1 / (T_1 s + 1) (eq. 16). In SI units our turbines give K_1 of about
+0.05 to 0.1 N/W (a 1 MW derate step at 12 to 13 m/s changes thrust by 50 to 100 kN), so
+the balancing loop K_I K_1 has a time constant of 20 to 40 s: slow against T_1 and the
+0.1 s step, hence overdamped, as the paper reports. In kN and MW the same 0.5 would be
+unstable, which is how we read the paper's units.
+"""
+
+
+class ThrustBalancer:
+    """Integral balancer that drives each unsaturated turbine's thrust to their mean.
+
+    e_T = (W / M - I) F_T (eq. 6) with W the matrix of eq. 7 whose rows hold s_i = 1 for
+    unsaturated turbines, M = sum s_i, and e_T,i = 0 for saturated turbines (eq. 8), so the
+    two loops do not fight; e_I(k+1) = e_I(k) + e_T(k) T_s and Delta P_T = K_I^TCL e_I
+    (section III-B).
+    """
+
+    def __init__(self, control_dt_s: float, gain: float = THRUST_GAIN_W_PER_N_S) -> None:
+        self.dt = control_dt_s
+        self.gain = gain
+
+    def update(self, e_i: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
+        thrust = meas["thrust_n"]
+        free = ~meas["saturated"]
+        m = free.sum(axis=1, keepdims=True)
+        mean = np.where(m > 0, (thrust * free).sum(axis=1, keepdims=True) / np.maximum(m, 1), 0.0)
+        e_t = np.where(free, mean - thrust, 0.0)
+        return np.where(meas["signal_started"][:, None], e_i + e_t * self.dt, e_i)
+
+
+class CCLTCLPolicy(BaselinePolicy):
+    """P_dem,i = P_ref / N_t + u_P + K_I^TCL e_I,i (figure 1 of the paper)."""
+
+    name = "ccl_tcl"
+
+    def __init__(self, layout) -> None:
+        super().__init__(layout)
+        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s)
+        self.tcl = ThrustBalancer(self.control_dt_s)
+        self.state_size = 1 + self.n_turbines
+
+    def dispatch(self, meas, state):
+        u_p = self.ccl.update(state[:, 0], meas)
+        e_i = self.tcl.update(state[:, 1:], meas)
+        demand = (meas["farm_reference_w"] / self.n_turbines + u_p)[:, None] + self.tcl.gain * e_i
+        return demand, np.concatenate([u_p[:, None], e_i], axis=1)
