@@ -302,3 +302,26 @@ def test_demands_are_clipped_to_the_rating(model):
     assert state.power_demand_w[0, 0] == P_RATED
     model.step(state, np.array([[-1e6]]))
     assert state.power_demand_w[0, 0] == 0.0
+
+
+# ---------------------------------------------------------------------- wake turbulence
+def test_wake_turbulence_only_downstream_with_predicted_std(model):
+    cond = conditions(grid_layout(3, 1, 5.0), 13.0)
+    demand = np.full((1, 3), 3e6)
+    state = model.reset(cond, demand, gens(1), duration_s=600.0)
+    sigma = state.wake_sigma_m_s[0].copy()
+    winds = np.array([model.step(state, demand).wind_speed_m_s[0].copy() for _ in range(6000)])
+    assert sigma[0] == 0.0 and np.all(winds[:, 0] == 13.0)
+    assert sigma[1] > 0.05 and sigma[2] > sigma[1]
+    np.testing.assert_allclose(winds[:, 1:].std(axis=0), sigma[1:], rtol=0.3)
+
+
+def test_wake_turbulence_is_seeded(model):
+    cond = conditions(grid_layout(3, 1, 5.0), 12.0)
+    demand = np.full((1, 3), 3e6)
+    a = model.reset(cond, demand, gens(1, seed=5))
+    b = model.reset(cond, demand, gens(1, seed=5))
+    c = model.reset(cond, demand, gens(1, seed=6))
+    run(model, a, demand, 200), run(model, b, demand, 200), run(model, c, demand, 200)
+    assert np.array_equal(a.power_w, b.power_w)
+    assert not np.array_equal(a.power_w, c.power_w)
