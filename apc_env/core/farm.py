@@ -141,15 +141,19 @@ class WakeGeometry:
     down: np.ndarray  # (K,) flat index b * N + i
     dx_m: np.ndarray  # (K,)
     r2_points_m2: np.ndarray  # (K, P) squared distance of each downstream rotor point from the wake axis
-    point_index: np.ndarray  # (K * P,) flat (downstream turbine, point) index, for the reductions
     lag_ticks: np.ndarray  # (K,) advection delay in wake ticks, minus the one-tick look-ahead
     history_len: int
     lag_whole: np.ndarray = field(init=False)  # (K,) whole ticks of the lag
     lag_frac: np.ndarray = field(init=False)  # (K,) fraction of a tick
+    waked: np.ndarray = field(init=False)  # (G,) flat index of each downstream rotor with pairs
+    group_start: np.ndarray = field(init=False)  # (G,) first pair of each, pairs sorted by ``down``
 
     def __post_init__(self) -> None:
         self.lag_whole = np.floor(self.lag_ticks).astype(np.intp)
         self.lag_frac = self.lag_ticks - self.lag_whole
+        if np.any(np.diff(self.down) < 0):
+            raise ValueError("WakeGeometry: pairs must be sorted by downstream rotor")
+        self.waked, self.group_start = np.unique(self.down, return_index=True)
 
 
 @dataclass
@@ -180,8 +184,8 @@ class FarmState:
     wind_factor_rate: np.ndarray  # ... change per control step
     ti_now: np.ndarray  # turbulence intensity at each rotor, for the current tick
     ti_next: np.ndarray
-    hist_ct: np.ndarray  # (B, N, L) ring buffer of thrust coefficients at the wake ticks
-    hist_ti: np.ndarray  # (B, N, L)
+    hist_ct: np.ndarray  # (L, B, N) ring buffer of thrust coefficients at the wake ticks (time-major)
+    hist_ti: np.ndarray  # (L, B, N)
     head: np.ndarray  # (B,) ring position of the newest sample
     geometry: WakeGeometry
     # inflow
@@ -191,7 +195,7 @@ class FarmState:
     fluct_lane: np.ndarray | None  # (B, N) flat index b * lanes + lane
     fluct_offset_s: np.ndarray | None  # (B, N) time shift of each turbine into its series
     wake_sigma_m_s: np.ndarray  # (B, N) std of the wake-generated turbulence at each rotor
-    wake_xi: np.ndarray | None  # (B, N, S) unit-std wake turbulence series, or None when off
+    wake_xi: np.ndarray | None  # (S, B, N) unit-std wake turbulence series (time-major), or None
 
 
 class FarmModel:
@@ -293,18 +297,26 @@ class FarmModel:
         return state
 
     def _wake_noise(self, state: FarmState) -> np.ndarray:
-        """Unit-std wake turbulence of each rotor at the current time (B, N)."""
-        s = state.wake_xi.shape[-1]
+        """Unit-std wake turbulence of each rotor at the current time (B, N).
+
+        The series are stored time-major (S, B, N), so that at one time the values of all
+        farms are one contiguous block (cache-friendly at large B).
+        """
+        xi = state.wake_xi
+        s, b, n = xi.shape
         pos = np.minimum(state.time_s * (1.0 / self.sim.inflow.sample_dt_s), s - 1.000001)
         f, i0 = np.modf(pos)
-        base = self._xi_base(state.wake_xi.shape) + i0.astype(np.intp)[:, None]
-        flat = state.wake_xi.reshape(-1)
-        return (1.0 - f)[:, None] * flat.take(base) + f[:, None] * flat.take(base + 1)
+        base = (i0.astype(np.intp) * (b * n))[:, None] + self._row_index(b, n)
+        flat = xi.reshape(-1)
+        lo = flat.take(base)
+        return lo + f[:, None] * (flat.take(base + b * n) - lo)
 
-    @staticmethod
-    def _xi_base(shape: tuple[int, int, int]) -> np.ndarray:
-        b, n, s = shape
-        return (np.arange(b * n) * s).reshape(b, n)
+    def _row_index(self, b: int, n: int) -> np.ndarray:
+        key = (b, n)
+        if getattr(self, "_row_index_key", None) != key:
+            self._row_index_cache = np.arange(b * n).reshape(b, n)
+            self._row_index_key = key
+        return self._row_index_cache
 
     def _wake_sigma(self, cond: FarmConditions, ti: np.ndarray) -> np.ndarray:
         """Std (m/s) of wake-generated turbulence: gain * U * sqrt(TI^2 - TI0^2)."""
@@ -331,10 +343,14 @@ class FarmModel:
         """Store this tick's Ct and TI and compute every rotor's wind for the next tick."""
         b_all = np.arange(state.head.size)
         farms = b_all if mask is None else b_all[mask]
-        head = (state.head[farms] + 1) % state.hist_ct.shape[-1]
+        head = (state.head[farms] + 1) % state.hist_ct.shape[0]
         state.head[farms] = head
-        state.hist_ct[farms, :, head] = state.ct[farms]
-        state.hist_ti[farms, :, head] = state.ti_next[farms]
+        if mask is None and np.all(head == head[0]):
+            state.hist_ct[head[0]] = state.ct
+            state.hist_ti[head[0]] = state.ti_next
+        else:
+            state.hist_ct[head, farms] = state.ct[farms]
+            state.hist_ti[head, farms] = state.ti_next[farms]
         state.ti_now[farms] = state.ti_next[farms]
         g = state.geometry
         sel = slice(None) if mask is None else mask[g.farm]
@@ -355,10 +371,10 @@ class FarmModel:
     def _delayed(self, state: FarmState, g: WakeGeometry, sel) -> tuple[np.ndarray, np.ndarray]:
         """Upstream Ct and TI of each pair at the time its air left the upstream rotor."""
         f = g.lag_frac[sel]
-        length = state.hist_ct.shape[-1]
+        length, bsz, nt = state.hist_ct.shape
         pos = (state.head[g.farm[sel]] - g.lag_whole[sel]) % length
-        i0 = g.up[sel] * length + pos
-        i1 = i0 + np.where(pos == 0, length - 1, -1)
+        i0 = pos * (bsz * nt) + g.up[sel]
+        i1 = i0 + np.where(pos == 0, (length - 1) * bsz * nt, -bsz * nt)
         hct = state.hist_ct.reshape(-1)
         hti = state.hist_ti.reshape(-1)
         ct = (1.0 - f) * hct.take(i0) + f * hct.take(i1)
@@ -389,11 +405,16 @@ class FarmModel:
         ti_max = np.zeros(nflat)
         np.maximum.at(ti_max, down, ti_add)
         ti = np.sqrt(ti0[:, None] ** 2 + ti_max.reshape(shape) ** 2)
-        idx = g.point_index if isinstance(sel, slice) else g.point_index.reshape(-1, npts)[sel].ravel()
-        sumsq = np.bincount(idx, weights=(deficit * deficit).ravel(), minlength=nflat * npts).reshape(nflat, npts)
-        u_rel = np.maximum(1.0 - np.sqrt(sumsq), 0.0)
-        fac = np.cbrt(np.mean(u_rel * u_rel * u_rel, axis=1)).reshape(shape)
-        return fac, ti
+        fac = np.ones(nflat)
+        if down.size:
+            if isinstance(sel, slice):
+                waked, starts = g.waked, g.group_start
+            else:
+                waked, starts = np.unique(down, return_index=True)
+            sumsq = np.add.reduceat(deficit * deficit, starts, axis=0)
+            u_rel = np.maximum(1.0 - np.sqrt(sumsq), 0.0)
+            fac[waked] = np.cbrt(np.mean(u_rel * u_rel * u_rel, axis=1))
+        return fac.reshape(shape), ti
 
     def _geometry(self, cond: FarmConditions, min_history: int = 0) -> WakeGeometry:
         """Pairs that can interact, with their distances, rotor-point offsets and delays."""
@@ -402,8 +423,11 @@ class FarmModel:
         stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
         dx = stream[:, None, :] - stream[:, :, None]  # [b, j, i]: i downstream of j
         dy = cross[:, None, :] - cross[:, :, None]
-        keep = (dx > 1.0) & (np.abs(dy) < wk.cutoff_distance_m(sim.wake, dx, r))
+        ti0 = cond.turbulence_intensity[:, None, None]
+        keep = (dx > 1.0) & (np.abs(dy) < wk.cutoff_distance_m(sim.wake, dx, ti0, 2.0 * r))
         b, j, i = np.nonzero(keep)
+        order = np.lexsort((j, i, b))  # by farm, then downstream rotor: groups for the reductions
+        b, j, i = b[order], j[order], i[order]
         nt = cond.n_turbines
         dxk = dx[b, j, i]
         u_adv = sim.wake.advection_factor * cond.wind_speed_m_s[b]
@@ -417,7 +441,6 @@ class FarmModel:
             down=b * nt + i,
             dx_m=dxk,
             r2_points_m2=(dy[b, j, i][:, None] + self.points[None, :, 0]) ** 2 + self.points[None, :, 1] ** 2,
-            point_index=((b * nt + i)[:, None] * self.points.shape[0] + np.arange(self.points.shape[0])).ravel(),
             lag_ticks=lag,
             history_len=length,
         )
@@ -457,7 +480,7 @@ class FarmModel:
             wind_factor=np.ones((bsz, nt)), wind_factor_rate=np.zeros((bsz, nt)),
             ti_now=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
             ti_next=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
-            hist_ct=np.zeros((bsz, nt, geo.history_len)), hist_ti=np.zeros((bsz, nt, geo.history_len)),
+            hist_ct=np.zeros((geo.history_len, bsz, nt)), hist_ti=np.zeros((geo.history_len, bsz, nt)),
             head=np.zeros(bsz, dtype=np.int64), geometry=geo, conditions=cond,
             ambient_m_s=zeros.copy(), fluct=fluct, fluct_lane=lane_idx, fluct_offset_s=offset,
             wake_sigma_m_s=zeros.copy(), wake_xi=wake_xi,
@@ -486,7 +509,7 @@ class FarmModel:
                           length_m=self.sim.wake.wake_turbulence_length_m)
             for b in range(cond.batch_size)
         ]
-        return np.stack(series)
+        return np.ascontiguousarray(np.stack(series).transpose(2, 0, 1))  # time-major (S, B, N)
 
     def _fluctuations(self, cond: FarmConditions, rngs, duration_s: float):
         if not np.any(cond.fluctuation_intensity > 0):
@@ -561,8 +584,8 @@ class FarmModel:
         state.wind_factor_rate = np.zeros_like(fac)
         state.ti_now = ti.copy()
         state.ti_next = ti.copy()
-        state.hist_ct[:] = op["ct"][:, :, None]
-        state.hist_ti[:] = ti[:, :, None]
+        state.hist_ct[:] = op["ct"]
+        state.hist_ti[:] = ti
         state.wake_sigma_m_s = self._wake_sigma(state.conditions, ti)
 
     def steady_operating_point(self, wind_speed_m_s: np.ndarray, power_demand_w: np.ndarray) -> dict[str, np.ndarray]:
@@ -661,12 +684,16 @@ class FarmModel:
         )
         for f in ("turbine_xy_m", "wind_speed_m_s", "wind_direction_deg", "turbulence_intensity", "fluctuation_intensity"):
             getattr(merged, f)[idx] = getattr(cond, f)
-        length = max(state.hist_ct.shape[-1], fresh.hist_ct.shape[-1])
+        length = max(state.hist_ct.shape[0], fresh.hist_ct.shape[0])
         out = _pad_history(state, length)
         new = _pad_history(fresh, length)
         for name in _PER_FARM_FIELDS:
             arr = np.array(getattr(out, name), copy=True)
             arr[idx] = getattr(new, name)
+            setattr(out, name, arr)
+        for name in ("hist_ct", "hist_ti"):
+            arr = np.array(getattr(out, name), copy=True)
+            arr[:, idx] = getattr(new, name)
             setattr(out, name, arr)
         out.conditions = merged
         out.geometry = self._geometry(merged, min_history=length)
@@ -696,15 +723,15 @@ class FarmModel:
         dy = c_p[0][None, :] - c_t[0][:, None]
         u = cond.wind_speed_m_s[b]
         u_adv = self.sim.wake.advection_factor * u
-        length = state.hist_ct.shape[-1]
+        length = state.hist_ct.shape[0]
         lag = np.clip(dx / u_adv / self.sim.wake_dt_s, 0.0, length - 2)
         n0 = np.floor(lag).astype(np.intp)
         f = lag - n0
         j = np.broadcast_to(np.arange(dx.shape[0])[:, None], dx.shape)
         i0 = (state.head[b] - n0) % length
         i1 = (i0 - 1) % length
-        ct = (1 - f) * state.hist_ct[b, j, i0] + f * state.hist_ct[b, j, i1]
-        ti = (1 - f) * state.hist_ti[b, j, i0] + f * state.hist_ti[b, j, i1]
+        ct = (1 - f) * state.hist_ct[i0, b, j] + f * state.hist_ct[i1, b, j]
+        ti = (1 - f) * state.hist_ti[i0, b, j] + f * state.hist_ti[i1, b, j]
         d = self.sim.turbine.rotor_diameter_m
         valid = dx > 1.0
         dxv = np.where(valid, dx, d)
@@ -717,18 +744,18 @@ _PER_FARM_FIELDS = (
     "time_s", "steps", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm", "pitch_rad",
     "pitch_integral", "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w",
     "power_w", "thrust_n", "ct", "saturated", "wind_speed_m_s", "available_power_w", "wind_factor_prev",
-    "wind_factor_next", "wind_factor", "wind_factor_rate", "ti_now", "ti_next", "hist_ct", "hist_ti", "head",
+    "wind_factor_next", "wind_factor", "wind_factor_rate", "ti_now", "ti_next", "head",
     "ambient_m_s", "wake_sigma_m_s",
 )
 
 
 def _unrolled(ring: np.ndarray, head: np.ndarray, length: int) -> np.ndarray:
-    """Ring buffers (B, N, L) reordered oldest to newest and padded at the old end to ``length``."""
-    l0 = ring.shape[-1]
-    order = (head[:, None] + 1 + np.arange(l0)[None, :]) % l0
-    lin = np.take_along_axis(ring, order[:, None, :], axis=-1)
+    """Ring buffers (L, B, N) reordered oldest to newest and padded at the old end to ``length``."""
+    l0 = ring.shape[0]
+    order = (head[None, :] + 1 + np.arange(l0)[:, None]) % l0  # (L, B)
+    lin = np.take_along_axis(ring, order[:, :, None], axis=0)
     if length > l0:
-        lin = np.concatenate([np.repeat(lin[..., :1], length - l0, axis=-1), lin], axis=-1)
+        lin = np.concatenate([np.repeat(lin[:1], length - l0, axis=0), lin], axis=0)
     return lin
 
 
@@ -744,7 +771,7 @@ def _pad_history(state: FarmState, length: int) -> FarmState:
 
 
 def _pad_rings(state: FarmState, length: int) -> tuple[np.ndarray, np.ndarray]:
-    if state.hist_ct.shape[-1] == length:
+    if state.hist_ct.shape[0] == length:
         return state.hist_ct, state.hist_ti
     padded = _pad_history(state, length)
     state.head = padded.head
@@ -752,14 +779,14 @@ def _pad_rings(state: FarmState, length: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _merge_series(old: np.ndarray | None, new: np.ndarray | None, idx: np.ndarray, shape) -> np.ndarray | None:
-    """Per-rotor series (B, N, S) of kept farms with those of freshly reset ones."""
+    """Time-major per-rotor series (S, B, N) of kept farms with those of freshly reset ones."""
     if old is None and new is None:
         return None
-    old = np.zeros(shape + (2,)) if old is None else old
-    new = np.zeros((idx.size, shape[1], 2)) if new is None else new
-    s = max(old.shape[-1], new.shape[-1])
-    out = np.pad(old, ((0, 0), (0, 0), (0, s - old.shape[-1])), mode="edge")
-    out[idx] = np.pad(new, ((0, 0), (0, 0), (0, s - new.shape[-1])), mode="edge")
+    old = np.zeros((2,) + shape) if old is None else old
+    new = np.zeros((2, idx.size, shape[1])) if new is None else new
+    s = max(old.shape[0], new.shape[0])
+    out = np.pad(old, ((0, s - old.shape[0]), (0, 0), (0, 0)), mode="edge")
+    out[:, idx] = np.pad(new, ((0, s - new.shape[0]), (0, 0), (0, 0)), mode="edge")
     return out
 
 

@@ -38,7 +38,7 @@ class WakeParams:
         if self.rotor_grid not in ("floris", "disk"):
             raise ValueError(f"rotor_grid: must be 'floris' or 'disk', got {self.rotor_grid!r}")
     lateral_cutoff_sigmas: float = 4.0  # pairs farther apart laterally are dropped (deficit < 1e-3)
-    cutoff_turbulence_intensity: float = 0.25  # wake width bound used only for that cut-off
+    cutoff_added_turbulence: float = 0.15  # bound on Crespo-Hernandez added TI, for that cut-off only
     advection_factor: float = 1.0  # wake advection speed as a fraction of the ambient mean speed
     # Wake-generated turbulence seen by a downstream rotor: a seeded Kaimal series per rotor
     # whose std is gain * U * TI_added (TI_added = sqrt(TI^2 - TI0^2) from Crespo-Hernandez);
@@ -118,7 +118,15 @@ def added_turbulence(p: WakeParams, ct: np.ndarray, ambient_ti: np.ndarray, dx_m
     )
 
 
-def cutoff_distance_m(p: WakeParams, dx_m: np.ndarray, radius_m: float) -> np.ndarray:
-    """Lateral distance beyond which a pair's deficit is negligible and the pair is dropped."""
-    width = (p.ka * p.cutoff_turbulence_intensity + p.kb) * dx_m + radius_m
-    return radius_m + p.lateral_cutoff_sigmas * width
+def cutoff_distance_m(p: WakeParams, dx_m: np.ndarray, ambient_ti: np.ndarray, diameter_m: float) -> np.ndarray:
+    """Lateral distance beyond which a pair's deficit is negligible, so the pair is dropped.
+
+    An upper bound of the wake width: the far-wake expansion at the largest turbulence a
+    rotor can see (ambient plus ``cutoff_added_turbulence``), from the earliest far-wake
+    onset (Ct -> 1) and the widest initial width (0.354 D at Ct -> 1). Beyond R plus
+    ``lateral_cutoff_sigmas`` of that width the deficit is below exp(-8) of its peak.
+    """
+    ti_max = np.sqrt(ambient_ti**2 + p.cutoff_added_turbulence**2)
+    x0_min = diameter_m / (np.sqrt(2.0) * (4.0 * p.alpha * ti_max + 2.0 * p.beta))
+    sigma_max = (p.ka * ti_max + p.kb) * np.maximum(dx_m - x0_min, 0.0) + 0.354 * diameter_m
+    return 0.5 * diameter_m + p.lateral_cutoff_sigmas * sigma_max
