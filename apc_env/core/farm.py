@@ -180,8 +180,7 @@ class FarmState:
     # wake
     wind_factor_prev: np.ndarray  # rotor-effective wind / ambient at the last tick
     wind_factor_next: np.ndarray  # ... at the next tick
-    wind_factor: np.ndarray  # ... now, stepped linearly from prev to next
-    wind_factor_rate: np.ndarray  # ... change per control step
+    wind_block: np.ndarray  # (K, B, N) rotor wind for each control step until the next tick
     ti_now: np.ndarray  # turbulence intensity at each rotor, for the current tick
     ti_next: np.ndarray
     hist_ct: np.ndarray  # (L, B, N) ring buffer of thrust coefficients at the wake ticks (time-major)
@@ -190,7 +189,8 @@ class FarmState:
     geometry: WakeGeometry
     # inflow
     conditions: FarmConditions
-    ambient_m_s: np.ndarray  # (B, N) ambient speed at each rotor now
+    ambient_m_s: np.ndarray  # (B, N) ambient speed at each rotor at reset
+    aligned: bool  # all farms at the same phase of the wake clock (the common case)
     fluct: np.ndarray | None  # (B, lanes, S) fluctuation series or None
     fluct_lane: np.ndarray | None  # (B, N) flat index b * lanes + lane
     fluct_offset_s: np.ndarray | None  # (B, N) time shift of each turbine into its series
@@ -234,11 +234,10 @@ class FarmModel:
         c = sim.controller
         demand = np.minimum(np.maximum(demand, 0.0), t.rated_power_w)
         k = sim.steps_per_wake_tick
-        if state.fluct is not None:
-            state.ambient_m_s = self._ambient(state, state.time_s)
-        v = state.ambient_m_s * state.wind_factor
-        if state.wake_xi is not None:
-            v = np.maximum(v + state.wake_sigma_m_s * self._wake_noise(state), 1.0)
+        if state.aligned:
+            v = state.wind_block[int(state.steps[0]) % k].copy()  # a view would change at the tick
+        else:
+            v = state.wind_block[state.steps % k, np.arange(state.steps.size)]
         q = self._q_coef * v * v
         qv = q * v
         r_over_v = t.rotor_radius_m / v
@@ -288,35 +287,45 @@ class FarmModel:
         state.steps = state.steps + 1
         state.time_s = state.time_s + sim.control_dt_s
         due = state.steps % k == 0
-        if due.all():
-            self._wake_tick(state, None)
+        if state.aligned:
+            if due[0]:
+                self._wake_tick(state, None)
         elif due.any():
-            self._wake_tick(state, due)
-        else:
-            state.wind_factor = state.wind_factor + state.wind_factor_rate
+            self._wake_tick(state, None if due.all() else due)
         return state
 
-    def _wake_noise(self, state: FarmState) -> np.ndarray:
-        """Unit-std wake turbulence of each rotor at the current time (B, N).
+    def _fill_wind_block(self, state: FarmState, farms: np.ndarray | slice) -> None:
+        """Rotor wind of the given farms for each control step until their next wake tick.
 
-        The series are stored time-major (S, B, N), so that at one time the values of all
-        farms are one contiguous block (cache-friendly at large B).
+        Everything it needs is known at the tick: the wind factor interpolates linearly
+        between this tick and the next, the ambient fluctuations and the wake turbulence
+        are pre-drawn series. Doing it once per tick keeps the per-step work small.
+        """
+        k = self.sim.steps_per_wake_tick
+        j = np.arange(k)[:, None]
+        times = state.time_s[farms][None, :] + j * self.sim.control_dt_s  # (K, b)
+        prev = state.wind_factor_prev[farms]
+        nxt = state.wind_factor_next[farms]
+        v = self._ambient(state, farms, times) * (prev + (nxt - prev) * (j[:, :, None] / k))
+        if state.wake_xi is not None:
+            v = v + state.wake_sigma_m_s[farms] * self._wake_noise(state, farms, times)
+        state.wind_block[:, farms] = np.maximum(v, 1.0)
+
+    def _wake_noise(self, state: FarmState, farms, times: np.ndarray) -> np.ndarray:
+        """Unit-std wake turbulence (K, b, N) of the given farms' rotors at ``times`` (K, b).
+
+        The series are stored time-major (S, B, N): at one time the values of all farms are
+        one contiguous block (cache-friendly at large B).
         """
         xi = state.wake_xi
         s, b, n = xi.shape
-        pos = np.minimum(state.time_s * (1.0 / self.sim.inflow.sample_dt_s), s - 1.000001)
+        pos = np.minimum(times * (1.0 / self.sim.inflow.sample_dt_s), s - 1.000001)
         f, i0 = np.modf(pos)
-        base = (i0.astype(np.intp) * (b * n))[:, None] + self._row_index(b, n)
+        rows = np.arange(b * n).reshape(b, n)[farms]
+        base = (i0.astype(np.intp) * (b * n))[:, :, None] + rows[None]
         flat = xi.reshape(-1)
         lo = flat.take(base)
-        return lo + f[:, None] * (flat.take(base + b * n) - lo)
-
-    def _row_index(self, b: int, n: int) -> np.ndarray:
-        key = (b, n)
-        if getattr(self, "_row_index_key", None) != key:
-            self._row_index_cache = np.arange(b * n).reshape(b, n)
-            self._row_index_key = key
-        return self._row_index_cache
+        return lo + f[:, :, None] * (flat.take(base + b * n) - lo)
 
     def _wake_sigma(self, cond: FarmConditions, ti: np.ndarray) -> np.ndarray:
         """Std (m/s) of wake-generated turbulence: gain * U * sqrt(TI^2 - TI0^2)."""
@@ -324,19 +333,20 @@ class FarmModel:
         added = np.sqrt(np.maximum(ti * ti - ti0 * ti0, 0.0))
         return self.sim.wake.wake_turbulence_gain * cond.wind_speed_m_s[:, None] * added
 
-    def _ambient(self, state: FarmState, time_s: np.ndarray) -> np.ndarray:
-        """Ambient speed at each rotor: mean plus the advected fluctuation (B, N)."""
-        u = state.conditions.wind_speed_m_s[:, None]
+    def _ambient(self, state: FarmState, farms, times: np.ndarray) -> np.ndarray:
+        """Ambient speed (m/s) at the given farms' rotors at ``times`` (..., b): mean plus
+        the advected fluctuation, shape (..., b, N)."""
+        u = state.conditions.wind_speed_m_s[farms][:, None]
+        shape = times.shape + (state.power_w.shape[1],)
         if state.fluct is None:
-            return np.broadcast_to(u, state.power_w.shape).copy()
+            return np.broadcast_to(u, shape)
         dt = self.sim.inflow.sample_dt_s
         s = state.fluct.shape[-1]
-        pos = np.minimum(np.maximum((time_s[:, None] + state.fluct_offset_s) / dt, 0.0), s - 1.000001)
-        i0 = pos.astype(np.intp)
-        f = pos - i0
+        pos = np.minimum(np.maximum((times[..., None] + state.fluct_offset_s[farms]) / dt, 0.0), s - 1.000001)
+        f, i0 = np.modf(pos)
         flat = state.fluct.reshape(-1)
-        base = state.fluct_lane * s + i0
-        return u + (1.0 - f) * flat[base] + f * flat[base + 1]
+        base = state.fluct_lane[farms] * s + i0.astype(np.intp)
+        return u + (1.0 - f) * flat.take(base) + f * flat.take(base + 1)
 
     # ------------------------------------------------------------------ wake
     def _wake_tick(self, state: FarmState, mask: np.ndarray | None) -> None:
@@ -360,13 +370,7 @@ class FarmModel:
         state.wind_factor_next[farms] = fac[farms]
         state.ti_next[farms] = ti[farms]
         state.wake_sigma_m_s[farms] = self._wake_sigma(state.conditions, state.ti_now)[farms]
-        k = self.sim.steps_per_wake_tick
-        rate = (state.wind_factor_next - state.wind_factor_prev) / k
-        state.wind_factor_rate[farms] = rate[farms]
-        state.wind_factor[farms] = state.wind_factor_prev[farms]
-        if mask is not None:
-            rest = ~mask
-            state.wind_factor[rest] = state.wind_factor[rest] + state.wind_factor_rate[rest]
+        self._fill_wind_block(state, slice(None) if mask is None else farms)
 
     def _delayed(self, state: FarmState, g: WakeGeometry, sel) -> tuple[np.ndarray, np.ndarray]:
         """Upstream Ct and TI of each pair at the time its air left the upstream rotor."""
@@ -477,7 +481,7 @@ class FarmModel:
             power_w=zeros.copy(), thrust_n=zeros.copy(), ct=zeros.copy(), saturated=np.zeros((bsz, nt), bool),
             wind_speed_m_s=zeros.copy(), available_power_w=zeros.copy(),
             wind_factor_prev=np.ones((bsz, nt)), wind_factor_next=np.ones((bsz, nt)),
-            wind_factor=np.ones((bsz, nt)), wind_factor_rate=np.zeros((bsz, nt)),
+            wind_block=np.zeros((self.sim.steps_per_wake_tick, bsz, nt)), aligned=True,
             ti_now=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
             ti_next=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
             hist_ct=np.zeros((geo.history_len, bsz, nt)), hist_ti=np.zeros((geo.history_len, bsz, nt)),
@@ -485,8 +489,9 @@ class FarmModel:
             ambient_m_s=zeros.copy(), fluct=fluct, fluct_lane=lane_idx, fluct_offset_s=offset,
             wake_sigma_m_s=zeros.copy(), wake_xi=wake_xi,
         )
-        state.ambient_m_s = self._ambient(state, state.time_s)
+        state.ambient_m_s = np.array(self._ambient(state, slice(None), state.time_s), dtype=float)
         self._settle(state, demand)
+        self._fill_wind_block(state, slice(None))
         return state
 
     def _wake_turbulence(self, cond: FarmConditions, geo: WakeGeometry, rngs, duration_s: float):
@@ -580,8 +585,6 @@ class FarmModel:
         state.available_power_w = available_power_w(t, self.table, v)
         state.wind_factor_prev = fac.copy()
         state.wind_factor_next = fac.copy()
-        state.wind_factor = fac.copy()
-        state.wind_factor_rate = np.zeros_like(fac)
         state.ti_now = ti.copy()
         state.ti_next = ti.copy()
         state.hist_ct[:] = op["ct"]
@@ -691,7 +694,7 @@ class FarmModel:
             arr = np.array(getattr(out, name), copy=True)
             arr[idx] = getattr(new, name)
             setattr(out, name, arr)
-        for name in ("hist_ct", "hist_ti"):
+        for name in ("hist_ct", "hist_ti", "wind_block"):
             arr = np.array(getattr(out, name), copy=True)
             arr[:, idx] = getattr(new, name)
             setattr(out, name, arr)
@@ -700,6 +703,8 @@ class FarmModel:
         out.hist_ct, out.hist_ti = _pad_rings(out, out.geometry.history_len)
         out.fluct, out.fluct_lane, out.fluct_offset_s = _merge_fluct(state, fresh, idx)
         out.wake_xi = _merge_series(state.wake_xi, fresh.wake_xi, idx, state.power_w.shape)
+        phase = out.steps % self.sim.steps_per_wake_tick
+        out.aligned = bool(np.all(phase == phase[0]))
         return out
 
     # ------------------------------------------------------------------ visualisation
@@ -744,7 +749,7 @@ _PER_FARM_FIELDS = (
     "time_s", "steps", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm", "pitch_rad",
     "pitch_integral", "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w",
     "power_w", "thrust_n", "ct", "saturated", "wind_speed_m_s", "available_power_w", "wind_factor_prev",
-    "wind_factor_next", "wind_factor", "wind_factor_rate", "ti_now", "ti_next", "head",
+    "wind_factor_next", "ti_now", "ti_next", "head",
     "ambient_m_s", "wake_sigma_m_s",
 )
 

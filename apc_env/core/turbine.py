@@ -83,6 +83,7 @@ class AeroTable:
     n_tsr: int
     n_pitch: int
     coeffs: np.ndarray = field(repr=False)  # (cells, 8): bilinear coefficients of Cp and Ct
+    cp_coeffs: np.ndarray = field(repr=False)  # (cells, 4): those of Cp alone, for lookup_cp
     cp_max: float = 0.0
     tsr_opt: float = 0.0
     pitch_opt_rad: float = 0.0
@@ -107,7 +108,7 @@ class AeroTable:
         w = np.minimum(np.maximum((pitch_rad - self.pitch0_rad) * (1.0 / self.dpitch_rad), 0.0), self.n_pitch - 1.000001)
         fu, i = np.modf(u)
         fw, j = np.modf(w)
-        g = self.coeffs.take((i * (self.n_pitch - 1) + j).astype(np.intp), axis=0)
+        g = self.cp_coeffs.take((i * (self.n_pitch - 1) + j).astype(np.intp), axis=0)
         return g[..., 0] + fu * (g[..., 1] + fw * g[..., 3]) + fw * g[..., 2]
 
 
@@ -142,6 +143,7 @@ def load_aero_table(upsample: int = 10) -> AeroTable:
         n_tsr=tsr_f.size,
         n_pitch=pitch_f.size,
         coeffs=np.ascontiguousarray(coeffs),
+        cp_coeffs=np.ascontiguousarray(coeffs[:, :4]),
         cp_max=float(cp_f[k]),
         tsr_opt=float(tsr_f[k[0]]),
         pitch_opt_rad=float(np.deg2rad(pitch_f[k[1]])),
