@@ -1,0 +1,220 @@
+"""The single-agent Gymnasium env: one agent sets the power demands of all turbines."""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+from apc_env.core import SimParams
+from apc_env.scenario import Scenario
+
+from .episodes import EpisodeBatch, resolve
+from .observation import ObservationLayout
+from .render import RENDER_MODES, FarmRenderer, check_render_mode
+
+__all__ = ["WakedFarmEnv"]
+
+
+class WakedFarmEnv(gym.Env):
+    """Active power control of a waked wind farm (``apc_env/WakedFarm-v0``).
+
+    ## Description
+
+    A farm of N NREL 5 MW turbines (3 x 3 at 5 D in the paper's scenarios, after Gonzalez
+    Silva et al., ECC 2021) must follow the grid operator's farm power reference P_ref(t)
+    while wakes starve the downstream rows. Every control step (0.1 s) the agent sets the
+    power demand of each turbine; each turbine's own torque and pitch controllers then
+    follow its demand as far as the wind allows (a turbine that cannot is *saturated*).
+    The physics is :class:`apc_env.core.FarmModel`; this class only translates.
+
+    ## Action Space
+
+    ``Box(-1, 1, (N,), float32)``: the normalised power demand of each turbine,
+    demand_i = (a_i + 1) / 2 * P_rated with P_rated = 5 MW, so -1 asks for nothing and 1
+    for rated power. Finite values outside [-1, 1] are clipped. A wrong shape, NaN or inf
+    raises ``ValueError``. ``observation.demand_to_action`` and ``action_to_demand`` convert.
+
+    ## Observation Space
+
+    ``Box(float32, (8 N + 8,))``, feature-major (feature k of turbine i at index k N + i),
+    built and decoded by :class:`~apc_env.envs.observation.ObservationLayout`
+    (``env.unwrapped.obs_layout.decode(obs)`` gives SI values):
+
+    =========  ==========================  ==========  ===============  ===========
+    index      observation                 unit        divided by       bounds
+    =========  ==========================  ==========  ===============  ===========
+    0 N + i    electrical power            W           P_rated          [0, 10]
+    1 N + i    power demand (applied)      W           P_rated          [0, 1]
+    2 N + i    rotor thrust                N           1e6              [-10, 10]
+    3 N + i    rotor speed                 rad/s       12.1 rpm         [0, 10]
+    4 N + i    blade pitch                 deg         30 deg           [0, 3]
+    5 N + i    estimated wind speed        m/s         25 m/s           [-10, 10]
+    6 N + i    available power (est.)      W           P_rated          [-10, 1]
+    7 N + i    saturated                   0/1         --               [0, 1]
+    8 N        farm reference now          W           N P_rated        [0, 1]
+    8 N + 1    farm power                  W           N P_rated        [0, 10]
+    8 N + 2    farm error, ref - power     W           N P_rated        [-10, 10]
+    8 N + 3    reference 1 step ago        W           N P_rated        [0, 1]
+    8 N + 4    reference 10 steps ago      W           N P_rated        [0, 1]
+    8 N + 5    reference 50 steps ago      W           N P_rated        [0, 1]
+    8 N + 6    time / episode length       --          --               [0, 1]
+    8 N + 7    signal started (t >= t_s)   0/1         --               [0, 1]
+    =========  ==========================  ==========  ===============  ===========
+
+    Lags reaching before the episode start repeat the reference at t = 0. The bounds are
+    physical where the quantity is bounded and generous (+-10) where it is not.
+
+    ## Rewards
+
+    r = -(e / (N P_rated))^2 - thrust_weight * std_i(F_T,i) / 1e6 N, with e = P_ref(t) -
+    P_farm(t) after the step. ``info["reward_tracking"]`` and ``info["reward_thrust"]``
+    hold the two terms.
+
+    ## Starting State
+
+    ``reset(seed)`` draws the concrete scenario from ``self.np_random`` (wind, reference
+    signal; only for scenarios with a ``randomize`` block) and the seed of the inflow
+    fluctuations; ``reset()`` without a seed continues the generator. The farm starts at
+    the steady state (wakes included) of the reference at t = 0 dispatched uniformly over
+    the N turbines. ``options`` is accepted and ignored. ``env.unwrapped.scenario`` is the
+    drawn scenario, ``env.unwrapped.base_scenario`` the one given.
+
+    ## Episode End
+
+    Never terminates. Truncates after ``scenario.n_steps`` = episode_s / 0.1 s steps
+    (10,000 for the paper's 1000 s), so no ``TimeLimit`` wrapper is registered.
+
+    ## Info
+
+    After reset and every step: per turbine (arrays of length N) ``power_w``,
+    ``power_demand_w``, ``thrust_n``, ``rotor_speed_rpm``, ``pitch_deg``,
+    ``gen_torque_nm``, ``wind_speed_m_s`` (true rotor-effective), ``wind_speed_est_m_s``,
+    ``available_power_w``, ``saturated``; farm floats ``farm_power_w``,
+    ``farm_reference_w``, ``time_s``. After every step also ``reward_tracking`` and
+    ``reward_thrust``. Turbine positions: ``env.unwrapped.turbine_xy_m`` (N, 2), m.
+
+    ## Arguments
+
+    ``gymnasium.make("apc_env/WakedFarm-v0", scenario="paper_13", thrust_weight=0.0,
+    render_mode=None, sim=None, **overrides)``
+
+    - ``scenario``: a name from ``apc_env.scenario.list_scenarios()``, a YAML path or a
+      :class:`~apc_env.scenario.Scenario`.
+    - overrides (``apc_env.scenario.OVERRIDE_KEYS``): ``wind_speed_m_s``,
+      ``wind_direction_deg``, ``turbulence_intensity``, ``fluctuation_intensity``,
+      ``rows``, ``cols``, ``spacing_d``, ``episode_s``, ``eval_start_s``, ... An unknown
+      key raises ``ValueError`` naming it. Shortening ``episode_s`` below a scenario's
+      ``eval_start_s`` needs ``eval_start_s`` too.
+    - ``thrust_weight``: weight of the thrust-spread penalty (>= 0).
+    - ``render_mode``: None, ``"rgb_array"`` or ``"human"`` (needs a display).
+    - ``sim``: :class:`~apc_env.core.SimParams` (models, clocks); default ``SimParams()``.
+
+    ## Version History
+
+    - v0: initial.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10}
+
+    def __init__(
+        self,
+        scenario: str | Scenario | Any = "paper_13",
+        *,
+        thrust_weight: float = 0.0,
+        render_mode: str | None = None,
+        sim: SimParams | None = None,
+        **overrides: Any,
+    ) -> None:
+        base, sim = resolve(scenario, sim, overrides)
+        self.render_mode = check_render_mode(render_mode)
+        self._batch = EpisodeBatch(base, sim, 1, thrust_weight)
+        n = base.n_turbines
+        self.base_scenario = base
+        self.obs_layout: ObservationLayout = self._batch.layout
+        self.observation_space = self.obs_layout.space()
+        self.action_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
+        self.turbine_xy_m = self._batch.turbine_xy_m
+        self._n = n
+        self._renderer: FarmRenderer | None = None
+        self._history: deque | None = deque(maxlen=FarmRenderer.history_steps) if render_mode else None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def scenario(self) -> Scenario:
+        """The concrete scenario of the current episode (the base one before the first reset)."""
+        return self._batch.scenarios[0]
+
+    @property
+    def model(self):
+        """The shared :class:`apc_env.core.FarmModel`."""
+        return self._batch.model
+
+    @property
+    def state(self):
+        """The core's :class:`apc_env.core.FarmState` (a batch of one)."""
+        return self._batch.state
+
+    @property
+    def n_turbines(self) -> int:
+        return self._n
+
+    @property
+    def thrust_weight(self) -> float:
+        return self._batch.thrust_weight
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        b = self._batch
+        b.reset([self.np_random])
+        if self._history is not None:
+            self._history.clear()
+            self._record()
+        return b.observation()[0], b.info_single(with_reward=False)
+
+    def step(self, action: Any):
+        b = self._batch
+        if b.state is None:
+            raise RuntimeError("step() before reset(): call reset() first")
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != (self._n,):
+            raise ValueError(f"action: expected shape ({self._n},), got {a.shape}")
+        if not np.isfinite(a).all():
+            raise ValueError("action contains NaN or inf")
+        b.step(a.reshape(1, self._n))
+        if self._history is not None:
+            self._record()
+        return (
+            b.observation()[0],
+            float(b.reward[0]),
+            False,
+            bool(b.steps[0] >= b.n_steps),
+            b.info_single(with_reward=True),
+        )
+
+    def render(self):
+        if self.render_mode is None:
+            gym.logger.warn("render() without a render_mode: pass render_mode='rgb_array' to make()")
+            return None
+        if self._batch.state is None:
+            raise RuntimeError("render() before reset(): call reset() first")
+        if self._renderer is None:
+            self._renderer = FarmRenderer(self.turbine_xy_m, self._batch.rated_power_w)
+        frame = self._renderer.frame(self._batch, 0, self._history)
+        if self.render_mode == "human":
+            self._renderer.show(frame)
+            return None
+        return frame
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _record(self) -> None:
+        b = self._batch
+        self._history.append((b.time_grid_s[b.steps[0]], b.farm_reference_now_w[0], b.farm_power_w[0]))

@@ -1,0 +1,202 @@
+"""The PettingZoo ``ParallelEnv``: one agent per turbine, over the single-agent env.
+
+Composition, not a second copy: every step goes through one
+:class:`~apc_env.envs.gym_env.WakedFarmEnv`; this class only splits its observation,
+reward and info per agent and joins the agents' actions.
+
+- Agents ``turbine_0`` ... ``turbine_{N-1}`` (turbine i in row i // cols, column i % cols).
+- Action of each agent: ``Box(-1, 1, (1,), float32)``, its own normalised demand, mapped as
+  in the single env (demand = (a + 1) / 2 P_rated; finite values are clipped).
+- Local observation, ``Box(float32, (18,))``: the agent's 8 turbine features (power,
+  demand, thrust, rotor speed, pitch, estimated wind, available power, saturated), the 8
+  farm features (reference, power, error, reference 1, 10 and 50 steps ago, time fraction,
+  signal started), all normalised as in the single env, then its position: (row / rows,
+  col / cols) for a grid layout, or (x, y) relative to the farm's extent, (p - min) /
+  (max - min + D), for an explicit layout.
+- ``state()`` is the single-agent observation (``state_space``).
+- Reward: the shared cooperative single-agent reward, plus for each agent
+  ``-local_thrust_weight * ((F_i - mean F) / 1e6 N)^2``.
+- Truncation of all agents at the end of the episode (then ``agents`` is empty); never
+  terminates. Info of each agent: its own entries of the single env's per-turbine info
+  (floats; ``saturated`` a bool), the farm floats and the two shared reward terms.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from apc_env.core import SimParams
+from apc_env.scenario import Scenario
+
+from .episodes import FARM_INFO_KEYS, REWARD_INFO_KEYS, TURBINE_INFO_KEYS
+from .gym_env import WakedFarmEnv
+from .render import RENDER_MODES
+
+__all__ = ["WakedFarmParallelEnv", "parallel_env"]
+
+N_LOCAL_TURBINE = 8
+N_FARM = 8
+N_POSITION = 2
+
+
+class WakedFarmParallelEnv(ParallelEnv):
+    """One agent per turbine of :class:`~apc_env.envs.gym_env.WakedFarmEnv` (see the module docstring)."""
+
+    metadata = {"name": "waked_farm_v0", "render_modes": list(RENDER_MODES), "render_fps": 10, "is_parallelizable": True}
+
+    def __init__(
+        self,
+        scenario: str | Scenario | Any = "paper_13",
+        *,
+        local_thrust_weight: float = 0.0,
+        thrust_weight: float = 0.0,
+        render_mode: str | None = None,
+        sim: SimParams | None = None,
+        **overrides: Any,
+    ) -> None:
+        local_thrust_weight = float(local_thrust_weight)
+        if not math.isfinite(local_thrust_weight) or local_thrust_weight < 0:
+            raise ValueError(f"local_thrust_weight: must be finite and >= 0, got {local_thrust_weight}")
+        self.env = WakedFarmEnv(scenario, thrust_weight=thrust_weight, render_mode=render_mode, sim=sim, **overrides)
+        self.render_mode = render_mode
+        self.local_thrust_weight = local_thrust_weight
+        layout = self.env.obs_layout
+        n = layout.n_turbines
+        self._n = n
+        self.possible_agents = [f"turbine_{i}" for i in range(n)]
+        self.agents: list[str] = []
+        self.state_space = self.env.observation_space
+        # local observation = gathered from [global obs, positions]; index table (N, 18)
+        d = layout.size
+        own = np.arange(N_LOCAL_TURBINE)[None, :] * n + np.arange(n)[:, None]
+        farm = np.broadcast_to(layout.farm_offset + np.arange(N_FARM), (n, N_FARM))
+        pos = d + np.arange(n)[:, None] * N_POSITION + np.arange(N_POSITION)[None, :]
+        self._gather = np.concatenate([own, farm, pos], axis=1)
+        self._buffer = np.zeros(d + n * N_POSITION, dtype=np.float32)
+        self._buffer[d:] = self._positions().ravel()
+        glow, ghigh = layout.low, layout.high
+        low = np.concatenate([glow[own[0]], glow[farm[0]], np.zeros(N_POSITION, np.float32)])
+        high = np.concatenate([ghigh[own[0]], ghigh[farm[0]], np.ones(N_POSITION, np.float32)])
+        self._local_bounds = (low.astype(np.float32), high.astype(np.float32))
+        self._global_obs: np.ndarray | None = None
+
+    def _positions(self) -> np.ndarray:
+        """(N, 2) position features in [0, 1)."""
+        lay = self.env.base_scenario.layout
+        if lay.is_grid:
+            i = np.arange(self._n)
+            return np.stack([(i // lay.cols) / lay.rows, (i % lay.cols) / lay.cols], axis=1)
+        xy = self.env.turbine_xy_m
+        lo = xy.min(axis=0)
+        return (xy - lo) / (xy.max(axis=0) - lo + lay.rotor_diameter_m)
+
+    # ------------------------------------------------------------------ spaces
+    @functools.lru_cache(maxsize=None)  # noqa: B019 - one cache per env object, as PettingZoo recommends
+    def observation_space(self, agent: str) -> spaces.Box:
+        self._index(agent)
+        return spaces.Box(self._local_bounds[0].copy(), self._local_bounds[1].copy(), dtype=np.float32)
+
+    @functools.lru_cache(maxsize=None)  # noqa: B019
+    def action_space(self, agent: str) -> spaces.Box:
+        self._index(agent)
+        return spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+
+    def _index(self, agent: str) -> int:
+        try:
+            return self.possible_agents.index(agent)
+        except ValueError:
+            raise ValueError(f"agent: unknown agent {agent!r} (agents: turbine_0 ... turbine_{self._n - 1})") from None
+
+    # ------------------------------------------------------------------ API
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = self.env.reset(seed=seed, options=options)
+        self.agents = self.possible_agents[:]
+        return self._split_obs(obs), self._split_info(info)
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() with no live agents: the episode has ended (or not started); call reset()")
+        if actions.keys() != set(self.agents):
+            missing = sorted(set(self.agents) - actions.keys())
+            extra = sorted(actions.keys() - set(self.agents))
+            raise ValueError(f"actions: need exactly one per live agent; missing {missing}, unknown {extra}")
+        vec = np.empty(self._n)
+        for i, agent in enumerate(self.possible_agents):
+            a = np.asarray(actions[agent], dtype=np.float64)
+            if a.size != 1 or a.ndim > 1:
+                raise ValueError(f"actions[{agent!r}]: expected shape (1,), got {a.shape}")
+            if not np.isfinite(a).all():
+                raise ValueError(f"actions[{agent!r}] contains NaN or inf")
+            vec[i] = a.reshape(())
+        obs, reward, terminated, truncated, info = self.env.step(vec)
+        if self.local_thrust_weight:
+            f = info["thrust_n"]
+            dev = (f - f.mean()) * 1e-6
+            rewards_arr = reward - self.local_thrust_weight * dev * dev
+            rewards = dict(zip(self.possible_agents, rewards_arr.tolist()))
+        else:
+            rewards = dict.fromkeys(self.possible_agents, reward)
+        observations = self._split_obs(obs)
+        infos = self._split_info(info)
+        terminations = dict.fromkeys(self.possible_agents, bool(terminated))
+        truncations = dict.fromkeys(self.possible_agents, bool(truncated))
+        if terminated or truncated:
+            self.agents = []
+        return observations, rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        """The single-agent (global) observation now."""
+        if self._global_obs is None:
+            raise RuntimeError("state() before reset(): call reset() first")
+        return self._global_obs.copy()
+
+    def render(self):
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+    @property
+    def unwrapped(self) -> WakedFarmParallelEnv:
+        return self
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.env.scenario
+
+    @property
+    def turbine_xy_m(self) -> np.ndarray:
+        return self.env.turbine_xy_m
+
+    # ------------------------------------------------------------------ helpers
+    def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
+        self._global_obs = obs
+        buf = self._buffer
+        buf[: obs.size] = obs
+        local = buf[self._gather]
+        return dict(zip(self.possible_agents, local))
+
+    def _split_info(self, info: dict[str, Any]) -> dict[str, dict[str, Any]]:
+        columns = [info[k].tolist() for k in TURBINE_INFO_KEYS]
+        farm = {k: info[k] for k in FARM_INFO_KEYS}
+        for k in REWARD_INFO_KEYS:
+            if k in info:
+                farm[k] = info[k]
+        out = {}
+        for agent, values in zip(self.possible_agents, zip(*columns)):
+            entry = dict(zip(TURBINE_INFO_KEYS, values))
+            entry.update(farm)
+            out[agent] = entry
+        return out
+
+
+def parallel_env(scenario: str | Scenario | Any = "paper_13", **kwargs: Any) -> WakedFarmParallelEnv:
+    """The PettingZoo parallel env (``local_thrust_weight``, ``thrust_weight``, ``render_mode``,
+    ``sim`` and the scenario overrides as keywords)."""
+    return WakedFarmParallelEnv(scenario, **kwargs)

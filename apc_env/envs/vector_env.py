@@ -1,0 +1,257 @@
+"""The native batched Gymnasium ``VectorEnv``: ``num_envs`` farms on one batched core state.
+
+Sub-env i behaves exactly (bitwise) like ``WakedFarmEnv`` reset with seed ``s + i`` when the
+vector env is reset with seed ``s``: each sub-env has its own generator, and the core's
+farms do not interact. A step is one call of the core for all farms; Python loops run only
+over the sub-envs being reset (each draws its own scenario).
+
+Autoreset (``metadata["autoreset_mode"]``): ``NEXT_STEP`` (default, as Gymnasium's own
+vector envs) resets a finished sub-env on the following ``step``, ignoring its action and
+returning its reset observation with reward 0; ``SAME_STEP`` resets it within the step that
+ended it and returns the final observation in ``info["final_obs"]`` (object array, None
+where not final) and the final info in ``info["final_info"]``. Infos are dicts of arrays
+with a leading ``num_envs`` axis and ``_key`` boolean masks.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from apc_env.core import SimParams
+from apc_env.scenario import Scenario
+
+from .episodes import REWARD_INFO_KEYS, EpisodeBatch, resolve
+from .observation import ObservationLayout
+from .render import RENDER_MODES, FarmRenderer, check_render_mode
+
+__all__ = ["WakedFarmVectorEnv"]
+
+
+class WakedFarmVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`~apc_env.envs.gym_env.WakedFarmEnv` on one batched core.
+
+    Same keywords as the single env (``scenario``, overrides, ``thrust_weight``,
+    ``render_mode``, ``sim``) plus ``autoreset_mode``. ``reset(seed=s)`` seeds sub-env i
+    with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
+    ``options={"reset_mask": mask}`` resets only the masked sub-envs.
+    """
+
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        scenario: str | Scenario | Any = "paper_13",
+        *,
+        autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+        thrust_weight: float = 0.0,
+        render_mode: str | None = None,
+        sim: SimParams | None = None,
+        **overrides: Any,
+    ) -> None:
+        mode = autoreset_mode if isinstance(autoreset_mode, AutoresetMode) else AutoresetMode(autoreset_mode)
+        if mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode: expected NEXT_STEP or SAME_STEP, got {mode}")
+        base, sim = resolve(scenario, sim, overrides)
+        self.render_mode = check_render_mode(render_mode)
+        self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight)
+        self.num_envs = self._batch.num
+        self.autoreset_mode = mode
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        n = base.n_turbines
+        self.base_scenario = base
+        self.obs_layout: ObservationLayout = self._batch.layout
+        self.single_observation_space = self.obs_layout.space()
+        self.single_action_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.turbine_xy_m = self._batch.turbine_xy_m
+        self._rngs: list[np.random.Generator | None] = [None] * self.num_envs
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._renderer: FarmRenderer | None = None
+        self._history: deque | None = deque(maxlen=FarmRenderer.history_steps) if render_mode else None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def scenarios(self) -> list[Scenario]:
+        """The concrete scenario of each sub-env's current episode."""
+        return list(self._batch.scenarios)
+
+    @property
+    def model(self):
+        return self._batch.model
+
+    @property
+    def state(self):
+        """The core's batched :class:`apc_env.core.FarmState`."""
+        return self._batch.state
+
+    @property
+    def np_randoms(self) -> list[np.random.Generator | None]:
+        """Each sub-env's generator (what ``env.np_random`` is for a single env)."""
+        return list(self._rngs)
+
+    # ------------------------------------------------------------------ API
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        b = self._batch
+        mask = None
+        if options and "reset_mask" in options:
+            mask = np.asarray(options["reset_mask"])
+            if mask.shape != (self.num_envs,) or mask.dtype != np.bool_:
+                raise ValueError(f"options['reset_mask']: expected a bool array of shape ({self.num_envs},), got {mask.dtype} {mask.shape}")
+            if not mask.any():
+                raise ValueError("options['reset_mask']: must contain at least one True")
+            if b.state is None and not mask.all():
+                raise ValueError("options['reset_mask']: the first reset must reset every sub-env")
+        seeds = self._seed_list(seed)
+        chosen = range(self.num_envs) if mask is None else np.flatnonzero(mask)
+        for i in chosen:
+            if seeds[i] is not None or self._rngs[i] is None:
+                self._rngs[i], _ = seeding.np_random(seeds[i])
+        b.reset(self._rngs, None if mask is None or mask.all() else mask)
+        if mask is None:
+            self._autoreset[:] = False
+        else:
+            self._autoreset[mask] = False
+        if self._history is not None:
+            self._history.clear()
+            self._record()
+        info = self._info(np.ones(self.num_envs, bool) if mask is None else mask, with_reward=False)
+        return b.observation(), info
+
+    def step(self, actions: Any):
+        b = self._batch
+        if b.state is None:
+            raise RuntimeError("step() before reset(): call reset() first")
+        a = b.check_actions(actions, "actions")
+        mode_next = self.autoreset_mode == AutoresetMode.NEXT_STEP
+        resetting = self._autoreset if mode_next else np.zeros(self.num_envs, bool)
+        if resetting.all():
+            b.reset(self._rngs)
+        else:
+            if resetting.any():
+                a = a.copy()
+                a[resetting] = 0.0  # ignored: these farms are replaced below
+                b.steps[resetting] = 0  # their episode is over; the step is discarded
+            b.step(a)
+            if resetting.any():
+                b.reset(self._rngs, resetting)
+        truncated = b.truncated.copy()
+        if self._history is not None:
+            self._record()
+        stepped = ~resetting
+        obs = b.observation()
+        info = self._info(np.ones(self.num_envs, bool), with_reward=stepped)
+        reward = np.where(resetting, 0.0, b.reward)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        if mode_next:
+            self._autoreset = truncated
+        elif truncated.any():
+            final_obs = np.full(self.num_envs, None, dtype=object)
+            for i in np.flatnonzero(truncated):
+                final_obs[i] = obs[i].copy()
+            final_info = _masked(info, truncated)
+            b.reset(self._rngs, None if truncated.all() else truncated)
+            new_obs = b.observation()
+            obs[truncated] = new_obs[truncated]
+            fresh = self._info(truncated, with_reward=np.zeros(self.num_envs, bool))
+            info = _merge_rows(info, fresh, truncated)
+            info["final_obs"], info["_final_obs"] = final_obs, truncated.copy()
+            info["final_info"], info["_final_info"] = final_info, truncated.copy()
+        return obs, reward, terminated, truncated, info
+
+    def render(self):
+        """Frames of every sub-env (``rgb_array``), or None after showing sub-env 0 (``human``)."""
+        if self.render_mode is None:
+            return None
+        if self._batch.state is None:
+            raise RuntimeError("render() before reset(): call reset() first")
+        if self._renderer is None:
+            self._renderer = FarmRenderer(self.turbine_xy_m, self._batch.rated_power_w)
+        if self.render_mode == "human":
+            self._renderer.show(self._renderer.frame(self._batch, 0, self._history_of(0)))
+            return None
+        return tuple(self._renderer.frame(self._batch, i, self._history_of(i)) for i in range(self.num_envs))
+
+    def render_env(self, index: int) -> np.ndarray:
+        """The rgb frame of one sub-env."""
+        if self._renderer is None:
+            self._renderer = FarmRenderer(self.turbine_xy_m, self._batch.rated_power_w)
+        return self._renderer.frame(self._batch, index, self._history_of(index))
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    # ------------------------------------------------------------------ helpers
+    def _seed_list(self, seed: int | list[int | None] | None) -> list[int | None]:
+        if seed is None:
+            return [None] * self.num_envs
+        if isinstance(seed, (int, np.integer)):
+            return [int(seed) + i for i in range(self.num_envs)]
+        seeds = list(seed)
+        if len(seeds) != self.num_envs:
+            raise ValueError(f"seed: a list of seeds must have num_envs = {self.num_envs} entries, got {len(seeds)}")
+        return seeds
+
+    def _info(self, mask: np.ndarray, with_reward: np.ndarray | bool) -> dict[str, Any]:
+        b = self._batch
+        info: dict[str, Any] = {}
+        for key, value in b.info_arrays(copy=True).items():
+            info[key] = value
+            info["_" + key] = mask.copy()
+        reward_mask = mask & with_reward
+        if np.any(reward_mask):
+            info["reward_tracking"] = np.where(reward_mask, b.reward_tracking, 0.0)
+            info["reward_thrust"] = np.where(reward_mask, b.reward_thrust, 0.0)
+            for key in REWARD_INFO_KEYS:
+                info["_" + key] = reward_mask.copy()
+        return info
+
+    def _record(self) -> None:
+        b = self._batch
+        self._history.append((b.time_grid_s[b.steps], b.farm_reference_now_w.copy(), b.farm_power_w.copy()))
+
+    def _history_of(self, i: int) -> list[tuple[float, float, float]]:
+        if self._history is None:
+            return []
+        rows = [(t[i], r[i], p[i]) for t, r, p in self._history]
+        # keep only the current episode: time must be increasing up to the end
+        for k in range(len(rows) - 1, 0, -1):
+            if rows[k][0] <= rows[k - 1][0]:
+                return rows[k:]
+        return rows
+
+
+def _masked(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
+    """A copy of a vector info whose ``_key`` masks are restricted to ``mask``."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if key.startswith("_"):
+            out[key] = value & mask
+        else:
+            out[key] = value.copy()
+    return out
+
+
+def _merge_rows(info: dict[str, Any], fresh: dict[str, Any], rows: np.ndarray) -> dict[str, Any]:
+    """``info`` with the rows ``rows`` of every entry replaced by ``fresh`` (reset info)."""
+    out: dict[str, Any] = {}
+    for key, value in info.items():
+        if key.startswith("_"):
+            continue
+        if key in fresh:
+            v = value.copy()
+            v[rows] = fresh[key][rows]
+            out[key], out["_" + key] = v, info["_" + key]
+        else:  # a step-only key (the reward terms): absent for the reset rows
+            out[key], out["_" + key] = value, info["_" + key] & ~rows
+    return out

@@ -1,0 +1,245 @@
+"""The native vector env: make_vec, bitwise equality with single envs, autoreset modes, masks."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+import apc_env  # noqa: F401
+from apc_env.envs import WakedFarmEnv, WakedFarmVectorEnv
+
+ENV_ID = "apc_env/WakedFarm-v0"
+SHORT = {"episode_s": 10.0, "eval_start_s": 0.0}  # 100 steps
+
+
+def actions(rng: np.random.Generator, b: int, n: int = 9) -> np.ndarray:
+    # a little beyond [-1, 1] so that clipping is exercised too
+    return rng.uniform(-1.1, 1.1, (b, n)).astype(np.float32)
+
+
+def test_make_vec_vector_entry_point():
+    env = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", scenario="paper_12.75", **SHORT)
+    assert isinstance(env.unwrapped, WakedFarmVectorEnv)
+    assert env.num_envs == 4
+    assert env.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+    assert env.single_action_space == gym.spaces.Box(-1, 1, (9,), np.float32)
+    assert env.observation_space.shape == (4, 80) and env.action_space.shape == (4, 9)
+    obs, info = env.reset(seed=0)
+    assert obs.shape == (4, 80) and obs.dtype == np.float32
+    assert env.observation_space.contains(obs)
+    obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    assert reward.shape == terminated.shape == truncated.shape == (4,)
+    assert reward.dtype == np.float64 and terminated.dtype == bool and truncated.dtype == bool
+    assert [s.name for s in env.unwrapped.scenarios] == ["paper_12.75"] * 4
+    env.close()
+
+
+def test_vector_info_convention():
+    env = WakedFarmVectorEnv(3, "test_4x2", **SHORT)
+    _, info = env.reset(seed=0)
+    for _ in range(2):
+        _, _, _, _, info = env.step(env.action_space.sample())
+    turbine = ("power_w", "power_demand_w", "thrust_n", "rotor_speed_rpm", "pitch_deg", "gen_torque_nm",
+               "wind_speed_m_s", "wind_speed_est_m_s", "available_power_w", "saturated")
+    farm = ("farm_power_w", "farm_reference_w", "time_s", "reward_tracking", "reward_thrust")
+    assert {k for k in info if not k.startswith("_")} == set(turbine + farm)
+    for key in turbine:
+        assert info[key].shape == (3, 8), key
+        assert info["_" + key].dtype == bool and info["_" + key].all()
+    for key in farm:
+        assert info[key].shape == (3,), key
+        assert info["_" + key].all()
+    np.testing.assert_allclose(info["time_s"], 0.2)
+
+
+@pytest.mark.parametrize("scenario", ["paper_13", "train_3x3_short"])
+def test_sub_env_i_equals_single_env_seed_s_plus_i(scenario):
+    """Bitwise, across an autoreset (100-step episodes, 250 steps)."""
+    b, seed = 4, 11
+    venv = WakedFarmVectorEnv(b, scenario, thrust_weight=0.3, **SHORT)
+    singles = [WakedFarmEnv(scenario, thrust_weight=0.3, **SHORT) for _ in range(b)]
+    obs, _ = venv.reset(seed=seed)
+    for i, env in enumerate(singles):
+        o, _ = env.reset(seed=seed + i)
+        assert np.array_equal(obs[i], o)
+    rng = np.random.default_rng(0)
+    done = np.zeros(b, bool)
+    n_resets = 0
+    for _ in range(250):
+        a = actions(rng, b)
+        obs, rew, term, trunc, info = venv.step(a)
+        for i, env in enumerate(singles):
+            if done[i]:  # NEXT_STEP: the vector env resets this sub-env now
+                o, inf = env.reset()
+                r, t = 0.0, False
+                n_resets += 1
+            else:
+                o, r, _, t, inf = env.step(a[i])
+            assert np.array_equal(obs[i], o)
+            assert rew[i] == r and trunc[i] == t and not term[i]
+            assert np.array_equal(info["power_w"][i], inf["power_w"])
+            assert info["farm_reference_w"][i] == inf["farm_reference_w"]
+        done = trunc
+    assert n_resets == 2 * b
+    assert [s.wind for s in venv.scenarios] == [e.unwrapped.scenario.wind for e in singles]
+
+
+def test_next_step_autoreset():
+    env = WakedFarmVectorEnv(2, "paper_13", episode_s=0.3, eval_start_s=0.0)
+    env.reset(seed=0)
+    for k in range(3):
+        _, _, _, trunc, info = env.step(np.zeros((2, 9)))
+        assert trunc.all() == (k == 2)
+    obs, reward, term, trunc, info = env.step(np.full((2, 9), np.float32(0.7)))  # action ignored
+    assert not trunc.any() and not term.any() and (reward == 0).all()
+    assert "reward_tracking" not in info
+    np.testing.assert_array_equal(info["time_s"], 0.0)
+    np.testing.assert_allclose(env.obs_layout.decode(obs)["power_demand_w"], 2.5e6)
+
+
+def test_same_step_autoreset_has_final_obs_and_info():
+    b = 3
+    env = WakedFarmVectorEnv(b, "train_3x3_short", autoreset_mode=AutoresetMode.SAME_STEP, episode_s=0.5, eval_start_s=0.0)
+    assert env.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP
+    singles = [WakedFarmEnv("train_3x3_short", episode_s=0.5, eval_start_s=0.0) for _ in range(b)]
+    env.reset(seed=4)
+    for i, s in enumerate(singles):
+        s.reset(seed=4 + i)
+    rng = np.random.default_rng(1)
+    for k in range(5):
+        a = actions(rng, b)
+        obs, reward, term, trunc, info = env.step(a)
+        outs = [s.step(a[i]) for i, s in enumerate(singles)]
+    assert trunc.all()
+    assert info["_final_obs"].all() and info["_final_info"].all()
+    for i, (o, r, _, t, inf) in enumerate(outs):
+        assert np.array_equal(info["final_obs"][i], o)
+        assert reward[i] == r
+        assert info["final_info"]["farm_power_w"][i] == inf["farm_power_w"]
+        assert info["final_info"]["reward_tracking"][i] == inf["reward_tracking"]
+        o2, inf2 = singles[i].reset()
+        assert np.array_equal(obs[i], o2)  # the reset observation, same step
+        assert info["time_s"][i] == 0.0 and info["farm_power_w"][i] == inf2["farm_power_w"]
+    assert not info["_reward_tracking"].any()  # the top-level info is the reset info
+    obs, reward, term, trunc, info = env.step(actions(rng, b))
+    assert not trunc.any() and "final_obs" not in info
+
+
+def test_reset_mask_resets_only_the_masked_envs():
+    b = 4
+    env = WakedFarmVectorEnv(b, "train_3x3_short", **SHORT)
+    singles = [WakedFarmEnv("train_3x3_short", **SHORT) for _ in range(b)]
+    env.reset(seed=20)
+    for i, s in enumerate(singles):
+        s.reset(seed=20 + i)
+    rng = np.random.default_rng(2)
+    for _ in range(25):
+        a = actions(rng, b)
+        env.step(a)
+        for i, s in enumerate(singles):
+            s.step(a[i])
+    mask = np.array([False, True, False, True])
+    obs, info = env.reset(seed=[None, 100, None, None], options={"reset_mask": mask})
+    assert np.array_equal(info["_power_w"], mask)
+    expected = [None, singles[1].reset(seed=100)[0], None, singles[3].reset()[0]]
+    for i in (1, 3):
+        assert np.array_equal(obs[i], expected[i])
+    for _ in range(30):
+        a = actions(rng, b)
+        obs, rew, _, _, _ = env.step(a)
+        for i, s in enumerate(singles):
+            o, r, *_ = s.step(a[i])
+            assert np.array_equal(obs[i], o) and rew[i] == r
+
+
+def test_partial_autoreset_after_staggered_episodes():
+    """After a masked reset the sub-envs end at different steps; NEXT_STEP resets only those."""
+    b = 3
+    env = WakedFarmVectorEnv(b, "paper_13", episode_s=1.0, eval_start_s=0.0)
+    singles = [WakedFarmEnv("paper_13", episode_s=1.0, eval_start_s=0.0) for _ in range(b)]
+    env.reset(seed=0)
+    for i, s in enumerate(singles):
+        s.reset(seed=i)
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        a = actions(rng, b)
+        env.step(a)
+        for i, s in enumerate(singles):
+            s.step(a[i])
+    env.reset(options={"reset_mask": np.array([True, False, False])})
+    singles[0].reset()
+    done = np.zeros(b, bool)
+    for _ in range(25):
+        a = actions(rng, b)
+        obs, rew, _, trunc, _ = env.step(a)
+        for i, s in enumerate(singles):
+            o, r = (s.reset()[0], 0.0) if done[i] else s.step(a[i])[:2]
+            assert np.array_equal(obs[i], o) and rew[i] == r
+        done = trunc
+
+
+def test_bad_actions_and_options():
+    env = WakedFarmVectorEnv(2, "paper_13", **SHORT)
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(seed=0, options={"reset_mask": np.array([True, False])})  # first reset must be full
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions: expected shape \(2, 9\), got \(9,\)"):
+        env.step(np.zeros(9))
+    bad = np.zeros((2, 9))
+    bad[1, 3] = np.nan
+    with pytest.raises(ValueError, match="NaN or inf"):
+        env.step(bad)
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.array([1, 0])})
+    with pytest.raises(ValueError, match="reset_mask"):
+        env.reset(options={"reset_mask": np.zeros(2, bool)})
+    with pytest.raises(ValueError, match="seed"):
+        env.reset(seed=[1, 2, 3])
+    with pytest.raises(ValueError, match="autoreset_mode"):
+        WakedFarmVectorEnv(2, "paper_13", autoreset_mode=AutoresetMode.DISABLED)
+
+
+def test_vector_render_rgb_array():
+    env = WakedFarmVectorEnv(2, "paper_13", render_mode="rgb_array", **SHORT)
+    env.reset(seed=0)
+    for _ in range(5):
+        env.step(env.action_space.sample())
+    frames = env.render()
+    assert len(frames) == 2
+    for f in frames:
+        assert f.dtype == np.uint8 and f.ndim == 3 and f.shape[2] == 3
+    env.close()
+
+
+def test_sync_vectorisation_of_the_single_env_agrees():
+    native = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="vector_entry_point", **SHORT)
+    sync = gym.make_vec(ENV_ID, num_envs=2, vectorization_mode="sync", **SHORT)
+    a, _ = native.reset(seed=3)
+    b, _ = sync.reset(seed=3)
+    assert np.array_equal(a, b)
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        act = actions(rng, 2)
+        a, ra, *_ = native.step(act)
+        b, rb, *_ = sync.step(act)
+        assert np.array_equal(a, b) and np.array_equal(ra, rb)
+
+
+def test_big_batch_sub_envs_equal_single_envs():
+    """A batch of 20 farms: the picked sub-envs are bitwise the single envs."""
+    b, seed = 20, 40
+    venv = WakedFarmVectorEnv(b, "train_3x3_short", **SHORT)
+    picks = (0, 7, 19)
+    singles = {i: WakedFarmEnv("train_3x3_short", **SHORT) for i in picks}
+    obs, _ = venv.reset(seed=seed)
+    for i, env in singles.items():
+        assert np.array_equal(obs[i], env.reset(seed=seed + i)[0])
+    rng = np.random.default_rng(5)
+    for _ in range(30):
+        a = actions(rng, b)
+        obs, rew, *_ = venv.step(a)
+        for i, env in singles.items():
+            o, r, *_ = env.step(a[i])
+            assert np.array_equal(obs[i], o) and rew[i] == r
