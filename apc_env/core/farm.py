@@ -24,7 +24,7 @@ import numpy as np
 from . import wake as wk
 from .controller import ControllerParams, TorqueCurve, pitch_gain_schedule
 from .estimator import EstimatorParams, available_power_w, estimator_step
-from .inflow import InflowParams, kaimal_series, lanes, wind_frame
+from .inflow import InflowParams, kaimal_batch, kaimal_series, lanes, wind_frame
 from .turbine import AeroTable, TurbineParams, aero_torque_thrust, load_aero_table
 
 
@@ -180,7 +180,8 @@ class FarmState:
     # wake
     wind_factor_prev: np.ndarray  # rotor-effective wind / ambient at the last tick
     wind_factor_next: np.ndarray  # ... at the next tick
-    wind_block: np.ndarray  # (K, B, N) rotor wind for each control step until the next tick
+    wind_tick: np.ndarray  # (B, N) rotor wind at the last wake tick
+    wind_rate: np.ndarray  # (B, N) its change per control step until the next tick
     ti_now: np.ndarray  # turbulence intensity at each rotor, for the current tick
     ti_next: np.ndarray
     hist_ct: np.ndarray  # (L, B, N) ring buffer of thrust coefficients at the wake ticks (time-major)
@@ -235,9 +236,9 @@ class FarmModel:
         demand = np.minimum(np.maximum(demand, 0.0), t.rated_power_w)
         k = sim.steps_per_wake_tick
         if state.aligned:
-            v = state.wind_block[int(state.steps[0]) % k].copy()  # a view would change at the tick
+            v = state.wind_tick + state.wind_rate * float(int(state.steps[0]) % k)
         else:
-            v = state.wind_block[state.steps % k, np.arange(state.steps.size)]
+            v = state.wind_tick + state.wind_rate * (state.steps % k)[:, None]
         q = self._q_coef * v * v
         qv = q * v
         r_over_v = t.rotor_radius_m / v
@@ -294,25 +295,32 @@ class FarmModel:
             self._wake_tick(state, None if due.all() else due)
         return state
 
-    def _fill_wind_block(self, state: FarmState, farms: np.ndarray | slice) -> None:
-        """Rotor wind of the given farms for each control step until their next wake tick.
+    def _next_tick_wind(self, state: FarmState, farms: np.ndarray | slice, first: bool = False) -> None:
+        """Rotor wind of the given farms at their next wake tick, and the ramp towards it.
 
-        Everything it needs is known at the tick: the wind factor interpolates linearly
-        between this tick and the next, the ambient fluctuations and the wake turbulence
-        are pre-drawn series. Doing it once per tick keeps the per-step work small.
+        The rotor wind is evaluated at the wake ticks and interpolated linearly in between:
+        the wake factor is linear between ticks by construction, the wake turbulence series
+        is sampled at the tick interval, and the ambient fluctuations (1 s samples) lose
+        only what varies faster than the tick. ``first``: also set the wind at the reset.
         """
         k = self.sim.steps_per_wake_tick
-        j = np.arange(k)[:, None]
-        times = state.time_s[farms][None, :] + j * self.sim.control_dt_s  # (K, b)
-        prev = state.wind_factor_prev[farms]
-        nxt = state.wind_factor_next[farms]
-        v = self._ambient(state, farms, times) * (prev + (nxt - prev) * (j[:, :, None] / k))
+        t_next = state.time_s[farms] + k * self.sim.control_dt_s
+        if first:
+            state.wind_tick[farms] = self._rotor_wind_at(state, farms, state.time_s[farms], state.wind_factor_prev[farms])
+        else:
+            state.wind_tick[farms] = state.wind_tick[farms] + k * state.wind_rate[farms]
+        nxt = self._rotor_wind_at(state, farms, t_next, state.wind_factor_next[farms])
+        state.wind_rate[farms] = (nxt - state.wind_tick[farms]) * (1.0 / k)
+
+    def _rotor_wind_at(self, state: FarmState, farms, time_s: np.ndarray, factor: np.ndarray) -> np.ndarray:
+        """Ambient wind times wake factor, plus wake turbulence, at ``time_s`` (b,), (b, N)."""
+        v = self._ambient(state, farms, time_s) * factor
         if state.wake_xi is not None:
-            v = v + state.wake_sigma_m_s[farms] * self._wake_noise(state, farms, times)
-        state.wind_block[:, farms] = np.maximum(v, 1.0)
+            v = v + state.wake_sigma_m_s[farms] * self._wake_noise(state, farms, time_s)
+        return np.maximum(v, 1.0)
 
     def _wake_noise(self, state: FarmState, farms, times: np.ndarray) -> np.ndarray:
-        """Unit-std wake turbulence (K, b, N) of the given farms' rotors at ``times`` (K, b).
+        """Unit-std wake turbulence (..., b, N) of the given farms' rotors at ``times`` (..., b).
 
         The series are stored time-major (S, B, N): at one time the values of all farms are
         one contiguous block (cache-friendly at large B).
@@ -322,10 +330,10 @@ class FarmModel:
         pos = np.minimum(times * (1.0 / self.sim.inflow.sample_dt_s), s - 1.000001)
         f, i0 = np.modf(pos)
         rows = np.arange(b * n).reshape(b, n)[farms]
-        base = (i0.astype(np.intp) * (b * n))[:, :, None] + rows[None]
+        base = (i0.astype(np.intp) * (b * n))[..., None] + rows
         flat = xi.reshape(-1)
         lo = flat.take(base)
-        return lo + f[:, :, None] * (flat.take(base + b * n) - lo)
+        return lo + f[..., None] * (flat.take(base + b * n) - lo)
 
     def _wake_sigma(self, cond: FarmConditions, ti: np.ndarray) -> np.ndarray:
         """Std (m/s) of wake-generated turbulence: gain * U * sqrt(TI^2 - TI0^2)."""
@@ -370,7 +378,7 @@ class FarmModel:
         state.wind_factor_next[farms] = fac[farms]
         state.ti_next[farms] = ti[farms]
         state.wake_sigma_m_s[farms] = self._wake_sigma(state.conditions, state.ti_now)[farms]
-        self._fill_wind_block(state, slice(None) if mask is None else farms)
+        self._next_tick_wind(state, slice(None) if mask is None else farms)
 
     def _delayed(self, state: FarmState, g: WakeGeometry, sel) -> tuple[np.ndarray, np.ndarray]:
         """Upstream Ct and TI of each pair at the time its air left the upstream rotor."""
@@ -481,7 +489,7 @@ class FarmModel:
             power_w=zeros.copy(), thrust_n=zeros.copy(), ct=zeros.copy(), saturated=np.zeros((bsz, nt), bool),
             wind_speed_m_s=zeros.copy(), available_power_w=zeros.copy(),
             wind_factor_prev=np.ones((bsz, nt)), wind_factor_next=np.ones((bsz, nt)),
-            wind_block=np.zeros((self.sim.steps_per_wake_tick, bsz, nt)), aligned=True,
+            wind_tick=zeros.copy(), wind_rate=zeros.copy(), aligned=True,
             ti_now=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
             ti_next=np.broadcast_to(cond.turbulence_intensity[:, None], (bsz, nt)).copy(),
             hist_ct=np.zeros((geo.history_len, bsz, nt)), hist_ti=np.zeros((geo.history_len, bsz, nt)),
@@ -491,7 +499,7 @@ class FarmModel:
         )
         state.ambient_m_s = np.array(self._ambient(state, slice(None), state.time_s), dtype=float)
         self._settle(state, demand)
-        self._fill_wind_block(state, slice(None))
+        self._next_tick_wind(state, slice(None), first=True)
         return state
 
     def _wake_turbulence(self, cond: FarmConditions, geo: WakeGeometry, rngs, duration_s: float):
@@ -507,14 +515,10 @@ class FarmModel:
                 "rngs: one numpy Generator per farm is needed for the wake turbulence "
                 "(or set WakeParams.wake_turbulence_gain = 0)"
             )
-        total = duration_s + 10.0
-        series = [
-            kaimal_series(rngs[b], cond.n_turbines, total, float(cond.wind_speed_m_s[b]),
-                          1.0 / float(cond.wind_speed_m_s[b]), self.sim.inflow,
-                          length_m=self.sim.wake.wake_turbulence_length_m)
-            for b in range(cond.batch_size)
-        ]
-        return np.ascontiguousarray(np.stack(series).transpose(2, 0, 1))  # time-major (S, B, N)
+        u = cond.wind_speed_m_s
+        series = kaimal_batch(list(rngs), cond.n_turbines, duration_s + 10.0, u, 1.0 / u, self.sim.inflow,
+                              length_m=self.sim.wake.wake_turbulence_length_m)
+        return np.ascontiguousarray(series.transpose(2, 0, 1))  # time-major (S, B, N)
 
     def _fluctuations(self, cond: FarmConditions, rngs, duration_s: float):
         if not np.any(cond.fluctuation_intensity > 0):
@@ -528,23 +532,22 @@ class FarmModel:
         u = cond.wind_speed_m_s[:, None]
         lead = (stream - stream.min(axis=1, keepdims=True)) / u
         offset = lead.max(axis=1, keepdims=True) - lead
-        # each farm draws its own series from its own generator, sized by its own layout,
-        # so that farm b of a batch draws exactly what it would draw alone
-        per_farm = []
-        for b in range(cond.batch_size):
-            if cond.fluctuation_intensity[b] > 0:
-                total = duration_s + float(offset[b].max()) + 10.0
-                per_farm.append(
-                    kaimal_series(rngs[b], int(lane[b].max()) + 1, total, float(u[b, 0]),
-                                  float(cond.fluctuation_intensity[b]), self.sim.inflow)
-                )
-            else:
-                per_farm.append(np.zeros((1, 2)))
-        nlanes = max(p.shape[0] for p in per_farm)
-        samples = max(p.shape[1] for p in per_farm)
-        series = np.stack([
-            np.pad(p, ((0, nlanes - p.shape[0]), (0, samples - p.shape[1])), mode="edge") for p in per_farm
-        ])
+        # Each farm draws its own series from its own generator, sized by its own layout
+        # (its advection lead rounded up to 128 s), so that farm b of a batch draws exactly
+        # what it would draw alone; farms of the same size are synthesised together.
+        n_lanes = lane.max(axis=1) + 1
+        lead_s = 128.0 * np.ceil(offset.max(axis=1) / 128.0)
+        active = cond.fluctuation_intensity > 0
+        sizes = {(int(n_lanes[b]), float(lead_s[b])) for b in np.flatnonzero(active)}
+        nlanes = int(n_lanes.max())
+        samples = int(np.ceil((duration_s + 10.0 + lead_s.max()) / self.sim.inflow.sample_dt_s)) + 2
+        series = np.zeros((cond.batch_size, nlanes, samples), dtype=np.float32)
+        for lanes_b, lead_b in sorted(sizes):
+            group = np.flatnonzero(active & (n_lanes == lanes_b) & (lead_s == lead_b))
+            part = kaimal_batch([rngs[b] for b in group], lanes_b, duration_s + 10.0 + lead_b, u[group, 0],
+                                cond.fluctuation_intensity[group], self.sim.inflow)
+            series[group[:, None], np.arange(lanes_b)[None, :], : part.shape[-1]] = part
+            series[group, :lanes_b, part.shape[-1]:] = part[..., -1:]  # never read; edge value
         lane_flat = np.arange(cond.batch_size)[:, None] * nlanes + lane
         return series, lane_flat, offset
 
@@ -694,7 +697,7 @@ class FarmModel:
             arr = np.array(getattr(out, name), copy=True)
             arr[idx] = getattr(new, name)
             setattr(out, name, arr)
-        for name in ("hist_ct", "hist_ti", "wind_block"):
+        for name in ("hist_ct", "hist_ti"):
             arr = np.array(getattr(out, name), copy=True)
             arr[:, idx] = getattr(new, name)
             setattr(out, name, arr)
@@ -749,7 +752,7 @@ _PER_FARM_FIELDS = (
     "time_s", "steps", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm", "pitch_rad",
     "pitch_integral", "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w",
     "power_w", "thrust_n", "ct", "saturated", "wind_speed_m_s", "available_power_w", "wind_factor_prev",
-    "wind_factor_next", "ti_now", "ti_next", "head",
+    "wind_factor_next", "ti_now", "ti_next", "head", "wind_tick", "wind_rate",
     "ambient_m_s", "wake_sigma_m_s",
 )
 

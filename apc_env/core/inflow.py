@@ -20,7 +20,7 @@ class InflowParams:
     """Fluctuation synthesis settings."""
 
     kaimal_length_m: float = 340.2
-    sample_dt_s: float = 0.5
+    sample_dt_s: float = 1.0  # Kaimal energy above the 0.5 Hz Nyquist frequency is small
 
 
 def wind_frame(turbine_xy_m: np.ndarray, wind_direction_deg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -51,19 +51,45 @@ def kaimal_series(
 ) -> np.ndarray:
     """Zero-mean Kaimal fluctuations (m/s), shape (n_series, n_samples), std = intensity * U.
 
-    Random phases on the Kaimal amplitude spectrum, one inverse FFT per series; the std is
-    normalised exactly. ``length_m`` overrides the Kaimal length scale.
+    Complex Gaussian Fourier coefficients shaped by the Kaimal spectrum, one inverse FFT per
+    series; the std is normalised exactly. ``length_m`` overrides the Kaimal length scale.
+    """
+    return kaimal_batch([rng], n_series, duration_s, np.array([mean_speed_m_s]), np.array([intensity]), p, length_m)[0]
+
+
+def kaimal_batch(
+    rngs: list[np.random.Generator],
+    n_series: int,
+    duration_s: float,
+    mean_speed_m_s: np.ndarray,
+    intensity: np.ndarray,
+    p: InflowParams,
+    length_m: float | None = None,
+    chunk: int = 128,
+) -> np.ndarray:
+    """:func:`kaimal_series` for B farms at once, (B, n_series, n_samples), float32.
+
+    Farm b draws its phases from ``rngs[b]`` only, exactly as it would alone, so a batch
+    equals B single draws; the inverse FFTs run in chunks of farms.
     """
     n = int(np.ceil(duration_s / p.sample_dt_s)) + 2
     n_fft = 1 << int(np.ceil(np.log2(max(n, 16))))
     f = np.fft.rfftfreq(n_fft, p.sample_dt_s)[1:]
-    lu = (p.kaimal_length_m if length_m is None else length_m) / mean_speed_m_s
-    s = 4.0 * lu / (1.0 + 6.0 * f * lu) ** (5.0 / 3.0)
-    amp = np.sqrt(s)
-    phase = rng.uniform(0.0, 2.0 * np.pi, size=(n_series, f.size))
-    spec = np.zeros((n_series, f.size + 1), dtype=complex)
-    spec[:, 1:] = amp * np.exp(1j * phase)
-    u = np.fft.irfft(spec, n=n_fft, axis=1)[:, :n]
-    u -= u.mean(axis=1, keepdims=True)
-    std = u.std(axis=1, keepdims=True)
-    return u * (intensity * mean_speed_m_s / np.where(std > 0, std, 1.0))
+    length = p.kaimal_length_m if length_m is None else length_m
+    speeds = np.asarray(mean_speed_m_s, dtype=float)
+    out = np.empty((len(rngs), n_series, n), dtype=np.float32)
+    for lo in range(0, len(rngs), chunk):
+        hi = min(lo + chunk, len(rngs))
+        lu = (length / speeds[lo:hi])[:, None, None]
+        amp = np.sqrt(4.0 * lu / (1.0 + 6.0 * f * lu) ** (5.0 / 3.0))
+        # complex Gaussian coefficients: a Gaussian process with the Kaimal spectrum
+        z = np.stack([rngs[b].standard_normal(size=(n_series, f.size, 2)) for b in range(lo, hi)])
+        spec = np.zeros((hi - lo, n_series, f.size + 1), dtype=complex)
+        spec.real[..., 1:] = amp * z[..., 0]
+        spec.imag[..., 1:] = amp * z[..., 1]
+        u = np.fft.irfft(spec, n=n_fft, axis=-1)[..., :n]
+        u -= u.mean(axis=-1, keepdims=True)
+        std = u.std(axis=-1, keepdims=True)
+        scale = (np.asarray(intensity, dtype=float)[lo:hi] * speeds[lo:hi])[:, None, None]
+        out[lo:hi] = u * (scale / np.where(std > 0, std, 1.0))
+    return out

@@ -1,0 +1,149 @@
+"""The ``apc-bench`` command line: help, evaluate's JSON, clear errors, delegation to train and bench."""
+
+from __future__ import annotations
+
+import json
+import sys
+import types
+
+import pytest
+
+from apc_env.cli import build_parser, main
+from apc_env.evaluation import ENV_ID
+from apc_env.metrics import METRIC_KEYS
+
+COMMANDS = ("evaluate", "leaderboard", "reproduce", "train", "bench")
+SHORT = ["--set", "episode_s=30", "--set", "eval_start_s=10", "--set", "signal_start_s=10"]
+
+
+def run(argv, capsys):
+    """(exit code, stdout, stderr) of ``apc-bench argv``; SystemExit turned into its code."""
+    try:
+        code = main(argv)
+    except SystemExit as exc:
+        code = exc.code
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+def test_top_level_help_lists_every_command_with_examples(capsys):
+    code, out, _ = run(["--help"], capsys)
+    assert code == 0
+    for cmd in COMMANDS:
+        assert cmd in out
+    assert "examples:" in out and "apc-bench evaluate --policy ccl" in out
+
+
+@pytest.mark.parametrize("cmd", COMMANDS)
+def test_subcommand_help(cmd, capsys):
+    code, out, _ = run([cmd, "--help"], capsys)
+    assert code == 0
+    assert f"usage: apc-bench {cmd}" in out and "example:" in out
+
+
+def test_no_command_prints_help(capsys):
+    code, out, _ = run([], capsys)
+    assert code == 2 and "commands" in out
+
+
+def test_evaluate_writes_one_json_object(tmp_path, capsys):
+    path = tmp_path / "out" / "ccl.json"
+    code, out, _ = run(["evaluate", "--policy", "ccl", "--scenario", "paper_13", *SHORT, "--out", str(path)], capsys)
+    assert code == 0
+    data = json.loads(path.read_text())
+    assert isinstance(data, dict)
+    assert set(data) == {"policy", "scenario", "seed", "env_id", "version", *METRIC_KEYS}
+    assert data["policy"] == "ccl" and data["scenario"] == "paper_13" and data["seed"] == 0
+    assert data["env_id"] == ENV_ID
+    assert "RMSE (kW)" in out and "ccl on paper_13" in out
+
+
+def test_evaluate_several_seeds_writes_a_list(tmp_path, capsys):
+    path = tmp_path / "runs.json"
+    argv = ["evaluate", "--policy", "uniform", "--scenario", "paper_13", *SHORT, "--seeds", "3", "4", "--out", str(path)]
+    code, _, _ = run(argv, capsys)
+    assert code == 0
+    data = json.loads(path.read_text())
+    assert isinstance(data, list) and [d["seed"] for d in data] == [3, 4]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["evaluate", "--policy", "pid", "--scenario", "paper_13"], "unknown policy 'pid'"),
+        (["evaluate", "--policy", "ccl", "--scenario", "paper_99"], "unknown scenario 'paper_99'"),
+        (["evaluate", "--policy", "ccl", "--scenario", "nowhere.yaml"], "nowhere.yaml"),
+        (["evaluate", "--policy", "ccl", "--scenario", "paper_13", "--set", "speed=3"], "unknown scenario field 'speed'"),
+        (["evaluate", "--policy", "ccl", "--scenario", "paper_13", "--set", "episode_s"], "KEY=VALUE"),
+        (["evaluate", "--policy", "ccl", "--scenario", "paper_13", "--seeds", "1", "1"], "distinct"),
+        (["evaluate", "--scenario", "paper_13"], "--policy"),
+        (["leaderboard", "--scenarios", "paper_99", "--out", "x"], "unknown scenario 'paper_99'"),
+        (["leaderboard", "--policies", "pid", "--out", "x"], "unknown policy 'pid'"),
+        (["leaderboard", "--agents", "missing.zip", "--out", "x"], "missing.zip"),
+        (["leaderboard", "--workers", "0", "--out", "x"], "--workers"),
+        (["train", "--algo", "dqn", "--config", "c.yaml", "--out", "x"], "invalid choice: 'dqn'"),
+        (["train", "--algo", "ppo", "--config", "no_such.yaml", "--out", "x"], "no_such.yaml"),
+    ],
+)
+def test_bad_arguments_give_a_message_not_a_traceback(argv, message, capsys):
+    code, _, err = run(argv, capsys)
+    assert code == 2
+    assert message in err
+    assert "Traceback" not in err
+
+
+@pytest.fixture
+def config_file(tmp_path):
+    path = tmp_path / "ppo.yaml"
+    path.write_text("algo: ppo\n")
+    return path
+
+
+def test_train_delegates_to_agents(monkeypatch, config_file, tmp_path, capsys):
+    seen = {}
+    fake = types.ModuleType("agents.train")
+    fake.cli_train = lambda args: seen.setdefault("args", args) and 0
+    monkeypatch.setitem(sys.modules, "agents.train", fake)
+    argv = ["train", "--algo", "ppo-ma", "--config", str(config_file), "--out", str(tmp_path / "run"),
+            "--total-steps", "5000", "--seed", "7", "--resume"]
+    code, _, _ = run(argv, capsys)
+    assert code == 0
+    args = seen["args"]
+    assert (args.algo, args.total_steps, args.seed, args.resume) == ("ppo-ma", 5000, 7, True)
+    assert args.config == config_file and args.out == tmp_path / "run"
+
+
+def test_train_defaults(monkeypatch, config_file, tmp_path, capsys):
+    seen = {}
+    fake = types.ModuleType("agents.train")
+    fake.cli_train = lambda args: seen.setdefault("args", args) and None
+    monkeypatch.setitem(sys.modules, "agents.train", fake)
+    code, _, _ = run(["train", "--algo", "sac", "--config", str(config_file), "--out", str(tmp_path)], capsys)
+    assert code == 0
+    assert (seen["args"].total_steps, seen["args"].seed, seen["args"].resume) == (None, 0, False)
+
+
+def test_train_without_the_training_code_says_so(monkeypatch, config_file, tmp_path, capsys):
+    monkeypatch.setitem(sys.modules, "agents.train", None)  # makes the import fail
+    code, _, err = run(["train", "--algo", "ppo", "--config", str(config_file), "--out", str(tmp_path)], capsys)
+    assert code == 1
+    assert "cannot import the training code" in err and "pip install" in err
+    assert "Traceback" not in err
+
+
+def test_bench_delegates(monkeypatch, capsys):
+    calls = []
+    fake = types.ModuleType("apc_env.bench")
+    fake.run_bench = lambda quick: calls.append(quick)
+    monkeypatch.setitem(sys.modules, "apc_env.bench", fake)
+    assert run(["bench", "--quick"], capsys)[0] == 0
+    assert run(["bench"], capsys)[0] == 0
+    assert calls == [True, False]
+
+
+def test_parser_defaults():
+    args = build_parser().parse_args(["leaderboard", "--out", "lb"])
+    assert args.scenarios is None and args.seeds is None and args.policies is None
+    assert args.agents == [] and args.workers == 2 and args.progress is True
+    args = build_parser().parse_args(["reproduce", "--out", "r"])
+    assert args.seeds == [0, 1, 2, 3, 4]

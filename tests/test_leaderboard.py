@@ -1,0 +1,195 @@
+"""The leaderboard: files and their keys on a tiny real run, scores and ranking on synthetic tables."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+
+import pytest
+import yaml
+
+from apc_env.evaluation import ENV_ID
+from apc_env.leaderboard import (
+    RUN_KEYS,
+    SCALAR_METRICS,
+    default_policies,
+    default_scenarios,
+    leaderboard_markdown,
+    normalized_scores,
+    rank,
+    run_leaderboard,
+    summarize,
+)
+from apc_env.metrics import METRIC_KEYS
+from apc_env.scenario import load_scenario
+
+# DESIGN section 6: the results JSON; section 5: the metric names.
+DESIGN_KEYS = {
+    "policy", "scenario", "seed", "env_id", "version",
+    "tracking_rmse_w", "tracking_rmse_pct", "thrust_spread_kn", "saturated_fraction",
+    "saturated_fraction_per_turbine", "energy_mwh", "max_abs_error_w", "thrust_del_kn",
+}
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+@pytest.fixture(scope="module")
+def tiny_yaml(tmp_path_factory):
+    """paper_13 cut to 40 s with the signal from 10 s, as a scenario file named short_13."""
+    sc = load_scenario("paper_13", episode_s=40, eval_start_s=10, signal_start_s=10)
+    data = sc.to_dict()
+    data["name"] = "short_13"
+    path = tmp_path_factory.mktemp("scenarios") / "short_13.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+@pytest.fixture(scope="module")
+def tiny_board(tiny_yaml, tmp_path_factory):
+    out = tmp_path_factory.mktemp("lb")
+    rows = run_leaderboard([tiny_yaml], [0, 1], ["uniform", "ccl"], out, workers=1, progress=False)
+    return out, rows
+
+
+def test_defaults():
+    assert default_policies() == ["uniform", "proportional", "ccl", "ccl_tcl"]
+    scenarios = default_scenarios()
+    assert scenarios[:4] == ["paper_12.25", "paper_12.75", "paper_13", "paper_14"]
+    assert {"test_3x3_a", "test_3x3_b", "test_3x3_c", "test_4x2"} <= set(scenarios)
+    assert all(s.startswith(("paper_", "test_")) for s in scenarios)
+
+
+def test_rows_returned(tiny_board):
+    _, rows = tiny_board
+    assert [(r["policy"], r["seed"]) for r in rows] == [("uniform", 0), ("uniform", 1), ("ccl", 0), ("ccl", 1)]
+    for r in rows:
+        assert list(r) == [*RUN_KEYS, *SCALAR_METRICS]
+        assert r["scenario"] == "short_13" and r["env_id"] == ENV_ID
+        assert all(math.isfinite(r[m]) for m in SCALAR_METRICS)
+
+
+def test_run_jsons_have_exactly_the_design_keys(tiny_board):
+    out, rows = tiny_board
+    for r in rows:
+        path = out / "runs" / "short_13" / f"{r['policy']}_seed{r['seed']}.json"
+        data = json.loads(path.read_text())
+        assert DESIGN_KEYS <= set(data)
+        assert set(data) == set(RUN_KEYS) | set(METRIC_KEYS)  # nothing else
+        assert len(data["saturated_fraction_per_turbine"]) == 9
+        assert data["tracking_rmse_w"] == r["tracking_rmse_w"]
+
+
+def test_results_csv(tiny_board):
+    out, rows = tiny_board
+    with open(out / "results.csv", newline="") as f:
+        table = list(csv.DictReader(f))
+    assert len(table) == 4
+    assert list(table[0]) == [*RUN_KEYS, *SCALAR_METRICS]
+    assert not any(k.endswith("_per_turbine") for k in table[0])
+    for line, r in zip(table, rows):
+        assert float(line["tracking_rmse_w"]) == r["tracking_rmse_w"]  # full precision
+        assert int(line["seed"]) == r["seed"]
+
+
+def test_markdown_and_plots(tiny_board):
+    out, _ = tiny_board
+    md = (out / "leaderboard.md").read_text()
+    assert ENV_ID in md and "2 seeds" in md
+    assert "## `short_13`" in md and "n seeds" in md and "Grid2Op" in md
+    body = md.split("## `short_13`")[1]
+    assert body.index("`ccl`") < body.index("`uniform`"), "ccl tracks better than uniform here"
+    for name in ("short_13.png", "overview.png"):
+        data = (out / "plots" / name).read_bytes()
+        assert data[:8] == PNG_MAGIC and len(data) > 5000
+    manifest = json.loads((out / "manifest.json").read_text())
+    assert manifest["seeds"] == [0, 1] and manifest["runs"] == 4
+
+
+def test_worker_processes_give_the_same_numbers(tiny_yaml, tiny_board, tmp_path):
+    _, rows = tiny_board
+    pooled = run_leaderboard([tiny_yaml], [0, 1], ["uniform", "ccl"], tmp_path, workers=2, progress=False)
+    assert pooled == rows
+
+
+def test_bad_inputs_fail_before_running(tmp_path):
+    with pytest.raises(ValueError, match="unknown scenario"):
+        run_leaderboard(["nope"], [0], ["uniform"], tmp_path, workers=1, progress=False)
+    with pytest.raises(ValueError, match="neither a baseline"):
+        run_leaderboard(["paper_13"], [0], ["nope"], tmp_path, workers=1, progress=False)
+    with pytest.raises(ValueError, match="distinct"):
+        run_leaderboard(["paper_13"], [0, 0], ["uniform"], tmp_path, workers=1, progress=False)
+    assert not (tmp_path / "results.csv").exists()
+
+
+# --------------------------------------------------------------------------- synthetic tables
+
+
+def synthetic_rows(table):
+    """Rows from {scenario: {policy: [rmse per seed]}}, other metrics filled with ones."""
+    rows = []
+    for sc, by_policy in table.items():
+        for p, values in by_policy.items():
+            for seed, v in enumerate(values):
+                row = {"policy": p, "scenario": sc, "seed": seed, "env_id": ENV_ID, "version": "0"}
+                row.update({m: 1.0 for m in SCALAR_METRICS})
+                row["tracking_rmse_w"] = v
+                row["tracking_rmse_pct"] = v / 45e6 * 100
+                rows.append(row)
+    return rows
+
+
+TABLE = {
+    "A": {"uniform": [10.0, 10.0], "good": [2.0, 2.0], "half": [5.0, 7.0], "bad": [15.0, 15.0], "awful": [40.0, 40.0]},
+    "B": {"uniform": [4.0, 4.0], "good": [2.0, 2.0], "half": [3.0, 3.0], "bad": [4.0, 4.0], "awful": [6.0, 6.0]},
+    "C": {"uniform": [1.0, 1.0], "good": [2.0, 2.0], "half": [3.0, 3.0], "bad": [4.0, 4.0], "awful": [5.0, 5.0]},
+}
+
+
+def test_summarize_mean_std_and_seeds():
+    summary = summarize(synthetic_rows(TABLE))
+    half_a = next(s for s in summary if s["scenario"] == "A" and s["policy"] == "half")
+    assert half_a["n_seeds"] == 2
+    assert half_a["tracking_rmse_w_mean"] == 6.0
+    assert half_a["tracking_rmse_w_std"] == pytest.approx(math.sqrt(2.0))  # sample std, ddof 1
+    one = summarize(synthetic_rows({"A": {"uniform": [3.0]}}))[0]
+    assert one["n_seeds"] == 1 and math.isnan(one["tracking_rmse_w_std"])
+
+
+def test_rank_orders_by_mean_rmse():
+    summary = summarize(synthetic_rows(TABLE))
+    assert [s["policy"] for s in rank(summary, "A")] == ["good", "half", "uniform", "bad", "awful"]
+    assert [s["policy"] for s in rank(summary, "C")] == ["uniform", "good", "half", "bad", "awful"]
+
+
+def test_normalized_scores():
+    scores = normalized_scores(summarize(synthetic_rows(TABLE)))
+    a = {p: scores[p]["per_scenario"]["A"] for p in scores}
+    assert a["uniform"] == 0.0 and a["good"] == 1.0
+    assert a["half"] == pytest.approx(0.5)  # (10 - 6) / (10 - 2)
+    assert a["bad"] == pytest.approx(-0.5)  # -(15 - 10) / 10: worse than uniform
+    assert a["awful"] == -1.0  # clipped at twice uniform's RMSE
+    b = {p: scores[p]["per_scenario"]["B"] for p in scores}
+    assert b == {"uniform": 0.0, "good": 1.0, "half": 0.5, "bad": 0.0, "awful": -0.5}
+    # C: uniform is the best, nothing to normalise between: no score, left out of the mean
+    assert all(scores[p]["per_scenario"]["C"] is None for p in scores)
+    assert scores["half"]["mean"] == pytest.approx(0.5) and scores["half"]["n_scenarios"] == 2
+    assert scores["bad"]["mean"] == pytest.approx(-0.25)
+    assert scores["good"]["mean"] == 1.0
+
+
+def test_scores_without_the_reference_policy():
+    table = {"A": {"good": [1.0], "half": [2.0]}}
+    scores = normalized_scores(summarize(synthetic_rows(table)))
+    assert scores["good"]["mean"] is None and scores["good"]["per_scenario"]["A"] is None
+
+
+def test_markdown_of_synthetic_table():
+    md = leaderboard_markdown(summarize(synthetic_rows(TABLE)), seeds=[0, 1])
+    overall = md.split("## Overall")[1].split("## `A`")[0]
+    order = [line.split("|")[2].strip() for line in overall.splitlines() if line.startswith("| ") and "`" in line]
+    assert order == ["`good`", "`half`", "`uniform`", "`bad`", "`awful`"]
+    assert "| 1 | `good` | 1.000 | 2 | 1.000 | 1.000 | — |" in overall
+    a_table = md.split("## `A`")[1].split("## `B`")[0]
+    assert "| 2 | `half` | 0.01 ± 0.00 |" in a_table  # kW
+    data = [line for line in a_table.splitlines() if line.startswith("| ") and "`" in line]
+    assert len(data) == 5 and all(line.endswith("| 2 |") for line in data)  # the "n seeds" column
