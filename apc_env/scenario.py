@@ -69,7 +69,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike
 
-from apc_env.signals import AGC_RECORD_S, SYNTHETIC_BANDS_HZ, Signal, make_signal
+from apc_env.signals import AGC_RECORD_S, SYNTHETIC_BANDS_HZ, AgcSignal, Signal, SyntheticSignal, make_signal
 
 __all__ = [
     "FORMAT_VERSION",
@@ -361,6 +361,12 @@ class Reference:
     N P_rated (base_fraction + amplitude_fraction r(t - signal_start_s)),
     clipped to [0, N P_rated].  ``signal`` is a signal object, made from the
     file's spec by ``apc_env.signals.make_signal``.
+
+    Regulation signals (``agc``, ``synthetic``) are anchored at their first
+    value, r(t) - r(0), so that a segment taken from the middle of a record
+    does not make the reference jump at ``signal_start_s``: a grid operator
+    moves a farm's set point continuously. The paper's AGC record starts at
+    r(0) = 0, so the paper scenarios are unchanged.
     """
 
     initial_fraction: float
@@ -395,6 +401,8 @@ class Reference:
         t = np.asarray(t_s, dtype=float)
         total = n_turbines * rated_power_w
         r = self.signal.value(t - self.signal_start_s)
+        if isinstance(self.signal, (AgcSignal, SyntheticSignal)):
+            r = r - self.signal.value(np.zeros(()))
         fraction = np.where(
             t < self.signal_start_s, self.initial_fraction, self.base_fraction + self.amplitude_fraction * r
         )
@@ -680,6 +688,9 @@ class Scenario:
             drawn[section][key] = float(rng.uniform(lo, hi))
         if self.randomize.signal is not None:
             drawn["reference"]["signal"] = make_signal(self.randomize.signal.draw(rng))
+        if "base_fraction" in drawn["reference"]:
+            # the derate before the signal follows the drawn base: no step at the signal start
+            drawn["reference"]["initial_fraction"] = drawn["reference"]["base_fraction"]
         wind = replace(self.wind, **drawn["wind"])
         reference = replace(self.reference, **drawn["reference"])
         return replace(self, wind=wind, reference=reference, randomize=None)

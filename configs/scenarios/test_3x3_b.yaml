@@ -4,7 +4,7 @@ name: test_3x3_b
 description: >-
   Held-out test: 3 x 3 at 5 D, wind from 275.0 deg at 12.5 m/s, ambient
   turbulence 0.09, inflow fluctuations 0.04; P_ref = N P_rated (0.55 + 0.15 r)
-  with the AGC record from 1700 s. Derated to 50 % until 300 s; episode 1000
+  with the AGC record from 1700 s. Derated to 55 % until 300 s; episode 1000
   s, metrics over 300 to 1000 s.
 layout:
   rows: 3
@@ -16,7 +16,7 @@ wind:
   turbulence_intensity: 0.09
   fluctuation_intensity: 0.04
 reference:
-  initial_fraction: 0.5
+  initial_fraction: 0.55
   signal_start_s: 300.0
   base_fraction: 0.55
   amplitude_fraction: 0.15
