@@ -15,7 +15,8 @@ class CompensationLoop:
     """Integral action with positive feedback on the farm tracking error.
 
     e_P^total = P_ref_WF - P_meas_WF (section III), and the discrete integrator of section
-    III-A: u_P(k) = u_P(k-1) + K_I e_P^total(k) T_s, with the paper's fixed gain
+    III-A, eq. 10: u_P(k) = u_P(k-1) + K_I e_P^total(k) T_s, designed on the pure-delay
+    turbine model P_meas(k) = P_dem(k-1) of eq. 9, with the paper's fixed gain
     K_I = 1 / (T_s N_t) (rather than the "optimal" 1 / (T_s M), which switches with the
     number M of unsaturated turbines and upsets small farms). u_P is added to every
     turbine's set point; only unsaturated turbines can follow it. Anti-windup: when all

@@ -14,11 +14,11 @@ THRUST_GAIN_W_PER_N_S = 0.5
 """K_I^TCL = 0.5 I (section IV-A), in W of set point per N s of integrated thrust error.
 
 The paper places the poles of its identified first-order thrust model
-F_T / P_dem = K_1 / (T_1 s + 1) (eq. 16). In SI units our turbines give K_1 of about
-0.05 to 0.1 N/W (a 1 MW derate step at 12 to 13 m/s changes thrust by 50 to 100 kN), so
-the balancing loop K_I K_1 has a time constant of 20 to 40 s: slow against T_1 and the
-0.1 s step, hence overdamped, as the paper reports. In kN and MW the same 0.5 would be
-unstable, which is how we read the paper's units.
+F_T / P_dem = K_1 / (T_1 s + 1) (eq. 15). Identified the same way on our turbines (a 1 MW
+step from 2.5 MW at 12 and 13 m/s), K_1 = 0.10 to 0.11 N/W and T_1 = 2.5 to 2.7 s. With
+K_I^TCL = 0.5 W/(N s) the loop T_1 s^2 + s + K_I K_1 = 0 has omega_n of about 0.14 rad/s and
+damping about 1.4: overdamped, as the paper reports, settling in some 20 to 40 s. Read in kN
+and MW the same 0.5 would give K_I K_1 = 50 1/s, unstable at T_s = 0.1 s; so SI it is.
 """
 
 
@@ -27,7 +27,7 @@ class ThrustBalancer:
 
     e_T = (W / M - I) F_T (eq. 6) with W the matrix of eq. 7 whose rows hold s_i = 1 for
     unsaturated turbines, M = sum s_i, and e_T,i = 0 for saturated turbines (eq. 8), so the
-    two loops do not fight; e_I(k+1) = e_I(k) + e_T(k) T_s and Delta P_T = K_I^TCL e_I
+    two loops do not fight; e_I(k+1) = e_I(k) + e_T(k) T_s (eq. 12) and Delta P_T = K_I^TCL e_I
     (section III-B).
     """
 
