@@ -73,3 +73,15 @@ class BaselinePolicy:
     def dispatch(self, meas: dict[str, np.ndarray], state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Power demands (B, N) in W from decoded measurements, and the next state."""
         raise NotImplementedError
+
+
+def cannot_follow(meas: dict[str, np.ndarray], rated_power_w: float) -> np.ndarray:
+    """Turbines that cannot follow a raised set point: saturated, or already asked for rated.
+
+    The paper calls a turbine saturated when P_dem > P_greedy, P_greedy being at most
+    rated power. The env clips demands to rated, so a turbine whose requested set point
+    exceeds rated shows up with an applied demand at rated and no flag from its own
+    controller; for the farm loops it is saturated all the same (without this the CCL's
+    anti-windup never engages while the front row is held at rated power).
+    """
+    return meas["saturated"] | (meas["power_demand_w"] >= rated_power_w * (1.0 - 1e-6))

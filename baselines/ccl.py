@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import BaselinePolicy
+from .base import BaselinePolicy, cannot_follow
 
 
 class CompensationLoop:
@@ -20,17 +20,19 @@ class CompensationLoop:
     K_I = 1 / (T_s N_t) (rather than the "optimal" 1 / (T_s M), which switches with the
     number M of unsaturated turbines and upsets small farms). u_P is added to every
     turbine's set point; only unsaturated turbines can follow it. Anti-windup: when all
-    turbines are saturated the integrator may only decrease (the farm is over-producing).
+    turbines are saturated the integrator may only decrease (the farm is over-producing);
+    a turbine already asked for rated power counts as saturated (:func:`cannot_follow`).
     The loops start with the AGC signal (300 s in the paper scenarios), as in the paper.
     """
 
-    def __init__(self, n_turbines: int, control_dt_s: float) -> None:
+    def __init__(self, n_turbines: int, control_dt_s: float, rated_power_w: float = 5e6) -> None:
         self.gain = 1.0 / (control_dt_s * n_turbines)
         self.dt = control_dt_s
+        self.rated_power_w = rated_power_w
 
     def update(self, u_p: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
         error = meas["farm_error_w"]
-        all_saturated = meas["saturated"].all(axis=1)
+        all_saturated = cannot_follow(meas, self.rated_power_w).all(axis=1)
         step = self.gain * error * self.dt
         step = np.where(all_saturated & (step > 0), 0.0, step)
         return np.where(meas["signal_started"], u_p + step, u_p)
@@ -44,7 +46,7 @@ class CCLPolicy(BaselinePolicy):
 
     def __init__(self, layout) -> None:
         super().__init__(layout)
-        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s)
+        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s, self.rated_power_w)
 
     def dispatch(self, meas, state):
         u_p = self.ccl.update(state[:, 0], meas)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .base import BaselinePolicy
+from .base import BaselinePolicy, cannot_follow
 from .ccl import CompensationLoop
 
 THRUST_GAIN_W_PER_N_S = 0.5
@@ -26,18 +26,20 @@ class ThrustBalancer:
     """Integral balancer that drives each unsaturated turbine's thrust to their mean.
 
     e_T = (W / M - I) F_T (eq. 6) with W the matrix of eq. 7 whose rows hold s_i = 1 for
-    unsaturated turbines, M = sum s_i, and e_T,i = 0 for saturated turbines (eq. 8), so the
+    unsaturated turbines, M = sum s_i, and e_T,i = 0 for saturated turbines (eq. 8; a turbine
+    asked for rated power counts as saturated, see :func:`~baselines.base.cannot_follow`), so the
     two loops do not fight; e_I(k+1) = e_I(k) + e_T(k) T_s (eq. 12) and Delta P_T = K_I^TCL e_I
     (section III-B).
     """
 
-    def __init__(self, control_dt_s: float, gain: float = THRUST_GAIN_W_PER_N_S) -> None:
+    def __init__(self, control_dt_s: float, gain: float = THRUST_GAIN_W_PER_N_S, rated_power_w: float = 5e6) -> None:
         self.dt = control_dt_s
         self.gain = gain
+        self.rated_power_w = rated_power_w
 
     def update(self, e_i: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
         thrust = meas["thrust_n"]
-        free = ~meas["saturated"]
+        free = ~cannot_follow(meas, self.rated_power_w)
         m = free.sum(axis=1, keepdims=True)
         mean = np.where(m > 0, (thrust * free).sum(axis=1, keepdims=True) / np.maximum(m, 1), 0.0)
         e_t = np.where(free, mean - thrust, 0.0)
@@ -51,8 +53,8 @@ class CCLTCLPolicy(BaselinePolicy):
 
     def __init__(self, layout) -> None:
         super().__init__(layout)
-        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s)
-        self.tcl = ThrustBalancer(self.control_dt_s)
+        self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s, self.rated_power_w)
+        self.tcl = ThrustBalancer(self.control_dt_s, rated_power_w=self.rated_power_w)
         self.state_size = 1 + self.n_turbines
 
     def dispatch(self, meas, state):

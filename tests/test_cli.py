@@ -82,7 +82,7 @@ def test_evaluate_several_seeds_writes_a_list(tmp_path, capsys):
         (["leaderboard", "--agents", "missing.zip", "--out", "x"], "missing.zip"),
         (["leaderboard", "--workers", "0", "--out", "x"], "--workers"),
         (["train", "--algo", "dqn", "--config", "c.yaml", "--out", "x"], "invalid choice: 'dqn'"),
-        (["train", "--algo", "ppo", "--config", "no_such.yaml", "--out", "x"], "no_such.yaml"),
+        (["train", "--algo", "ppo", "--config", "no_such.yaml", "--out", "x"], "--config: config: no such file 'no_such.yaml'"),
     ],
 )
 def test_bad_arguments_give_a_message_not_a_traceback(argv, message, capsys):
@@ -120,7 +120,31 @@ def test_train_defaults(monkeypatch, config_file, tmp_path, capsys):
     monkeypatch.setitem(sys.modules, "agents.train", fake)
     code, _, _ = run(["train", "--algo", "sac", "--config", str(config_file), "--out", str(tmp_path)], capsys)
     assert code == 0
-    assert (seen["args"].total_steps, seen["args"].seed, seen["args"].resume) == (None, 0, False)
+    assert (seen["args"].total_steps, seen["args"].seed, seen["args"].resume) == (None, None, False)
+    assert sorted(vars(seen["args"])) == ["algo", "config", "out", "resume", "seed", "total_steps"]
+
+
+def test_train_config_defaults_to_the_shipped_one(monkeypatch, tmp_path, capsys):
+    seen = {}
+    fake = types.ModuleType("agents.train")
+    fake.cli_train = lambda args: seen.setdefault("args", args) and None
+    monkeypatch.setitem(sys.modules, "agents.train", fake)
+    code, _, _ = run(["train", "--algo", "ppo", "--out", str(tmp_path)], capsys)
+    assert code == 0
+    assert seen["args"].config.name == "ppo.yaml" and seen["args"].config.is_file()
+
+
+def test_train_bad_config_is_a_usage_error(monkeypatch, config_file, tmp_path, capsys):
+    fake = types.ModuleType("agents.train")
+
+    def resolve_args(algo, config, total_steps, seed):
+        raise ValueError(f"config '{config}': unknown key 'lr'")
+
+    fake.resolve_args = resolve_args
+    fake.cli_train = lambda args: pytest.fail("must not train with a bad config")
+    monkeypatch.setitem(sys.modules, "agents.train", fake)
+    code, _, err = run(["train", "--algo", "ppo", "--config", str(config_file), "--out", str(tmp_path)], capsys)
+    assert code == 2 and "unknown key 'lr'" in err
 
 
 def test_train_without_the_training_code_says_so(monkeypatch, config_file, tmp_path, capsys):

@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import json
 import math
+import sys
+import types
 
 import pytest
 import yaml
@@ -19,6 +21,7 @@ from apc_env.leaderboard import (
     normalized_scores,
     rank,
     run_leaderboard,
+    split_label,
     summarize,
 )
 from apc_env.metrics import METRIC_KEYS
@@ -109,6 +112,27 @@ def test_worker_processes_give_the_same_numbers(tiny_yaml, tiny_board, tmp_path)
     _, rows = tiny_board
     pooled = run_leaderboard([tiny_yaml], [0, 1], ["uniform", "ccl"], tmp_path, workers=2, progress=False)
     assert pooled == rows
+
+
+def test_labelled_agents(tiny_yaml, tmp_path, monkeypatch):
+    """Two saved agents both called model.zip need labels; a label names the agent's runs."""
+    from baselines import make_baseline
+
+    fake = types.ModuleType("agents.loading")
+    fake.load_policy = lambda path, layout: make_baseline("ccl", layout)  # stands in for a trained model
+    monkeypatch.setitem(sys.modules, "agents.loading", fake)
+    a, b = tmp_path / "a" / "model.zip", tmp_path / "b" / "model.zip"
+    for p in (a, b):
+        p.parent.mkdir()
+        p.write_bytes(b"")
+    assert split_label(f"ppo={a}") == ("ppo", str(a)) and split_label(str(a)) == (None, str(a))
+    assert split_label("ppo=nowhere.zip") == (None, "ppo=nowhere.zip")
+    with pytest.raises(ValueError, match="label them NAME=PATH"):
+        run_leaderboard([tiny_yaml], [0], [str(a), str(b)], tmp_path / "lb", workers=1, progress=False)
+    rows = run_leaderboard([tiny_yaml], [0], ["uniform", f"ppo={a}", f"sac={b}"], tmp_path / "lb", workers=1,
+                           progress=False)
+    assert [r["policy"] for r in rows] == ["uniform", "ppo", "sac"]
+    assert (tmp_path / "lb" / "runs" / "short_13" / "ppo_seed0.json").is_file()
 
 
 def test_bad_inputs_fail_before_running(tmp_path):

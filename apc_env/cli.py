@@ -1,0 +1,295 @@
+"""The ``apc-bench`` command line: evaluate, leaderboard, reproduce, train, bench.
+
+Every command is a thin layer over a library function (``apc_env.evaluation.evaluate``,
+``apc_env.leaderboard.run_leaderboard``, ``apc_env.reproduce.run_reproduce``,
+``agents.train.cli_train``, ``apc_env.bench.run_bench``): the CLI checks its arguments,
+turns bad ones into a one-line error and a non-zero exit (no traceback), and prints.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+__all__ = ["build_parser", "main"]
+
+_EPILOG = """\
+examples:
+  apc-bench evaluate --policy ccl --scenario paper_12.75 --out ccl.json
+  apc-bench evaluate --policy ccl_tcl --scenario paper_12.25 --seeds 0 1 2 --out runs.json
+  apc-bench evaluate --policy runs/ppo/model.zip --scenario test_3x3_a --out ppo.json
+  apc-bench leaderboard --out leaderboard/            # 4 baselines x 8 scenarios x 5 seeds
+  apc-bench leaderboard --scenarios paper_13 paper_14 --seeds 0 1 --agents ppo=runs/ppo/model.zip --out lb/
+  apc-bench reproduce --out reproduce/                # the paper's Figs. 2 to 5 and tables
+  apc-bench train --algo ppo --config configs/agents/ppo.yaml --out runs/ppo
+  apc-bench bench --quick
+  apc-bench physics                                   # physics checks against references
+
+Policies by name: uniform, proportional, ccl (the paper's setting case 1), ccl_tcl
+(setting case 2); a trained agent by the path of its saved file. Scenarios by name (see
+configs/scenarios/, e.g. paper_12.25, paper_12.75, paper_13, paper_14, test_3x3_a) or a
+YAML path. Run 'apc-bench COMMAND --help' for a command's options.
+"""
+
+
+def _seed_list(values: Sequence[int]) -> list[int]:
+    return [int(v) for v in values]
+
+
+def _parse_override(text: str) -> tuple[str, Any]:
+    """``KEY=VALUE`` with VALUE read as YAML (numbers, lists), e.g. ``episode_s=100``."""
+    import yaml
+
+    if "=" not in text:
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+    key, value = text.split("=", 1)
+    try:
+        parsed = yaml.safe_load(value)
+    except yaml.YAMLError:
+        raise argparse.ArgumentTypeError(f"{key}: cannot read value {value!r}") from None
+    return key.strip(), parsed
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``apc-bench`` (one subparser per command)."""
+    parser = argparse.ArgumentParser(
+        prog="apc-bench",
+        description="apc-bench: active power control of a waked 3x3 NREL 5 MW wind farm "
+        "(after Gonzalez Silva et al., ECC 2021). Evaluate controllers and agents, rank them, "
+        "reproduce the paper's figures, train RL agents.",
+        epilog=_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    from . import __version__
+
+    parser.add_argument("--version", action="version", version=f"apc-bench {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", title="commands")
+
+    def add(name: str, help_: str, epilog: str) -> argparse.ArgumentParser:
+        return sub.add_parser(
+            name, help=help_, description=help_, epilog="example:\n  " + epilog,
+            formatter_class=argparse.RawDescriptionHelpFormatter,
+        )
+
+    p = add("evaluate", "Run one policy on one scenario for some seeds; write the results JSON and print a table.",
+            "apc-bench evaluate --policy ccl --scenario paper_12.75 --seeds 0 1 2 --out ccl.json")
+    p.add_argument("--policy", required=True, metavar="NAME|PATH",
+                   help="a baseline (uniform, proportional, ccl, ccl_tcl) or a saved agent's path")
+    p.add_argument("--scenario", required=True, metavar="NAME|YAML", help="a scenario name or a YAML file")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0], metavar="SEED",
+                   help="one episode per seed, run as one batch (default: 0)")
+    p.add_argument("--out", type=Path, metavar="FILE.json",
+                   help="results JSON: one object for one seed, a list of objects for several")
+    p.add_argument("--set", dest="overrides", type=_parse_override, action="append", default=[], metavar="KEY=VALUE",
+                   help="override a scenario field, e.g. --set episode_s=100 --set eval_start_s=50 (repeatable)")
+    p.add_argument("--progress", action="store_true", help="show a progress bar over control steps")
+    p.set_defaults(handler=_cmd_evaluate, subparser=p)
+
+    p = add("leaderboard", "Rank every policy on the same scenarios and seeds; write tables, JSONs and plots.",
+            "apc-bench leaderboard --scenarios paper_12.25 paper_13 --seeds 0 1 2 --out lb/")
+    p.add_argument("--scenarios", nargs="+", metavar="NAME|YAML",
+                   help="scenarios (default: paper_12.25 paper_12.75 paper_13 paper_14 and every test_* scenario)")
+    p.add_argument("--seeds", type=int, nargs="+", metavar="SEED", help="seeds (default: 0 1 2 3 4)")
+    p.add_argument("--policies", nargs="+", metavar="NAME|PATH",
+                   help="policies (default: the four baselines uniform proportional ccl ccl_tcl)")
+    p.add_argument("--agents", nargs="+", default=[], metavar="[NAME=]PATH",
+                   help="saved agents to add to the policies; NAME=PATH names one (default: the file's stem)")
+    p.add_argument("--workers", type=int, default=2, metavar="N", help="worker processes (default: 2; 1 runs in-process)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.set_defaults(handler=_cmd_leaderboard, subparser=p)
+
+    p = add("reproduce", "Reproduce the paper's Figs. 2 to 5, its saturation pattern and RMS errors with both settings.",
+            "apc-bench reproduce --out reproduce/")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output folder")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4], metavar="SEED",
+                   help="seeds of the tables; the figures show the first (default: 0 1 2 3 4)")
+    p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.set_defaults(handler=_cmd_reproduce, subparser=p)
+
+    p = add("train", "Train an RL agent (PPO, SAC or parameter-shared multi-agent PPO) with stable-baselines3.",
+            "apc-bench train --algo ppo --config configs/agents/ppo.yaml --out runs/ppo --seed 1")
+    p.add_argument("--algo", required=True, choices=("ppo", "sac", "ppo-ma"), help="the algorithm")
+    p.add_argument("--config", metavar="FILE",
+                   help="hyperparameters (YAML), or the name of a shipped one in configs/agents/ "
+                        "(default: the shipped config of --algo)")
+    p.add_argument("--out", type=Path, required=True, metavar="DIR", help="run folder (model, config, logs)")
+    p.add_argument("--total-steps", type=int, metavar="N", help="override the config's total environment steps")
+    p.add_argument("--seed", type=int, help="override the config's training seed")
+    p.add_argument("--resume", action="store_true", help="continue from the last checkpoint in --out")
+    p.set_defaults(handler=_cmd_train, subparser=p)
+
+    p = add("bench", "Measure simulation speed and print the speed tables.",
+            "apc-bench bench --quick")
+    p.add_argument("--quick", action="store_true", help="a short measurement (a few seconds)")
+    p.set_defaults(handler=_cmd_bench, subparser=p)
+
+    p = add("physics", "Print the physics checks: steady curve against OpenFAST, the paper's farm, wakes against FLORIS.",
+            "apc-bench physics")
+    p.set_defaults(handler=_cmd_physics, subparser=p)
+    return parser
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _check_policy(parser: argparse.ArgumentParser, spec: str, labels: bool = False) -> None:
+    from baselines import BASELINES
+
+    from .leaderboard import split_label
+
+    if spec in BASELINES or Path(spec).exists() or (labels and split_label(spec)[0]):
+        return
+    what = "the path of a saved agent" + (" (or NAME=PATH)" if labels else "")
+    parser.error(f"unknown policy {spec!r}: give a baseline ({', '.join(BASELINES)}) or {what}")
+
+
+def _load_scenario(parser: argparse.ArgumentParser, spec: str, overrides: dict[str, Any] | None = None):
+    from .scenario import load_scenario
+
+    try:
+        return load_scenario(spec, **(overrides or {}))
+    except ValueError as err:
+        parser.error(str(err))
+
+
+# --------------------------------------------------------------------------- commands
+
+
+def _fmt_row(cells: Sequence[str], widths: Sequence[int]) -> str:
+    return "  ".join(c.rjust(w) if i else c.ljust(w) for i, (c, w) in enumerate(zip(cells, widths)))
+
+
+def _print_results(results: Sequence[Any]) -> None:
+    header = ["seed", "RMSE (kW)", "RMSE (%)", "max |e| (kW)", "thrust spread (kN)", "saturated", "DEL (kN)", "energy (MWh)"]
+    rows = []
+    for r in results:
+        m = r.metrics
+        rows.append([
+            str(r.seed), f"{m['tracking_rmse_w'] / 1e3:.2f}", f"{m['tracking_rmse_pct']:.4f}",
+            f"{m['max_abs_error_w'] / 1e3:.1f}", f"{m['thrust_spread_kn']:.1f}", f"{m['saturated_fraction']:.3f}",
+            f"{m['thrust_del_kn']:.1f}", f"{m['energy_mwh']:.3f}",
+        ])
+    widths = [max(len(h), *(len(r[i]) for r in rows)) for i, h in enumerate(header)]
+    print(f"{results[0].policy} on {results[0].scenario} (env {results[0].env_id}, apc-bench {results[0].version})")
+    print(_fmt_row(header, widths))
+    for row in rows:
+        print(_fmt_row(row, widths))
+
+
+def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .evaluation import evaluate
+    from .scenario import OVERRIDE_KEYS
+
+    overrides = dict(args.overrides)
+    unknown = [k for k in overrides if k not in OVERRIDE_KEYS]
+    if unknown:
+        parser.error(f"--set: unknown scenario field {unknown[0]!r} (allowed: {', '.join(OVERRIDE_KEYS)})")
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds: must be distinct, got {args.seeds}")
+    _check_policy(parser, args.policy)
+    scenario = _load_scenario(parser, args.scenario, overrides)
+    results = evaluate(args.policy, scenario, _seed_list(args.seeds), progress=args.progress)
+    _print_results(results)
+    if args.out is not None:
+        payload = results[0].to_json() if len(results) == 1 else [r.to_json() for r in results]
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(payload, indent=2) + "\n")
+        print(f"wrote {args.out}")
+    return 0
+
+
+def _cmd_leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .leaderboard import default_policies, run_leaderboard
+
+    policies = list(args.policies) if args.policies else default_policies()
+    policies += [a for a in args.agents if a not in policies]
+    for p in policies:
+        _check_policy(parser, p, labels=True)
+    scenarios = args.scenarios
+    if scenarios:
+        for s in scenarios:
+            _load_scenario(parser, s)
+    if args.workers < 1:
+        parser.error(f"--workers: must be >= 1, got {args.workers}")
+    try:
+        run_leaderboard(scenarios, args.seeds, policies, args.out, workers=args.workers, progress=args.progress)
+    except ValueError as err:  # duplicate names and the like, found before any run
+        parser.error(str(err))
+    print(f"see {args.out / 'leaderboard.md'}")
+    return 0
+
+
+def _cmd_reproduce(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .reproduce import run_reproduce
+
+    if len(set(args.seeds)) != len(args.seeds):
+        parser.error(f"--seeds: must be distinct, got {args.seeds}")
+    result = run_reproduce(args.out, seeds=_seed_list(args.seeds), progress=args.progress)
+    print("files:", ", ".join(str(Path(f).name) for f in result["files"]))
+    return 0
+
+
+def _cmd_train(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    hint = "If torch or stable-baselines3 is what is missing, install the RL extras: pip install -e '.[train]'."
+    try:
+        from agents.config import resolve_config_path
+    except ImportError as err:
+        print(f"apc-bench train: cannot import the training code (agents.config: {err}).\n{hint}", file=sys.stderr)
+        return 1
+    try:
+        config = resolve_config_path(args.config if args.config is not None else args.algo)
+    except ValueError as err:
+        parser.error(f"--config: {err}")
+    try:
+        training = importlib.import_module("agents.train")
+    except ImportError as err:
+        print(f"apc-bench train: cannot import the training code (agents.train: {err}).\n{hint}", file=sys.stderr)
+        return 1
+    validate = getattr(training, "resolve_args", None)
+    if validate is not None:  # a bad config is a usage error, found before any training starts
+        try:
+            validate(args.algo, config, args.total_steps, args.seed)
+        except ValueError as err:
+            parser.error(str(err))
+    train_args = argparse.Namespace(
+        algo=args.algo, config=config, out=args.out, total_steps=args.total_steps, seed=args.seed, resume=args.resume,
+    )
+    result = training.cli_train(train_args)
+    return result if isinstance(result, int) and not isinstance(result, bool) else 0
+
+
+def _cmd_bench(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    try:
+        from .bench import run_bench
+    except ImportError as err:
+        print(f"apc-bench bench: the benchmark module is not available (apc_env.bench: {err})", file=sys.stderr)
+        return 1
+    run_bench(quick=args.quick)
+    return 0
+
+
+def _cmd_physics(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from .physics_report import run_physics_report
+
+    run_physics_report()
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``apc-bench`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        parser.print_help()
+        return 2
+    return args.handler(args, args.subparser)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

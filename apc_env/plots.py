@@ -1,0 +1,236 @@
+"""Figures of the leaderboard and of ``reproduce``: matplotlib's object API, no pyplot.
+
+Every function builds a :class:`matplotlib.figure.Figure` directly (rendered by Agg when
+saved as PNG), so nothing touches pyplot's global state or needs a display, and the
+functions are safe in worker processes and tests. Inputs are plain data: leaderboard
+summary entries (:func:`apc_env.leaderboard.summarize`) or recorded episodes (the
+``record`` dicts of :func:`apc_env.evaluation.evaluate`, time on axis 0, per-turbine
+arrays (T, N)).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from matplotlib.figure import Figure
+
+__all__ = [
+    "leaderboard_overview",
+    "leaderboard_scenario_bars",
+    "paper_fig_overview",
+    "paper_fig_power",
+    "paper_fig_thrust",
+]
+
+_DPI = 130
+_SAT_COLOR = "tab:red"
+_LINE_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown", "tab:pink")
+
+
+def _save(fig: Figure, path: str | Path) -> Path:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=_DPI)
+    return path
+
+
+def _err(values: Sequence[float]) -> np.ndarray:
+    """Error bar half-lengths: NaN (a single seed) drawn as no bar."""
+    return np.nan_to_num(np.asarray(values, dtype=float), nan=0.0)
+
+
+# --------------------------------------------------------------------------- leaderboard
+
+
+def leaderboard_scenario_bars(entries: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """Tracking RMSE (kW) and thrust spread (kN) per policy in one scenario, std over seeds as error bars."""
+    if not entries:
+        raise ValueError("entries: nothing to plot")
+    scenario = entries[0]["scenario"]
+    names = [e["policy"] for e in entries]
+    x = np.arange(len(names))
+    colors = [_LINE_COLORS[i % len(_LINE_COLORS)] for i in range(len(names))]
+    fig = Figure(figsize=(9.0, 3.8), layout="constrained")
+    ax_rmse, ax_thr = fig.subplots(1, 2)
+    panels = (
+        (ax_rmse, "tracking_rmse_w", 1e-3, "tracking RMSE (kW)"),
+        (ax_thr, "thrust_spread_kn", 1.0, "thrust spread (kN)"),
+    )
+    for ax, key, scale, label in panels:
+        mean = np.array([e[f"{key}_mean"] for e in entries]) * scale
+        std = _err([e[f"{key}_std"] for e in entries]) * scale
+        ax.bar(x, mean, yerr=std, color=colors, capsize=4, edgecolor="black", linewidth=0.5)
+        ax.set_xticks(x, names, rotation=20, ha="right")
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+        if mean.size and mean.min() > 0 and mean.max() / mean.min() > 30:
+            ax.set_yscale("log")
+            ax.set_ylabel(label + ", log scale")
+    n = sorted({int(e["n_seeds"]) for e in entries})
+    seeds = f"{n[0]}" if len(n) == 1 else f"{n[0]}-{n[-1]}"
+    fig.suptitle(f"{scenario}: mean over {seeds} seeds, error bars one std")
+    return _save(fig, path)
+
+
+def leaderboard_overview(summary: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
+    """All scenarios side by side: tracking RMSE (% of farm rating) and thrust spread, bars grouped by scenario."""
+    if not summary:
+        raise ValueError("summary: nothing to plot")
+    scenarios = list(dict.fromkeys(e["scenario"] for e in summary))
+    policies = list(dict.fromkeys(e["policy"] for e in summary))
+    table = {(e["scenario"], e["policy"]): e for e in summary}
+    width = 0.8 / len(policies)
+    x = np.arange(len(scenarios))
+    fig = Figure(figsize=(max(8.0, 1.3 * len(scenarios) + 2), 6.5), layout="constrained")
+    axes = fig.subplots(2, 1, sharex=True)
+    panels = (("tracking_rmse_pct", "tracking RMSE (% of farm rating)"), ("thrust_spread_kn", "thrust spread (kN)"))
+    for ax, (key, label) in zip(axes, panels):
+        all_means = []
+        for j, p in enumerate(policies):
+            es = [table.get((sc, p)) for sc in scenarios]
+            mean = np.array([e[f"{key}_mean"] if e else math.nan for e in es])
+            std = _err([e[f"{key}_std"] if e else math.nan for e in es])
+            all_means.extend(mean[np.isfinite(mean)])
+            ax.bar(x + (j - (len(policies) - 1) / 2) * width, mean, width, yerr=std, capsize=2,
+                   label=p, color=_LINE_COLORS[j % len(_LINE_COLORS)], edgecolor="black", linewidth=0.4)
+        ax.set_ylabel(label)
+        ax.grid(axis="y", alpha=0.3)
+        positive = [m for m in all_means if m > 0]
+        if positive and max(positive) / min(positive) > 30:
+            ax.set_yscale("log")
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, ncols=min(len(policies), 6), fontsize="small", loc="outside lower center")
+    axes[-1].set_xticks(x, scenarios, rotation=20, ha="right")
+    fig.suptitle("apc-bench leaderboard: mean over seeds, error bars one std")
+    return _save(fig, path)
+
+
+# --------------------------------------------------------------------------- paper figures
+
+
+def _shade(ax, t: np.ndarray, mask: np.ndarray, label: str | None = None) -> None:
+    """Shade the time intervals where ``mask`` is true over the full height of ``ax``."""
+    if np.any(mask):
+        ax.fill_between(t, 0, 1, where=mask, transform=ax.get_xaxis_transform(), color=_SAT_COLOR,
+                        alpha=0.18, linewidth=0, label=label)
+
+
+def _mark_start(ax, start_s: float | None) -> None:
+    if start_s is not None:
+        ax.axvline(start_s, color="0.5", linestyle=":", linewidth=0.8)
+
+
+def paper_fig_overview(
+    records: Sequence[Mapping[str, np.ndarray]],
+    setting_labels: Sequence[str],
+    turbines: Sequence[int],
+    turbine_labels: Sequence[str],
+    path: str | Path,
+    title: str,
+    signal_start_s: float | None = None,
+) -> Path:
+    """The paper's Fig. 2: generator torque, pitch, thrust of some turbines and farm power vs reference.
+
+    One column per record (setting), rows: torque (kN m), pitch (deg), thrust (kN), farm
+    power and reference (MW).
+    """
+    fig = Figure(figsize=(5.2 * len(records), 9.0), layout="constrained")
+    axes = np.asarray(fig.subplots(4, len(records), sharex=True, squeeze=False))
+    for c, (rec, setting) in enumerate(zip(records, setting_labels)):
+        t = rec["time_s"]
+        for r, (key, scale, label) in enumerate((
+            ("gen_torque_nm", 1e-3, "generator torque (kN m)"),
+            ("pitch_deg", 1.0, "pitch angle (deg)"),
+            ("thrust_n", 1e-3, "thrust force (kN)"),
+        )):
+            ax = axes[r, c]
+            for j, (i, lab) in enumerate(zip(turbines, turbine_labels)):
+                ax.plot(t, rec[key][:, i] * scale, color=_LINE_COLORS[j % len(_LINE_COLORS)], linewidth=0.9, label=lab)
+            ax.set_ylabel(label)
+            _mark_start(ax, signal_start_s)
+            ax.grid(alpha=0.3)
+        ax = axes[3, c]
+        ax.plot(t, rec["farm_reference_w"] / 1e6, color="black", linestyle="--", linewidth=1.0, label="reference")
+        ax.plot(t, rec["farm_power_w"] / 1e6, color="tab:red", linewidth=0.9, label="farm power")
+        ax.set_ylabel("farm power (MW)")
+        ax.set_xlabel("time (s)")
+        _mark_start(ax, signal_start_s)
+        ax.grid(alpha=0.3)
+        axes[0, c].set_title(setting, fontsize="medium")
+        if c == 0:
+            axes[0, c].legend(fontsize="small", loc="best")
+            ax.legend(fontsize="small", loc="best")
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def paper_fig_power(
+    records: Sequence[Mapping[str, np.ndarray]],
+    setting_labels: Sequence[str],
+    turbines: Sequence[int],
+    turbine_labels: Sequence[str],
+    path: str | Path,
+    title: str,
+    signal_start_s: float | None = None,
+) -> Path:
+    """The paper's Figs. 3 and 4: each turbine's power, demand and available power, saturation shaded.
+
+    One row per record (setting 1 upper, setting 2 lower), one column per turbine.
+    """
+    fig = Figure(figsize=(4.3 * len(turbines), 3.2 * len(records) + 0.6), layout="constrained")
+    axes = np.asarray(fig.subplots(len(records), len(turbines), sharex=True, sharey=True, squeeze=False))
+    for r, (rec, setting) in enumerate(zip(records, setting_labels)):
+        t = rec["time_s"]
+        for c, (i, lab) in enumerate(zip(turbines, turbine_labels)):
+            ax = axes[r, c]
+            _shade(ax, t, rec["saturated"][:, i], label="saturated")
+            ax.plot(t, rec["available_power_w"][:, i] / 1e6, color="black", linestyle="--", linewidth=0.9,
+                    label="available (estimated)")
+            ax.plot(t, rec["power_demand_w"][:, i] / 1e6, color="tab:green", linewidth=0.7, alpha=0.8, label="demand")
+            ax.plot(t, rec["power_w"][:, i] / 1e6, color="tab:blue", linewidth=0.9, label="power")
+            _mark_start(ax, signal_start_s)
+            ax.grid(alpha=0.3)
+            ax.set_title(f"{setting}: {lab}", fontsize="medium")
+            if c == 0:
+                ax.set_ylabel("power (MW)")
+            if r == len(records) - 1:
+                ax.set_xlabel("time (s)")
+    handles: dict[str, Any] = {}
+    for ax in axes.flat:  # a legend with every kind of line, even if only some panels saturate
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            handles.setdefault(lab, h)
+    fig.legend(list(handles.values()), list(handles.keys()), fontsize="small", loc="outside lower center",
+               ncols=len(handles))
+    fig.suptitle(title)
+    return _save(fig, path)
+
+
+def paper_fig_thrust(
+    records: Sequence[Mapping[str, np.ndarray]],
+    setting_labels: Sequence[str],
+    turbines: Sequence[int],
+    turbine_labels: Sequence[str],
+    path: str | Path,
+    title: str,
+    signal_start_s: float | None = None,
+) -> Path:
+    """The paper's Fig. 5: thrust forces of some turbines per setting, their saturation shaded."""
+    fig = Figure(figsize=(10.0, 3.0 * len(records) + 0.6), layout="constrained")
+    axes = np.asarray(fig.subplots(len(records), 1, sharex=True, sharey=True, squeeze=False))[:, 0]
+    for ax, rec, setting in zip(axes, records, setting_labels):
+        t = rec["time_s"]
+        _shade(ax, t, rec["saturated"][:, list(turbines)].any(axis=1), label="a plotted turbine saturated")
+        for j, (i, lab) in enumerate(zip(turbines, turbine_labels)):
+            ax.plot(t, rec["thrust_n"][:, i] / 1e3, color=_LINE_COLORS[j % len(_LINE_COLORS)], linewidth=0.9, label=lab)
+        _mark_start(ax, signal_start_s)
+        ax.set_ylabel("thrust force (kN)")
+        ax.set_title(setting, fontsize="medium")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize="small", loc="best")
+    axes[-1].set_xlabel("time (s)")
+    fig.suptitle(title)
+    return _save(fig, path)
