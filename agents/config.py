@@ -1,0 +1,201 @@
+"""Strict hyperparameter files: YAML keyed by env id, loaded into an ``Args`` dataclass.
+
+A file (``configs/agents/{ppo,sac,ppo_ma}.yaml``) reads::
+
+    version: 1
+    algo: ppo                      # ppo | sac | ppo-ma: which script the file is for
+    apc_env/WakedFarm-v0:          # hyperparameters per env id (rl-zoo3 style)
+      seed: 1
+      ...                          # every field of the script's Args dataclass
+
+Loading is strict (FLORIS ``FromDictMixin.from_dict``): an unknown or a missing key, a
+duplicate key or a value of the wrong type raises ``ValueError`` naming the key. Values
+are plain YAML (``yaml.SafeLoader``): nothing is evaluated. The resolved arguments (after
+command-line overrides) are written back in the same format as ``config.yaml`` in the run
+directory, so a run can be re-made from its own config and a trained model carries the
+settings (action mode, normalisation) that :mod:`agents.loading` needs.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from pathlib import Path
+from typing import Any, TypeVar
+
+import yaml
+
+ENV_ID = "apc_env/WakedFarm-v0"
+"""The env id whose block a config file must hold (``apc_env.envs.registration.ENV_ID``)."""
+CONFIG_VERSION = 1
+"""Format version of the agent config files."""
+ALGOS = ("ppo", "sac", "ppo-ma")
+"""The algorithms, as ``apc-bench train --algo`` names them."""
+
+T = TypeVar("T")
+
+
+class _NoDuplicatesLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping."""
+
+
+def _mapping(loader: _NoDuplicatesLoader, node: yaml.MappingNode) -> dict[Any, Any]:
+    loader.flatten_mapping(node)
+    seen = set()
+    for key_node, _ in node.value:
+        key = loader.construct_object(key_node, deep=True)
+        if key in seen:
+            raise ValueError(f"duplicate key {key!r} (line {key_node.start_mark.line + 1})")
+        seen.add(key)
+    return loader.construct_mapping(node, deep=True)
+
+
+_NoDuplicatesLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _mapping)
+
+
+def agents_config_dir() -> Path:
+    """The folder of the shipped agent configs (``configs/agents``, packaged with the scenarios)."""
+    from apc_env.scenario import scenarios_dir
+
+    return scenarios_dir().parent / "agents"
+
+
+def resolve_config_path(config: str | Path) -> Path:
+    """A config path; a bare name such as ``ppo`` means the shipped ``configs/agents/ppo.yaml``."""
+    path = Path(config).expanduser()
+    if path.is_file():
+        return path
+    shipped = agents_config_dir() / f"{str(config).replace('-', '_')}.yaml"
+    if path.suffix == "" and shipped.is_file():
+        return shipped
+    raise ValueError(f"config: no such file {str(config)!r} (nor a shipped config of that name)")
+
+
+def read_yaml(path: str | Path) -> Any:
+    """Parse a YAML file with the safe loader (duplicate keys are an error)."""
+    try:
+        text = Path(path).read_text()
+    except OSError as err:
+        raise ValueError(f"config '{path}': cannot read it: {err.strerror}") from None
+    try:
+        return yaml.load(text, Loader=_NoDuplicatesLoader)  # noqa: S506 - a SafeLoader subclass
+    except (yaml.YAMLError, ValueError) as err:
+        raise ValueError(f"config '{path}': not valid YAML: {err}") from None
+
+
+def load_config(path: str | Path, args_cls: type[T], algo: str | None = None) -> tuple[str, T]:
+    """``(algo, args)`` from a config file; ``algo`` (if given) must match the file's."""
+    data = read_yaml(path)
+    where = f"config '{path}'"
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping at the top level")
+    unknown = sorted(set(data) - {"version", "algo", ENV_ID})
+    if unknown:
+        raise ValueError(f"{where}: unknown key {unknown[0]!r} (expected version, algo and {ENV_ID!r})")
+    for key in ("version", "algo", ENV_ID):
+        if key not in data:
+            raise ValueError(f"{where}: missing key {key!r}")
+    if data["version"] != CONFIG_VERSION:
+        raise ValueError(f"{where}: version: expected {CONFIG_VERSION}, got {data['version']!r}")
+    if data["algo"] not in ALGOS:
+        raise ValueError(f"{where}: algo: expected one of {', '.join(ALGOS)}, got {data['algo']!r}")
+    if algo is not None and data["algo"] != algo:
+        raise ValueError(f"{where}: algo: the file is for {data['algo']!r}, not {algo!r}")
+    return data["algo"], from_dict(args_cls, data[ENV_ID], where=f"{where}: {ENV_ID}")
+
+
+def from_dict(args_cls: type[T], data: Any, where: str = "config") -> T:
+    """Build ``args_cls`` from a dict: every field required, no unknown keys, types checked."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{where}: expected a mapping of hyperparameters, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(args_cls)}
+    for key in data:
+        if key not in fields:
+            raise ValueError(f"{where}: unknown key {key!r}")
+    for key in fields:
+        if key not in data:
+            raise ValueError(f"{where}: missing key {key!r}")
+    hints = typing.get_type_hints(args_cls)
+    values = {key: _check_type(f"{where}: {key}", data[key], hints[key]) for key in fields}
+    args = args_cls(**values)
+    check = getattr(args, "validate", None)
+    if check is not None:
+        try:
+            check()
+        except ValueError as err:
+            raise ValueError(f"{where}: {err}") from None
+    return args
+
+
+def _check_type(where: str, value: Any, hint: Any) -> Any:
+    """``value`` checked against a field's type (int, float, bool, str, list[...], dict, X | None)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        options = typing.get_args(hint)
+        if value is None and type(None) in options:
+            return None
+        errors = []
+        for option in options:
+            if option is type(None):
+                continue
+            try:
+                return _check_type(where, value, option)
+            except ValueError as err:
+                errors.append(str(err))
+        raise ValueError(errors[0] if len(errors) == 1 else f"{where}: {value!r} matches none of {hint}")
+    if origin is list:
+        if not isinstance(value, list):
+            raise ValueError(f"{where}: expected a list, got {value!r}")
+        (item,) = typing.get_args(hint)
+        return [_check_type(f"{where}[{i}]", v, item) for i, v in enumerate(value)]
+    if origin is dict or hint is dict:
+        if not isinstance(value, dict):
+            raise ValueError(f"{where}: expected a mapping, got {value!r}")
+        return dict(value)
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ValueError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ValueError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            hint = ""
+            if isinstance(value, str):
+                try:
+                    float(value)
+                    hint = " (YAML 1.1 reads 1e-4 as a string: write 0.0001 or 1.0e-4)"
+                except ValueError:
+                    pass
+            raise ValueError(f"{where}: expected a number, got {value!r}{hint}")
+        return float(value)
+    if hint is str:
+        if not isinstance(value, str):
+            raise ValueError(f"{where}: expected a string, got {value!r}")
+        return value
+    raise TypeError(f"{where}: unsupported field type {hint}")
+
+
+def to_dict(args: Any) -> dict[str, Any]:
+    """The fields of an ``Args`` dataclass as plain YAML-safe values."""
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(args)}
+
+
+def save_config(path: str | Path, algo: str, args: Any) -> None:
+    """Write the resolved config in the input format (``load_config`` reads it back)."""
+    data = {"version": CONFIG_VERSION, "algo": algo, ENV_ID: to_dict(args)}
+    Path(path).write_text(yaml.safe_dump(data, sort_keys=False, default_flow_style=None))
+
+
+def read_saved_config(run_dir: str | Path) -> dict[str, Any]:
+    """The raw ``config.yaml`` of a run directory (``algo`` and the env-id block)."""
+    path = Path(run_dir) / "config.yaml"
+    if not path.is_file():
+        raise ValueError(f"no config.yaml in {run_dir}: a trained model needs the run's config next to it")
+    data = read_yaml(path)
+    if not isinstance(data, dict) or data.get("algo") not in ALGOS or not isinstance(data.get(ENV_ID), dict):
+        raise ValueError(f"{path}: not an agent config (needs 'algo' and an {ENV_ID!r} block)")
+    return data

@@ -1,0 +1,107 @@
+"""Parameter-shared PPO over the PettingZoo env: one network is every turbine's policy.
+
+The ``num_envs`` farms of ``apc_env.parallel_env`` give ``num_envs * N`` agent slots of one
+SB3 ``VecEnv`` (:class:`agents.multiagent.SharedPolicyVecEnv`); PPO trains one policy on
+all their transitions. Each agent sees its local observation (own turbine, farm, position)
+and outputs its own demand or, in a residual mode, its own correction to the baseline's.
+The reward is the farm's shared one (plus an optional local thrust term). Because the
+network only sees one turbine at a time, the trained policy acts on any number of turbines
+(:class:`agents.policies.SharedAgentPolicy`), e.g. the held-out 4 x 2 farm.
+
+Timesteps count agent transitions: one farm step of a 3 x 3 farm is 9 timesteps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+from .common import seed_everything
+from .ppo import Args as PPOArgs
+from .ppo import make_model
+
+
+@dataclass
+class Args(PPOArgs):
+    """ppo-ma hyperparameters (configs/agents/ppo_ma.yaml): PPO's plus the multi-agent ones."""
+
+    local_thrust_weight: float
+    """each agent's extra penalty on its thrust's deviation from the farm mean (ParallelEnv keyword)"""
+    use_positions: bool
+    """give agents their (row, column) position features; false zeroes them, so the policy needs
+    only the observation to act on any layout (positions cannot be recovered from it)"""
+
+    def env_slots(self) -> int:
+        """SB3 envs: one per agent of every farm."""
+        from apc_env.scenario import load_scenario
+
+        return self.num_envs * load_scenario(self.scenario, **self.scenario_overrides).n_turbines
+
+    def validate(self) -> None:
+        super().validate()
+        if self.local_thrust_weight < 0:
+            raise ValueError(f"local_thrust_weight: must be >= 0, got {self.local_thrust_weight}")
+
+
+def make_env(args: Args):
+    """The shared-policy VecEnv of ``num_envs`` PettingZoo farms (timer -> monitor) and its timer."""
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from .multiagent import SharedPolicyVecEnv
+    from .runner import StepTimer
+    from .wrappers import RobustReward
+
+    base = SharedPolicyVecEnv(
+        args.num_envs,
+        {**args.env_kwargs(), "local_thrust_weight": args.local_thrust_weight},
+        action_mode=args.action_mode,
+        residual_scale=args.residual_scale,
+        use_positions=args.use_positions,
+        obs_features=args.obs_features,
+    )
+    timer = StepTimer(base)
+    env = VecMonitor(timer)
+    if args.reward_transform == "robust":
+        env = RobustReward(env, args.reward_scale_pct)
+    return env, timer
+
+
+def eval_policy(args: Args):
+    """``(model, layout, normalizer, scenario) -> policy`` for the periodic evaluation."""
+    from .multiagent import turbine_positions
+    from .policies import SharedAgentPolicy
+
+    def build(model, layout, normalizer, scenario):
+        positions = turbine_positions(scenario) if args.use_positions else None
+        return SharedAgentPolicy(model, layout, normalizer, args.action_mode, args.residual_scale, args.obs_features,
+                                 positions=positions)
+
+    return build
+
+
+def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool = True, callbacks=None) -> Path:
+    """Train parameter-shared PPO into ``out_dir`` (or continue its latest checkpoint)."""
+    from apc_env.scenario import load_scenario
+
+    from . import runner
+
+    n_agents = load_scenario(args.scenario, **args.scenario_overrides).n_turbines
+    run = runner.Run("ppo-ma", args, out_dir, n_agents_per_farm=n_agents)
+    checkpoint = run.prepare(resume)
+
+    # seeding: Python, numpy, torch (farm m is seeded seed + m through the model)
+    seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
+
+    env, timer = make_env(args)
+    env = runner.normalize(run, env, checkpoint)
+    if checkpoint is None:
+        model = make_model(args, env, run.tb_dir)
+    else:
+        model = runner.load_checkpoint(run, checkpoint, env)
+    return runner.learn(run, model, timer, eval_policy(args), progress=progress, callbacks=callbacks)
+
+
+if __name__ == "__main__":
+    from .train import script_main
+
+    script_main("ppo-ma")

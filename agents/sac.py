@@ -1,0 +1,118 @@
+"""SAC on ``apc_env/WakedFarm-v0``: one agent dispatches all turbines (stable-baselines3).
+
+Off-policy, so a few farms suffice (``num_envs``); each env step adds ``num_envs``
+transitions to the replay buffer and ``gradient_steps`` updates follow every
+``train_freq`` env steps. The same env, action modes and normalisation as :mod:`agents.ppo`.
+Checkpoints also hold the replay buffer (``replay_buffer.npz``, plain arrays), so a
+resumed run continues with the experience it had.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .common import BaseArgs, seed_everything
+from .ppo import eval_policy, make_env
+
+
+@dataclass
+class Args(BaseArgs):
+    """SAC hyperparameters (configs/agents/sac.yaml), on top of :class:`BaseArgs`."""
+
+    learning_rate: float
+    """Adam learning rate of actor, critics and temperature (constant)"""
+    buffer_size: int
+    """replay buffer capacity in transitions"""
+    learning_starts: int
+    """transitions of uniformly random actions before learning starts"""
+    batch_size: int
+    """minibatch size of each gradient step"""
+    tau: float
+    """Polyak averaging coefficient of the target critics"""
+    gamma: float
+    """discount factor"""
+    train_freq: int
+    """env steps (of all farms together) between training phases"""
+    gradient_steps: int
+    """gradient steps per training phase"""
+    ent_coef: str | float
+    """entropy temperature: a number, "auto" (learned) or "auto_<initial value>\""""
+
+    def validate(self) -> None:
+        super().validate()
+        if self.buffer_size < self.batch_size or self.train_freq < 1 or self.gradient_steps < 1:
+            raise ValueError("need buffer_size >= batch_size, train_freq >= 1 and gradient_steps >= 1")
+        if not 0 < self.tau <= 1 or not 0 < self.gamma <= 1:
+            raise ValueError("tau and gamma must be in (0, 1]")
+
+
+def make_model(args: Args, env, tensorboard_log: str):
+    from stable_baselines3 import SAC
+
+    return SAC(
+        "MlpPolicy",
+        env,
+        learning_rate=args.learning_rate,
+        buffer_size=args.buffer_size,
+        learning_starts=args.learning_starts,
+        batch_size=args.batch_size,
+        tau=args.tau,
+        gamma=args.gamma,
+        train_freq=args.train_freq,
+        gradient_steps=args.gradient_steps,
+        ent_coef=args.ent_coef,
+        policy_kwargs={"net_arch": list(args.net_arch)},
+        tensorboard_log=tensorboard_log,
+        seed=args.seed,
+        device="cpu",
+        verbose=0,
+    )
+
+
+_BUFFER_ARRAYS = ("observations", "next_observations", "actions", "rewards", "dones", "timeouts")
+
+
+def save_replay_buffer(model, ckpt_dir: Path) -> None:
+    """The replay buffer as plain arrays (SB3's own save_replay_buffer pickles)."""
+    rb = model.replay_buffer
+    np.savez(ckpt_dir / "replay_buffer.npz", pos=np.int64(rb.pos), full=np.bool_(rb.full),
+             **{k: getattr(rb, k) for k in _BUFFER_ARRAYS})
+
+
+def load_replay_buffer(model, ckpt_dir: Path) -> None:
+    rb = model.replay_buffer
+    with np.load(ckpt_dir / "replay_buffer.npz", allow_pickle=False) as d:
+        for k in _BUFFER_ARRAYS:
+            if d[k].shape != getattr(rb, k).shape:
+                raise ValueError(f"resume: replay buffer {k} has shape {d[k].shape}, the model's {getattr(rb, k).shape}")
+            getattr(rb, k)[...] = d[k]
+        rb.pos, rb.full = int(d["pos"]), bool(d["full"])
+
+
+def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool = True, callbacks=None) -> Path:
+    """Train SAC into ``out_dir`` (or continue its latest checkpoint); the final model's path."""
+    from . import runner
+
+    run = runner.Run("sac", args, out_dir)
+    checkpoint = run.prepare(resume)
+
+    # seeding: Python, numpy, torch (the farms are seeded through the model: farm i gets seed + i)
+    seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
+
+    env, timer = make_env(args)
+    env = runner.normalize(run, env, checkpoint)
+    if checkpoint is None:
+        model = make_model(args, env, run.tb_dir)
+    else:
+        model = runner.load_checkpoint(run, checkpoint, env, extra_load=load_replay_buffer)
+    return runner.learn(run, model, timer, eval_policy(args), extra_save=save_replay_buffer,
+                        progress=progress, callbacks=callbacks)
+
+
+if __name__ == "__main__":
+    from .train import script_main
+
+    script_main("sac")

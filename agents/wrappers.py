@@ -1,0 +1,184 @@
+"""Action options: absolute dispatch, or residual dispatch around a reference controller.
+
+``action_mode`` in an agent config selects one:
+
+- ``absolute``: the agent's action is the env's action (normalised power demands,
+  demand = (a + 1) / 2 P_rated); the identity.
+- ``residual_uniform`` / ``residual_ccl_tcl``: the agent outputs a bounded correction
+  c in [-1, 1]^N, worth ``residual_scale`` * c * P_rated of power demand per turbine, added
+  to the action that the baseline (``uniform`` or ``ccl_tcl``, from :mod:`baselines`)
+  computes from the same observation:
+
+      a_env = clip(a_baseline(obs, state) + 2 residual_scale c, -1, 1)
+
+  (2 residual_scale: a demand of x P_rated is 2 x in action units). The baseline's
+  integrator state lives in the wrapper and is reset at every episode start.
+
+:class:`ResidualComposer` is the composition itself, stateless (the state is passed in and
+returned, as in ``predict``); the wrappers below and the loaded policies of
+:mod:`agents.policies` all call it, so a trained residual agent acts identically in training,
+through a wrapper and through ``apc_env.evaluation.evaluate``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+
+from apc_env.envs.observation import ObservationLayout
+
+ACTION_MODES: dict[str, str | None] = {
+    "absolute": None,
+    "residual_uniform": "uniform",
+    "residual_ccl_tcl": "ccl_tcl",
+}
+"""Action mode -> the baseline a residual agent corrects (None: absolute dispatch)."""
+
+
+def check_action_mode(mode: str) -> str | None:
+    """The baseline name of an action mode; ValueError for an unknown mode."""
+    if mode not in ACTION_MODES:
+        raise ValueError(f"action_mode: expected one of {', '.join(ACTION_MODES)}, got {mode!r}")
+    return ACTION_MODES[mode]
+
+
+class ResidualComposer:
+    """a_env = clip(a_baseline + 2 scale c, -1, 1) for a batch of observations ``(B, D)``.
+
+    ``baseline_action(obs, state, episode_start)`` runs the baseline (its ``predict``) and
+    returns ``(action (B, N) float32, next state)``; ``compose(base, correction)`` adds the
+    correction ``(B, N)`` in [-1, 1].
+    """
+
+    def __init__(self, baseline: str, layout: ObservationLayout, scale: float) -> None:
+        from baselines import make_baseline
+
+        if not 0.0 < scale <= 1.0:
+            raise ValueError(f"residual_scale: must be in (0, 1] (a fraction of P_rated), got {scale}")
+        self.baseline_name = baseline
+        self.baseline = make_baseline(baseline, layout)
+        self.layout = layout
+        self.scale = float(scale)
+        self.gain = 2.0 * self.scale
+
+    def baseline_action(self, obs: np.ndarray, state: Any, episode_start: np.ndarray) -> tuple[np.ndarray, Any]:
+        return self.baseline.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+
+    def compose(self, base: np.ndarray, correction: np.ndarray) -> np.ndarray:
+        c = np.clip(np.asarray(correction, dtype=np.float64), -1.0, 1.0)
+        return np.clip(base + self.gain * c, -1.0, 1.0).astype(np.float32)
+
+
+class AbsoluteDispatch(gym.Wrapper):
+    """The identity: the agent sets the normalised power demands itself."""
+
+
+class ResidualDispatch(gym.Wrapper):
+    """A single ``WakedFarmEnv`` whose action is a correction to a baseline's action."""
+
+    def __init__(self, env: gym.Env, baseline: str, scale: float) -> None:
+        super().__init__(env)
+        self.composer = ResidualComposer(baseline, env.unwrapped.obs_layout, scale)
+        self.action_space = spaces.Box(-1.0, 1.0, env.action_space.shape, dtype=np.float32)
+        self._obs: np.ndarray | None = None
+        self._state: Any = None
+        self._start = True
+
+    def reset(self, **kwargs: Any):
+        obs, info = self.env.reset(**kwargs)
+        self._obs, self._state, self._start = obs, None, True
+        return obs, info
+
+    def step(self, action: Any):
+        if self._obs is None:
+            raise RuntimeError("step() before reset(): call reset() first")
+        base, self._state = self.composer.baseline_action(self._obs[None], self._state, np.array([self._start]))
+        self._start = False
+        a = self.composer.compose(base, np.asarray(action, dtype=np.float64).reshape(1, -1))[0]
+        obs, reward, terminated, truncated, info = self.env.step(a)
+        self._obs = obs
+        return obs, reward, terminated, truncated, info
+
+
+def make_dispatch_wrapper(env: gym.Env, action_mode: str, residual_scale: float) -> gym.Env:
+    """Wrap a single env for ``action_mode`` (see the module docstring)."""
+    baseline = check_action_mode(action_mode)
+    if baseline is None:
+        return AbsoluteDispatch(env)
+    return ResidualDispatch(env, baseline, residual_scale)
+
+
+class ResidualDispatchVecEnv(VecEnvWrapper):
+    """The same composition for an SB3 ``VecEnv`` of farms (the SB3 bridge's, same-step reset).
+
+    The baseline state of an env is reset whenever that env's episode ends (SB3 returns the
+    first observation of the next episode in the same step).
+    """
+
+    def __init__(self, venv: VecEnv, layout: ObservationLayout, baseline: str, scale: float) -> None:
+        super().__init__(venv, action_space=spaces.Box(-1.0, 1.0, venv.action_space.shape, dtype=np.float32))
+        self.composer = ResidualComposer(baseline, layout, scale)
+        self._obs: np.ndarray | None = None
+        self._state: Any = None
+        self._start = np.ones(self.num_envs, dtype=bool)
+
+    def reset(self):
+        obs = self.venv.reset()
+        self._obs, self._state = obs, None
+        self._start[:] = True
+        return obs
+
+    def step_async(self, actions: np.ndarray) -> None:
+        if self._obs is None:
+            raise RuntimeError("step_async() before reset(): call reset() first")
+        base, self._state = self.composer.baseline_action(self._obs, self._state, self._start)
+        self._start[:] = False
+        self.venv.step_async(self.composer.compose(base, actions))
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        self._obs = obs
+        self._start = np.asarray(dones, dtype=bool).copy()
+        return obs, rewards, dones, infos
+
+
+REWARD_TRANSFORMS = ("env", "robust")
+"""``env``: train on the env's reward; ``robust``: on -log(1 + r_env / -s^2) (see RobustReward)."""
+
+
+def check_reward_transform(mode: str) -> str:
+    if mode not in REWARD_TRANSFORMS:
+        raise ValueError(f"reward_transform: expected one of {', '.join(REWARD_TRANSFORMS)}, got {mode!r}")
+    return mode
+
+
+class RobustReward(VecEnvWrapper):
+    """Train on r' = -log(1 + (-r) / s^2): a Cauchy-type loss of the tracking error.
+
+    With ``s`` = ``scale_pct`` / 100, r' = -log(1 + (e / (s N P_rated))^2) when the reward is
+    the tracking term alone. The env's reward is quadratic in the error, so a few episodes
+    in which the wind cannot meet the reference (turbines saturated; errors of percents)
+    outweigh thousands of ordinary ones (errors of hundredths of a percent) by 10^4 and, after
+    reward normalisation, leave the ordinary episodes without a learning signal. r' grows
+    only logarithmically for errors beyond ``s``, so both kinds of episode shape the policy.
+    Applied after the monitor: logged episode returns stay the env's. The evaluation
+    metrics are untouched (always the env's tracking RMSE).
+    """
+
+    def __init__(self, venv: VecEnv, scale_pct: float) -> None:
+        super().__init__(venv)
+        if not scale_pct > 0:
+            raise ValueError(f"reward_scale_pct: must be > 0, got {scale_pct}")
+        self.inv_s2 = 1.0 / (scale_pct / 100.0) ** 2
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        shaped = -np.log1p(np.maximum(-np.asarray(rewards, dtype=np.float64), 0.0) * self.inv_s2)
+        return obs, shaped.astype(np.float32), dones, infos

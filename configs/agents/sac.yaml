@@ -1,0 +1,37 @@
+# SAC, single agent over all turbines (agents/sac.py). Every field of agents.sac.Args is
+# required; see its docstrings. Timesteps count farm control steps (0.1 s each).
+version: 1
+algo: sac
+apc_env/WakedFarm-v0:
+  seed: 1
+  total_timesteps: 400000
+  torch_threads: 1
+  torch_deterministic: true
+  scenario: train_3x3_short
+  scenario_overrides: {}
+  thrust_weight: 0.0
+  num_envs: 4
+  action_mode: residual_ccl_tcl
+  residual_scale: 0.02
+  obs_features: tracking
+  reward_transform: robust
+  reward_scale_pct: 0.01
+  norm_obs: true
+  norm_reward: true
+  clip_obs: 10.0
+  net_arch: [64, 64]
+  eval_scenario: train_3x3_short
+  eval_overrides: {}
+  eval_seeds: [10000, 10001, 10002, 10003, 10004, 10005, 10006, 10007]
+  eval_every: 50000
+  checkpoint_every: 100000
+  keep_checkpoints: 1
+  learning_rate: 0.0003
+  buffer_size: 200000
+  learning_starts: 5000
+  batch_size: 256
+  tau: 0.005
+  gamma: 0.95
+  train_freq: 1
+  gradient_steps: 1
+  ent_coef: auto
