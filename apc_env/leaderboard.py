@@ -131,6 +131,20 @@ def _policy(spec: str) -> Any:
     return _LabelledAgent(name, path) if name else spec
 
 
+def _cannot_act(policy: str, scenario: str) -> str | None:
+    """Why a saved agent cannot act on a scenario (its turbine count), or None."""
+    _, path = split_label(policy)
+    if not Path(path).is_file():
+        return None
+    from agents.loading import policy_info
+
+    trained = policy_info(path)["n_turbines"]
+    n = load_scenario(scenario).n_turbines
+    if trained is not None and trained != n:
+        return f"a single-agent policy for {trained} turbines cannot act on {n}"
+    return None
+
+
 def _evaluate_job(policy: str, scenario: str, seeds: tuple[int, ...]) -> list[dict[str, Any]]:
     """One (policy, scenario) pair, all seeds batched; the results JSON of each run."""
     return [r.to_json() for r in evaluate(_policy(policy), scenario, seeds)]
@@ -206,7 +220,14 @@ def run_leaderboard(
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
     policy_names, scenario_names = _check_inputs(policies, scenarios, seeds)
-    jobs = [(p, s) for s in scenarios for p in policies]
+    jobs, skipped = [], []
+    for s in scenarios:
+        for p in policies:
+            why = _cannot_act(p, s)
+            if why is None:
+                jobs.append((p, s))
+            else:
+                skipped.append({"policy": p, "scenario": s, "reason": why})
 
     from tqdm import tqdm
 
@@ -241,6 +262,11 @@ def run_leaderboard(
     write_results_csv(rows, out / "results.csv")
     summary = summarize(rows)
     write_leaderboard_md(summary, out / "leaderboard.md", seeds=seeds)
+    if skipped:
+        with open(out / "leaderboard.md", "a") as fh:
+            fh.write("\n## Not run\n\n")
+            for k in skipped:
+                fh.write(f"- `{k['policy']}` on `{k['scenario']}`: {k['reason']}\n")
 
     from .plots import leaderboard_overview, leaderboard_scenario_bars
 
@@ -252,7 +278,7 @@ def run_leaderboard(
     wall = time.perf_counter() - t0
     manifest = {
         "env_id": ENV_ID, "version": __version__, "policies": policy_names, "policy_specs": policies,
-        "scenarios": scenario_names, "seeds": list(seeds), "runs": len(rows), "workers": workers,
+        "scenarios": scenario_names, "seeds": list(seeds), "runs": len(rows), "workers": workers, "not_run": skipped,
         "wall_time_s": round(wall, 2),
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
