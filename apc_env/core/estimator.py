@@ -37,6 +37,7 @@ def estimator_step(
     est: EstimatorParams,
     est_rotor_speed: np.ndarray,
     est_integral: np.ndarray,
+    wind_est_m_s: np.ndarray,
     rotor_speed: np.ndarray,
     gen_torque_nm: np.ndarray,
     pitch_rad: np.ndarray,
@@ -44,17 +45,18 @@ def estimator_step(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """One estimator update from measured rotor speed, generator torque and pitch.
 
+    The torque balance is predicted with the previous step's estimate ``wind_est_m_s``
+    (forward Euler), then the estimate is corrected by the new rotor-speed error.
     Returns the new (estimated rotor speed, integral state beta*int(e), wind speed estimate).
     """
-    e = rotor_speed - est_rotor_speed
-    v_hat = np.minimum(np.maximum(est_integral + est.gamma * e, est.min_wind_m_s), est.max_wind_m_s)
-    cp = table.lookup_cp(rotor_speed * (turbine.rotor_radius_m / v_hat), pitch_rad)
-    aero = (0.5 * turbine.air_density_kg_m3 * turbine.rotor_area_m2) * (v_hat * v_hat * v_hat) * cp / rotor_speed
+    cp = table.lookup_cp(rotor_speed * (turbine.rotor_radius_m / wind_est_m_s), pitch_rad)
+    q = 0.5 * turbine.air_density_kg_m3 * turbine.rotor_area_m2
+    aero = q * (wind_est_m_s * wind_est_m_s * wind_est_m_s) * cp / rotor_speed
     est_rotor_speed = est_rotor_speed + dt_s / turbine.drivetrain_inertia_kg_m2 * (
         aero - turbine.gearbox_ratio * gen_torque_nm
     )
     e = rotor_speed - est_rotor_speed
-    est_integral = est_integral + est.beta * e * dt_s
+    est_integral = est_integral + (est.beta * dt_s) * e
     v_hat = np.minimum(np.maximum(est_integral + est.gamma * e, est.min_wind_m_s), est.max_wind_m_s)
     return est_rotor_speed, est_integral, v_hat
 

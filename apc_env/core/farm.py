@@ -228,7 +228,7 @@ class FarmModel:
         demand = np.asarray(power_demand_w, dtype=float)
         if demand.shape != state.power_w.shape:
             raise ValueError(f"power_demand_w: expected shape {state.power_w.shape}, got {demand.shape}")
-        if not np.isfinite(demand).all():
+        if not np.isfinite(np.add.reduce(demand, axis=None)):  # any NaN or inf makes the sum non-finite
             raise ValueError("power_demand_w: contains NaN or inf")
         sim = self.sim
         t = sim.turbine
@@ -279,7 +279,7 @@ class FarmModel:
         state.saturated = (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad)
         est_w, est_i, v_hat = estimator_step(
             t, self.table, sim.estimator, state.est_rotor_speed_rad_s, state.est_integral_m_s,
-            omega, torque, pitch, sim.control_dt_s,
+            state.wind_speed_est_m_s, omega, torque, pitch, sim.control_dt_s,
         )
         state.est_rotor_speed_rad_s = est_w
         state.est_integral_m_s = est_i
