@@ -120,6 +120,7 @@ def test_labelled_agents(tiny_yaml, tmp_path, monkeypatch):
 
     fake = types.ModuleType("agents.loading")
     fake.load_policy = lambda path, layout: make_baseline("ccl", layout)  # stands in for a trained model
+    fake.policy_info = lambda path: {"algo": "ppo-ma", "action_mode": "absolute", "n_turbines": None}
     monkeypatch.setitem(sys.modules, "agents.loading", fake)
     a, b = tmp_path / "a" / "model.zip", tmp_path / "b" / "model.zip"
     for p in (a, b):
@@ -217,3 +218,19 @@ def test_markdown_of_synthetic_table():
     assert "| 2 | `half` | 0.01 ± 0.00 |" in a_table  # kW
     data = [line for line in a_table.splitlines() if line.startswith("| ") and "`" in line]
     assert len(data) == 5 and all(line.endswith("| 2 |") for line in data)  # the "n seeds" column
+
+
+def test_agent_that_cannot_act_on_a_layout_is_listed_not_run(tiny_yaml, tmp_path, monkeypatch):
+    from baselines import make_baseline
+
+    fake = types.ModuleType("agents.loading")
+    fake.load_policy = lambda path, layout: make_baseline("ccl", layout)
+    fake.policy_info = lambda path: {"algo": "ppo", "action_mode": "absolute", "n_turbines": 4}
+    monkeypatch.setitem(sys.modules, "agents.loading", fake)
+    agent = tmp_path / "a" / "four.zip"
+    agent.parent.mkdir()
+    agent.write_bytes(b"")
+    rows = run_leaderboard([tiny_yaml], [0], ["uniform", str(agent)], tmp_path / "lb", workers=1, progress=False)
+    assert [r["policy"] for r in rows] == ["uniform"]
+    text = (tmp_path / "lb" / "leaderboard.md").read_text()
+    assert "## Not run" in text and "for 4 turbines cannot act on" in text
