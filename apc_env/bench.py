@@ -129,6 +129,7 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     print("| measure | median | target | met |\n|---|---|---|---|")
 
     def add(what: str, value: float, unit: str, target: float | None = None, lower: bool = False) -> None:
+        target = None if quick else target  # a smoke run's figures are not measurements
         met = "" if target is None else ("yes" if (value <= target if lower else value >= target) else "NO")
         tgt = "" if target is None else ("< " if lower else ">= ") + f"{target:,.0f}"
         rows.append({"what": what, "value": value, "unit": unit, "target": target, "met": met})
