@@ -89,6 +89,12 @@ class TorqueCurve:
         return np.where(pitch_rad >= self.r3_min_pitch_rad, t3, np.minimum(t, t3))
 
 
+    def saturated(self, greedy: np.ndarray, track: np.ndarray, pitch_rad: np.ndarray, margin: float) -> np.ndarray:
+        """The turbine cannot deliver its demand: the greedy branch of the min is active
+        (P_dem > P_greedy, with a relative ``margin``) and pitch is below region 3's threshold."""
+        return (greedy * (1.0 + margin) < track) & (pitch_rad < self.r3_min_pitch_rad)
+
+
 def pitch_gain_schedule(c: ControllerParams, pitch_rad: np.ndarray) -> np.ndarray:
     """Jonkman's gain-scheduling factor 1 / (1 + theta / theta_K)."""
     return 1.0 / (1.0 + pitch_rad / np.deg2rad(c.pitch_gain_knee_deg))

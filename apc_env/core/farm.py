@@ -24,7 +24,7 @@ import numpy as np
 from . import wake as wk
 from .controller import ControllerParams, TorqueCurve, pitch_gain_schedule
 from .estimator import EstimatorParams, available_power_w, estimator_step
-from .inflow import InflowParams, kaimal_batch, kaimal_series, lanes, wind_frame
+from .inflow import InflowParams, kaimal_batch, lanes, wind_frame
 from .turbine import AeroTable, TurbineParams, aero_torque_thrust, load_aero_table
 
 
@@ -276,7 +276,7 @@ class FarmModel:
         state.power_w = torque * (n * omega) * t.generator_efficiency
         state.power_demand_w = demand
         state.wind_speed_m_s = v
-        state.saturated = (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad)
+        state.saturated = self.curve.saturated(greedy, track, pitch, c.saturation_margin)
         est_w, est_i, v_hat = estimator_step(
             t, self.table, sim.estimator, state.est_rotor_speed_rad_s, state.est_integral_m_s,
             state.wind_speed_est_m_s, omega, torque, pitch, sim.control_dt_s,
@@ -656,7 +656,7 @@ class FarmModel:
             "thrust_n": thrust,
             "ct": ct,
             "pitch_integral": pitch / (gk * c.pitch_ki),
-            "saturated": (greedy * (1.0 + c.saturation_margin) < track) & (pitch < self.curve.r3_min_pitch_rad),
+            "saturated": self.curve.saturated(greedy, track, pitch, c.saturation_margin),
         }
 
     # ------------------------------------------------------------------ partial reset
