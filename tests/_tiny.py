@@ -42,16 +42,18 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
 
 PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216}
 """A shipped configuration's first rollout and update (ppo: 16 farms x 256 steps; ppo-ma: 16 farms x 9 agents x 64)."""
-PREFIX_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_prefix.json"
-"""The sha256 of every tensor of the network after the prefix, recorded by ``python tests/_tiny.py``."""
+PREFIX_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_prefix.npz"
+"""Every tensor of the network after the prefix (``algo/name``), recorded by ``python tests/_tiny.py prefix``."""
+PREFIX_ATOL = 1e-5
+"""How far a retrained prefix may be from the recorded one: torch's kernels round differently on
+different CPUs (its AVX-512 and scalar kernels on one machine gave networks up to 1.6e-6 apart,
+1-ULP action differences), while the prefix's update moves weights by about 1e-3."""
 
 
-def prefix_hashes(algo: str, tmp_path: Path) -> dict[str, str]:
+def prefix_tensors(algo: str, tmp_path: Path) -> dict[str, np.ndarray]:
     """Train the shipped config of ``algo`` from its seed for ``PREFIX_STEPS[algo]`` steps (one tiny
-    evaluation: evaluations do not touch the training's generators); sha256 of each network tensor."""
-    import hashlib
-
-    from safetensors.torch import load_file
+    evaluation: evaluations do not touch the training's generators); the network's tensors."""
+    from safetensors.numpy import load_file
 
     from agents.train import train
 
@@ -61,8 +63,7 @@ def prefix_hashes(algo: str, tmp_path: Path) -> dict[str, str]:
     path = tmp_path / f"{algo}_prefix.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     model = train(algo, path, tmp_path / f"{algo}_prefix", progress=False)
-    tensors = load_file(model / "policy.safetensors")
-    return {k: hashlib.sha256(v.numpy().tobytes()).hexdigest() for k, v in sorted(tensors.items())}
+    return dict(sorted(load_file(model / "policy.safetensors").items()))
 
 
 SHIPPED_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_models_golden.npz"
@@ -105,7 +106,6 @@ def shipped_actions() -> dict[str, np.ndarray]:
 
 
 if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped: record a golden file
-    import json
     import sys
     import tempfile
 
@@ -114,8 +114,8 @@ if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped: record a g
     torch.set_num_threads(1)
     if sys.argv[1:] == ["prefix"]:
         with tempfile.TemporaryDirectory() as tmp:
-            golden = {algo: prefix_hashes(algo, Path(tmp)) for algo in PREFIX_STEPS}
-        PREFIX_GOLDEN.write_text(json.dumps(golden, indent=1) + "\n")
+            golden = {f"{algo}/{k}": v for algo in PREFIX_STEPS for k, v in prefix_tensors(algo, Path(tmp)).items()}
+        np.savez(PREFIX_GOLDEN, **golden)
         print(PREFIX_GOLDEN)
     elif sys.argv[1:] == ["shipped"]:
         np.savez(SHIPPED_GOLDEN, **shipped_actions())

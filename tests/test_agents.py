@@ -475,12 +475,17 @@ def test_ppo_ma_with_positions_needs_them(tmp_path):
 
 @pytest.mark.parametrize("algo", ["ppo", "ppo-ma"])
 def test_retraining_a_shipped_config_reproduces_its_prefix(algo, tmp_path):
-    """The shipped config, trained from its seed for its first rollout and update, gives bitwise the network recorded
-    when the shipped models were trained (the same code continues to the full budget; CI runs the prefix)."""
-    from _tiny import PREFIX_GOLDEN, prefix_hashes
+    """The shipped config, trained from its seed for its first rollout and update, gives the recorded network (the
+    same code continues to the full budget; CI runs the prefix): to the bit on one machine, within ``PREFIX_ATOL``
+    across CPUs, whose torch kernels round differently."""
+    from _tiny import PREFIX_ATOL, PREFIX_GOLDEN, prefix_tensors
 
-    golden = json.loads(PREFIX_GOLDEN.read_text())[algo]
-    assert prefix_hashes(algo, tmp_path) == golden
+    with np.load(PREFIX_GOLDEN, allow_pickle=False) as data:
+        golden = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith(algo + "/")}
+    now = prefix_tensors(algo, tmp_path)
+    assert sorted(now) == sorted(golden)
+    for key, value in golden.items():
+        np.testing.assert_allclose(now[key], value, rtol=0.0, atol=PREFIX_ATOL, err_msg=key)
 
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
@@ -488,8 +493,9 @@ SHIPPED_CONFIGS = ["ppo_residual_teq_ccl", "ppo_ma_residual_teq_ccl"]
 
 
 @pytest.mark.skipif(not (MODELS / "agents.txt").is_file(), reason="no shipped models")
-def test_shipped_models_act_exactly_as_recorded():
-    """The shipped agents (models/agents.txt: one run per configuration) act as they did when they were shipped;
+def test_shipped_models_act_as_recorded():
+    """The shipped agents (models/agents.txt: one run per configuration) act as they did when they were shipped
+    (to 1e-6 of an action: 1-ULP float32 differences between CPUs);
     every configuration has its three training seeds; nothing pickled, under 5 MB."""
     from _tiny import SHIPPED_GOLDEN, shipped_actions
 
@@ -503,8 +509,8 @@ def test_shipped_models_act_exactly_as_recorded():
     golden = np.load(SHIPPED_GOLDEN, allow_pickle=False)
     now = shipped_actions()
     assert sorted(now) == sorted(golden.files)
-    for key in golden.files:
-        np.testing.assert_array_equal(now[key], golden[key], err_msg=key)
+    for key in golden.files:  # the observations exactly; actions within torch's rounding across CPUs
+        np.testing.assert_allclose(now[key], golden[key], rtol=0.0, atol=1e-6 if "/" in key else 0.0, err_msg=key)
 
 
 @pytest.mark.skipif(not (MODELS / "agents.txt").is_file(), reason="no shipped models")

@@ -18,9 +18,11 @@ from typing import Any
 import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
+from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
 
+from . import fused as fused_kernels
 from .observation import REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action
 
 __all__ = [
@@ -100,6 +102,10 @@ class EpisodeBatch:
     per-step form (:func:`apc_env.scoring.step_reward`); 0 (``WakedFarm-v0``) the squared
     tracking error plus ``thrust_weight`` times the thrust spread. ``privileged`` adds the
     privileged features to the observation (v1 only).
+
+    ``fused`` (default: with the compiled core) computes the reward, the set points and the
+    observation after each step in the compiled kernels of :mod:`.fused`, bitwise equal to
+    the numpy methods here, which stay as their reference (``fused=False``).
     """
 
     def __init__(
@@ -110,6 +116,7 @@ class EpisodeBatch:
         thrust_weight: float = 0.0,
         version: int = 1,
         privileged: bool = False,
+        fused: bool | None = None,
     ) -> None:
         if int(num) != num or num < 1:
             raise ValueError(f"num_envs: must be a positive integer, got {num}")
@@ -145,6 +152,40 @@ class EpisodeBatch:
         self.farm_reference_now_w = np.zeros(self.num)
         self._lags = np.array((0, *REFERENCE_LAGS, -1), dtype=np.int64)  # -1: the next step
         self._action_shape = (self.num, n)
+        self.fused = self.model.compiled_control if fused is None else bool(fused)
+        self._obs_cache: np.ndarray | None = None
+        if self.fused:
+            self._fused_setup()
+
+    def _fused_setup(self) -> None:
+        """The constant arrays the compiled adapters (:mod:`.fused`) take, computed as the numpy path computes them."""
+        from apc_env.scoring import GATE_LIMIT_PCT, GATE_REWARD_PER_PCT, LOAD_TERMS
+
+        spread, rate, pitch = LOAD_TERMS
+        dt = self.control_dt_s
+        consts = {
+            "err_pct_per_w": 100.0 / self.farm_rated_w, "gate_coef": -GATE_REWARD_PER_PCT,
+            "gate_limit_pct": GATE_LIMIT_PCT, "spread_coef": -(spread.weight / spread.step_scale),
+            "rate_coef": -(rate.weight / rate.step_scale), "pitch_coef": -(pitch.weight / pitch.step_scale),
+            "kn_per_n_per_s": 1e-3 / dt, "per_s": 1.0 / dt, "deg_per_rad": _RAD_TO_DEG,
+        }
+        self._reward_consts = np.array([consts[k] for k in fused_kernels.REWARD_CONSTANTS])
+        self._step_rows = np.array([CTL["power_w"], CTL["thrust_n"], CTL["pitch_rad"]], dtype=np.int64)
+        sources = []
+        for k, key in enumerate(TURBINE_INFO_FOR_OBS):
+            if self.scada.active:
+                sources.append((fused_kernels.SRC_MEAS, k))
+            elif key in FLAG:
+                sources.append((fused_kernels.SRC_FLAGS, FLAG[key]))
+            else:
+                sources.append((fused_kernels.SRC_CTL, CTL[key]))
+        if self.version >= 1:
+            sources.append((fused_kernels.SRC_FLAGS, FLAG["in_service"]))
+        if self.layout.privileged:
+            sources += [(fused_kernels.SRC_CTL, CTL[k]) for k in PRIVILEGED_STATE_FIELDS]
+        self._obs_sources = np.array(sources, dtype=np.int64)
+        self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
+        self._no_meas = np.zeros((1, 1, 1))
 
     # ------------------------------------------------------------------ saved state
     EPISODE_STATE: tuple[str, ...] = (
@@ -168,6 +209,7 @@ class EpisodeBatch:
         if len(saved["scenarios"]) != self.num or np.shape(saved["steps"]) != (self.num,):
             raise ValueError(f"episode state: saved for {len(saved['scenarios'])} farms, this batch has {self.num}")
         self.scenarios = [Scenario.from_dict(d) for d in saved["scenarios"]]
+        self._obs_cache = None
         for key in self.EPISODE_STATE:
             setattr(self, key, saved[key])
         self.reference.load_state_dict(saved["reference"])
@@ -182,6 +224,7 @@ class EpisodeBatch:
         """
         if mask is not None and self.state is None and not np.all(mask):
             raise ValueError("reset mask: the first reset must reset every farm")
+        self._obs_cache = None
         idx = np.arange(self.num) if mask is None else np.flatnonzero(mask)
         drawn, children, noise_seeds = [], [], []
         for b in idx:
@@ -224,6 +267,10 @@ class EpisodeBatch:
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
         demand = action_to_demand(action, self.rated_power_w)
         state = self.model.step(self.state, demand)
+        self._obs_cache = None
+        if self.fused and self.version >= 1:
+            self._after_step_fused(state)
+            return
         self.steps += 1
         power = _add(state.power_w, axis=1)
         ref = self._reference_at(self.steps)
@@ -241,6 +288,25 @@ class EpisodeBatch:
         self.farm_power_w = power
         self.farm_reference_now_w = ref
         self.scada.push(self._turbine_measurements())
+
+    def _after_step_fused(self, state: FarmState) -> None:
+        """:meth:`step`'s bookkeeping after the core in the compiled kernels (v1), into new arrays
+        as the numpy path makes them; the observation is computed too and kept for :meth:`observation`."""
+        num = self.num
+        power, ref, reward = np.empty(num), np.empty(num), np.empty(num)
+        terms = np.empty((fused_kernels.N_REWARD_TERMS, num))
+        prev_thrust, prev_pitch = np.empty(self._action_shape), np.empty(self._action_shape)
+        ref_table = self.reference
+        fused_kernels.after_step(
+            state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
+            ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust, prev_pitch,
+            power, ref, reward, terms)
+        self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
+        self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
+        self.reward_terms = dict(zip(self.reward_keys, terms))
+        if self.scada.active:  # else the observation reads the state itself
+            self.scada.push(self._turbine_measurements())
+        self._obs_cache = self._observation_fused()
 
     def _reward_v0(self, error_w: np.ndarray, thrust_n: np.ndarray) -> None:
         """v0's reward: -(e / (N P_rated))^2 - thrust_weight * std(F_T) / 1e6 N."""
@@ -272,6 +338,26 @@ class EpisodeBatch:
     # ------------------------------------------------------------------ outputs
     def observation(self) -> np.ndarray:
         """The (B, D) float32 observation of every farm now (a new array)."""
+        if self._obs_cache is not None:
+            obs, self._obs_cache = self._obs_cache, None
+            return obs
+        if self.fused:
+            return self._observation_fused()
+        return self._observation_numpy()
+
+    def _observation_fused(self) -> np.ndarray:
+        """:meth:`observation` in one compiled pass (:func:`.fused.observation`)."""
+        s, ref_table = self.state, self.reference
+        meas = np.stack(self.scada.measurements()) if self.scada.active else self._no_meas
+        out = np.empty((self.num, self.layout.size), np.float32)
+        fused_kernels.observation(
+            s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
+            self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
+            ref_table.params, len(self.layout.farm_features), out)
+        return out
+
+    def _observation_numpy(self) -> np.ndarray:
+        """:meth:`observation`, the numpy reference."""
         s = self.state
         refs = self._reference_at(np.clip(self.steps[:, None] - self._lags, 0, self.n_steps))  # now, lags, next
         farm = np.empty((self.num, len(self.layout.farm_features)))
@@ -286,7 +372,7 @@ class EpisodeBatch:
             farm[:, 8] = refs[:, 4]  # the reference the next step is scored against
             turbine.append(self._in_service())
         if self.layout.privileged:
-            turbine += [s.wind_speed_m_s, s.rotor_speed_rad_s, s.gen_speed_filt_rad_s, s.gen_torque_nm]
+            turbine += [getattr(s, k) for k in PRIVILEGED_STATE_FIELDS]
         return self.layout.pack(turbine, farm)
 
     def _in_service(self) -> np.ndarray:
@@ -317,19 +403,19 @@ class EpisodeBatch:
 
     def info_single(self) -> dict[str, Any]:
         """``info`` of farm 0 of a batch of one (``INFO_KEYS``): arrays of length N and Python floats."""
-        s = self.state
+        ctl, flags = self.state.ctl[:, 0], self.state.flags[:, 0]  # (F, N) views of farm 0
         info = {
-            "power_w": s.power_w[0],
-            "power_demand_w": s.power_demand_w[0],
-            "thrust_n": s.thrust_n[0],
-            "rotor_speed_rpm": s.rotor_speed_rad_s[0] * _RAD_S_TO_RPM,
-            "pitch_deg": s.pitch_rad[0] * _RAD_TO_DEG,
-            "gen_torque_nm": s.gen_torque_nm[0],
-            "wind_speed_m_s": s.wind_speed_m_s[0],
-            "wind_speed_est_m_s": s.wind_speed_est_m_s[0],
-            "available_power_w": s.available_power_w[0],
-            "saturated": s.saturated[0],
-            "in_service": s.in_service[0],
+            "power_w": ctl[_C_POWER],
+            "power_demand_w": ctl[_C_DEMAND],
+            "thrust_n": ctl[_C_THRUST],
+            "rotor_speed_rpm": ctl[_C_ROTOR] * _RAD_S_TO_RPM,
+            "pitch_deg": ctl[_C_PITCH] * _RAD_TO_DEG,
+            "gen_torque_nm": ctl[_C_TORQUE],
+            "wind_speed_m_s": ctl[_C_WIND],
+            "wind_speed_est_m_s": ctl[_C_WIND_EST],
+            "available_power_w": ctl[_C_AVAIL],
+            "saturated": flags[_F_SAT],
+            "in_service": flags[_F_IN_SERVICE],
             "farm_power_w": float(self.farm_power_w[0]),
             "farm_reference_w": float(self.farm_reference_now_w[0]),
             "time_s": float(self.time_grid_s[self.steps[0]]),
@@ -339,6 +425,10 @@ class EpisodeBatch:
         return info
 
 
+_C_POWER, _C_DEMAND, _C_THRUST, _C_ROTOR, _C_PITCH, _C_TORQUE, _C_WIND, _C_WIND_EST, _C_AVAIL = (
+    CTL[k] for k in ("power_w", "power_demand_w", "thrust_n", "rotor_speed_rad_s", "pitch_rad", "gen_torque_nm",
+                     "wind_speed_m_s", "wind_speed_est_m_s", "available_power_w"))
+_F_SAT, _F_IN_SERVICE = FLAG["saturated"], FLAG["in_service"]
 _max = np.maximum.reduce
 _add = np.add.reduce  # the ufunc reduction without ndarray.sum's Python wrapper
 
@@ -352,6 +442,8 @@ TURBINE_INFO_FOR_OBS: tuple[str, ...] = (
     "available_power_w", "saturated",
 )
 """The core state fields behind the observation's first eight per-turbine features, in order."""
+PRIVILEGED_STATE_FIELDS: tuple[str, ...] = ("wind_speed_m_s", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm")
+"""The core state fields behind the privileged observation's features, in order."""
 NOISY_MEASUREMENTS: tuple[str, ...] = ("power_w", "thrust_n", "wind_speed_est_m_s", "available_power_w")
 """The SCADA measurements that ``scada_noise`` perturbs: the transducer power, the thrust and wind estimates and
 what is derived from them. Rotor speed and pitch come from encoders (exact here), the demand is the controller's
@@ -382,6 +474,8 @@ class ReferenceTable:
         self.farm_rated_w = farm_rated_w
         self.dt_s = dt_s
         self._row = np.arange(num, dtype=np.int64)
+        self.params = np.array([dt_s, 1.0 / self.table_dt_s, self.size, float(self.hold)])
+        """(dt, 1 / table dt, size, hold) for the compiled lookup (:func:`.fused.set_point_w`)."""
 
     ARRAYS: tuple[str, ...] = ("table_w", "start_s", "initial_w")
 

@@ -135,11 +135,7 @@ class WakedFarmParallelEnv(ParallelEnv):
             missing = sorted(set(self.agents) - actions.keys())
             extra = sorted(actions.keys() - set(self.agents))
             raise ValueError(f"actions: need exactly one per live agent; missing {missing}, unknown {extra}")
-        vec = np.empty(self._n)
-        for i, agent in enumerate(self.possible_agents):
-            a = np.asarray(actions[agent])
-            vec[i] = check_action(a.reshape(1) if a.shape == () else a, (1,), f"actions[{agent!r}]")[0]
-        obs, reward, terminated, truncated, info = self.env.step(vec)
+        obs, reward, terminated, truncated, info = self.env.step(self._action_vector(actions))
         if self.local_thrust_weight:
             rewards_arr = reward - local_thrust_penalty(info["thrust_n"], self.local_thrust_weight)
             rewards = dict(zip(self.possible_agents, rewards_arr.tolist()))
@@ -190,6 +186,25 @@ class WakedFarmParallelEnv(ParallelEnv):
         self._global_obs = saved["global_obs"]
 
     # ------------------------------------------------------------------ helpers
+    def _action_vector(self, actions: Mapping[str, Any]) -> np.ndarray:
+        """The (N,) action of the farm from one action per agent, each a scalar or of shape (1,).
+
+        Fast path: the actions stacked at once and checked together; anything it does not
+        accept is checked agent by agent, so the error names the agent."""
+        values = [actions[agent] for agent in self.possible_agents]
+        try:
+            stacked = np.asarray(values)
+        except (ValueError, TypeError):  # ragged: some action has a wrong shape
+            stacked = None
+        if (stacked is not None and stacked.dtype.kind in "iuf" and stacked.shape in ((self._n,), (self._n, 1))
+                and np.isfinite(np.add.reduce(stacked, axis=None))):
+            return stacked.reshape(self._n).astype(np.float64, copy=False)
+        vec = np.empty(self._n)
+        for i, (agent, value) in enumerate(zip(self.possible_agents, values)):
+            a = np.asarray(value)
+            vec[i] = check_action(a.reshape(1) if a.shape == () else a, (1,), f"actions[{agent!r}]")[0]
+        return vec
+
     def _split_obs(self, obs: np.ndarray) -> dict[str, np.ndarray]:
         self._global_obs = obs
         buf = self._buffer

@@ -1,0 +1,223 @@
+"""Compiled adapters: after each core step, the reward, the set points and the observation in one pass.
+
+:class:`~apc_env.envs.episodes.EpisodeBatch` keeps its numpy methods as the readable
+reference; with the compiled core (``SimParams.backend = "numba"``) it calls these kernels
+instead, which loop over farms and turbines with scalars and write into arrays given to
+them. They reproduce the numpy path **bitwise**, which ``tests/test_fused.py`` asserts on
+every output: the same operations in the same order, numpy's pairwise summation for the
+sums over turbines (:func:`pairwise_sum`), divisions where numpy divides, and the
+constants computed once in Python, as the numpy path computes them. No ``fastmath``.
+
+Why: at one farm the numpy adapters cost about 30 numpy calls a step (twice the core's
+time); at many farms they make a dozen passes over (B, N) temporaries.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
+"""Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
+boolean ``flags`` block, or of the SCADA measurements (delayed and noisy)."""
+REWARD_CONSTANTS = ("err_pct_per_w", "gate_coef", "gate_limit_pct", "spread_coef", "rate_coef", "pitch_coef",
+                    "kn_per_n_per_s", "per_s", "deg_per_rad")
+"""The order of the reward's constants in the array the step kernel takes."""
+N_REWARD_TERMS = 5
+
+
+@njit(cache=True)
+def _leaf_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """numpy's pairwise sum of ``a[lo:lo + n]`` for n <= 128: a plain loop below 8 items, else
+    eight accumulators combined as a tree, then the remainder."""
+    if n < 8:
+        res = -0.0
+        for i in range(n):
+            res += a[lo + i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = 8
+    whole = n - n % 8
+    while i < whole:
+        r0 += a[lo + i]
+        r1 += a[lo + i + 1]
+        r2 += a[lo + i + 2]
+        r3 += a[lo + i + 3]
+        r4 += a[lo + i + 4]
+        r5 += a[lo + i + 5]
+        r6 += a[lo + i + 6]
+        r7 += a[lo + i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < n:
+        res += a[lo + i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _left_size(n: int) -> int:
+    """The size of the left half numpy splits n > 128 items into: half, rounded down to a multiple of 8."""
+    half = n // 2
+    return half - half % 8
+
+
+@njit(cache=True)
+def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
+    """``a[lo:lo + n]`` summed as numpy's ``add.reduce`` sums a contiguous row, to the bit.
+
+    numpy splits a row of more than 128 items into two halves recursively and adds the two
+    sums; this walks the same tree with an explicit stack (numba cannot cache a recursive
+    function), so farms of any size sum as numpy sums them.
+    """
+    if n <= 128:
+        return _leaf_sum(a, lo, n)
+    frame_lo = np.empty(64, np.int64)
+    frame_n = np.empty(64, np.int64)
+    left_sum = np.empty(64)
+    in_right = np.zeros(64, np.bool_)
+    top = 0
+    frame_lo[0], frame_n[0] = lo, n
+    while True:
+        # descend along left halves until a leaf: its sum is the left sum of the frame on top
+        cur_lo, cur_n = frame_lo[top], frame_n[top]
+        while _left_size(cur_n) > 128:
+            cur_n = _left_size(cur_n)
+            top += 1
+            frame_lo[top], frame_n[top], in_right[top] = cur_lo, cur_n, False
+        value = _leaf_sum(a, cur_lo, _left_size(cur_n))
+        # ascend: a left sum starts its right half; a right sum completes its frame
+        while True:
+            if in_right[top]:
+                value = left_sum[top] + value
+            else:
+                left_sum[top], in_right[top] = value, True
+                half = _left_size(frame_n[top])
+                right_lo, right_n = frame_lo[top] + half, frame_n[top] - half
+                if right_n > 128:
+                    top += 1
+                    frame_lo[top], frame_n[top], in_right[top] = right_lo, right_n, False
+                    break
+                value = left_sum[top] + _leaf_sum(a, right_lo, right_n)
+            if top == 0:
+                return value
+            top -= 1
+
+
+@njit(cache=True)
+def row_sum(a: np.ndarray) -> float:
+    """``np.add.reduce`` of a 1-D row: the identity 0.0 plus the pairwise sum."""
+    return 0.0 + pairwise_sum(a, 0, a.size)
+
+
+@njit(cache=True)
+def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, hold) -> float:
+    """Farm b's set point at control step ``step`` (:meth:`ReferenceTable.at`, one value)."""
+    rel = step * dt_s - start_s[b]
+    pos = (rel if rel >= 0.0 else 0.0) * inv_table_dt
+    if hold:
+        i = np.int64(np.floor(pos + 1e-9))
+        if i > size - 1:
+            i = size - 1
+        value = table_w[b, i]
+    else:
+        i = np.int64(pos)
+        if i > size - 2:
+            i = size - 2
+        f = pos - i
+        lo = table_w[b, i]
+        value = lo + f * (table_w[b, i + 1] - lo)
+    return initial_w[b] if rel < -1e-9 else value
+
+
+@njit(cache=True)
+def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+               next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
+    """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
+
+    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table
+    dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
+    the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
+    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
+    """
+    p_row, f_row, th_row = rows[0], rows[1], rows[2]
+    dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
+    err_pct_per_w, gate_coef, gate_limit = consts[0], consts[1], consts[2]
+    spread_coef, rate_coef, pitch_coef = consts[3], consts[4], consts[5]
+    kn_per_n_per_s, per_s, deg_per_rad = consts[6], consts[7], consts[8]
+    n = ctl.shape[2]
+    work = np.empty(n)
+    for b in range(ctl.shape[1]):
+        steps[b] += 1
+        power = row_sum(ctl[p_row, b])
+        ref = set_point_w(table_w, start_s, initial_w, b, steps[b], dt_s, inv_table_dt, size, hold)
+        err_pct = abs(ref - power) * err_pct_per_w
+        thrust = ctl[f_row, b]
+        mean = row_sum(thrust) / n
+        for i in range(n):
+            d = thrust[i] - mean
+            work[i] = d * d
+        spread_kn = np.sqrt(row_sum(work) / n) * 1e-3
+        for i in range(n):
+            work[i] = abs(thrust[i] - prev_thrust[b, i])
+        rate_kn_s = row_sum(work) / n * kn_per_n_per_s
+        pitch = ctl[th_row, b]
+        for i in range(n):
+            work[i] = abs(pitch[i] * deg_per_rad - prev_pitch[b, i] * deg_per_rad)
+        pitch_rate = row_sum(work) / n * per_s
+        over = err_pct - gate_limit
+        t_track = -err_pct
+        t_gate = gate_coef * (over if over >= 0.0 else 0.0)
+        t_spread = spread_coef * spread_kn
+        t_rate = rate_coef * rate_kn_s
+        t_pitch = pitch_coef * pitch_rate
+        terms[0, b], terms[1, b], terms[2, b], terms[3, b], terms[4, b] = t_track, t_gate, t_spread, t_rate, t_pitch
+        reward[b] = ((((0.0 + t_track) + t_gate) + t_spread) + t_rate) + t_pitch
+        for i in range(n):
+            next_thrust[b, i] = thrust[i]
+            next_pitch[b, i] = pitch[i]
+        farm_power_w[b] = power
+        farm_reference_w[b] = ref
+
+
+@njit(cache=True)
+def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, farm_power_w,
+                table_w, start_s, initial_w, ref_params, n_farm, out):
+    """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
+
+    ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
+    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_farm`` 8 (v0) or 9 (v1).
+    """
+    dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
+    n = ctl.shape[2]
+    n_feat = sources.shape[0]
+    per_step = 1.0 / n_steps
+    refs = np.empty(lags.size)
+    farm = np.empty(9)
+    for b in range(ctl.shape[1]):
+        for k in range(n_feat):
+            src, row = sources[k, 0], sources[k, 1]
+            base = k * n
+            for i in range(n):
+                if src == SRC_CTL:
+                    v = ctl[row, b, i]
+                elif src == SRC_FLAGS:
+                    v = 1.0 if flags[row, b, i] else 0.0
+                else:
+                    v = meas[row, b, i]
+                out[b, base + i] = np.float32(v * inv_scale[base + i])
+        for j in range(lags.size):
+            s = steps[b] - lags[j]
+            s = 0 if s < 0 else (n_steps if s > n_steps else s)
+            refs[j] = set_point_w(table_w, start_s, initial_w, b, s, dt_s, inv_table_dt, size, hold)
+        farm[0] = refs[0]
+        farm[1] = farm_power_w[b]
+        farm[2] = refs[0] - farm_power_w[b]
+        farm[3], farm[4], farm[5] = refs[1], refs[2], refs[3]
+        farm[6] = steps[b] * per_step
+        farm[7] = 1.0 if steps[b] >= signal_start_step[b] else 0.0
+        farm[8] = refs[4]
+        off = n_feat * n
+        for j in range(n_farm):
+            out[b, off + j] = np.float32(farm[j] * inv_scale[off + j])

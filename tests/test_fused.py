@@ -1,0 +1,93 @@
+"""The compiled adapters (:mod:`apc_env.envs.fused`) equal the numpy adapters bitwise.
+
+Two vector envs on the same compiled core, one with the fused adapters (the default) and one
+with the numpy reference (``fused = False``), get the same seeds and actions; every output
+(observation, reward, every info key) must be equal to the bit, across resets, for the
+scenario features the adapters branch on: set points interpolated and held, SCADA delay and
+noise, outages and turns, the privileged observation, several layouts.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from apc_env.envs.fused import pairwise_sum, row_sum
+from apc_env.envs.vector_env import WakedFarmVectorEnv
+
+
+def _pair(scenario: str, num: int, **kw) -> tuple[WakedFarmVectorEnv, WakedFarmVectorEnv]:
+    fused = WakedFarmVectorEnv(num, scenario, **kw)
+    reference = WakedFarmVectorEnv(num, scenario, **kw)
+    reference._batch.fused = False
+    assert fused._batch.fused and not reference._batch.fused
+    return fused, reference
+
+
+def _same(a, b, what: str) -> None:
+    if isinstance(a, tuple):
+        assert len(a) == len(b), what
+        for k, (x, y) in enumerate(zip(a, b)):
+            _same(x, y, f"{what}[{k}]")
+        return
+    if isinstance(a, dict):
+        assert a.keys() == b.keys(), what
+        for key in a:
+            _same(a[key], b[key], f"{what}[{key}]")
+        return
+    a, b = np.asarray(a), np.asarray(b)
+    assert a.dtype == b.dtype and a.shape == b.shape, what
+    if a.dtype == object:
+        for x, y in zip(a, b):
+            _same(x if x is not None else np.nan, y if y is not None else np.nan, what)
+        return
+    assert np.array_equal(a, b, equal_nan=True), f"{what}: largest difference {np.nanmax(np.abs(a - b))}"
+
+
+def _run(scenario: str, num: int, steps: int, seed: int = 5, **kw) -> None:
+    fused, reference = _pair(scenario, num, **kw)
+    rng = np.random.default_rng(seed)
+    out_f, out_r = fused.reset(seed=seed), reference.reset(seed=seed)
+    _same(out_f, out_r, f"{scenario} reset")
+    for t in range(steps):
+        action = rng.uniform(-1.0, 1.0, fused.action_space.shape) if t % 3 else np.full(fused.action_space.shape, 0.2)
+        _same(fused.step(action), reference.step(action), f"{scenario} step {t}")
+
+
+@pytest.mark.parametrize("scenario, kw", [
+    ("paper_13", {}),  # interpolated set points, before and after the signal starts
+    ("test_ccl_agc", {}),  # the AGC record
+    ("test_field_scada", {}),  # SCADA delay and noise, set points held
+    ("test_field_outage", {}),
+    ("test_field_turn", {}),
+    ("test_easy_4x2", {}),
+    ("paper_13", {"privileged": True}),
+])
+def test_fused_adapters_equal_numpy_bitwise(scenario, kw):
+    _run(scenario, 3, 60, episode_s=4.0, eval_start_s=1.0, signal_start_s=2.0, autoreset_mode="same_step", **kw)
+
+
+def test_fused_adapters_equal_numpy_bitwise_next_step_autoreset_and_masks():
+    _run("train_3x3_short", 4, 70, episode_s=3.0, eval_start_s=1.0, signal_start_s=1.0)
+
+
+def test_v0_keeps_its_numpy_reward():
+    _run("paper_13", 2, 30, version=0, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+
+
+def test_sums_are_numpys_pairwise_sums_to_the_bit():
+    rng = np.random.default_rng(0)
+    for n in [*range(1, 140), 200, 255, 256, 257, 300, 513, 1000, 2049, 5000, 20001]:
+        rows = rng.standard_normal((20, n)) * rng.choice([1.0, 1e6, 1e-3], size=(20, n))
+        ours = np.array([row_sum(r) for r in rows])
+        assert np.array_equal(ours, np.add.reduce(rows, axis=1)), n
+        assert pairwise_sum(rows[0], 3, n - 3) == np.add.reduce(rows[0, 3:]) if n > 3 else True
+
+
+def test_observations_are_new_arrays():
+    fused, _ = _pair("paper_13", 2)
+    obs, _ = fused.reset(seed=0)
+    first, *_ = fused.step(np.zeros(fused.action_space.shape))
+    kept = first.copy()
+    fused.step(np.ones(fused.action_space.shape))
+    assert np.array_equal(first, kept) and first is not obs
