@@ -10,10 +10,17 @@ model-based dispatch can ask: at which power does each turbine reach a common th
 from __future__ import annotations
 
 from functools import lru_cache
+from pathlib import Path
 
 import numpy as np
+from numba import njit
 
+import apc_env.envs.fused
 from apc_env.core import FarmModel, SimParams
+from apc_env.core.numba_cache import invalidate_stale_cache
+from apc_env.envs.fused import row_sum
+
+invalidate_stale_cache(__file__, [Path(__file__), Path(apc_env.envs.fused.__file__)], "steady_maps")
 
 WIND_GRID_M_S = np.arange(3.0, 25.0 + 1e-9, 0.2)
 """Wind speeds of the table, m/s."""
@@ -80,7 +87,69 @@ def equal_thrust_split(
     the available power is an estimate, and the turbines' own controllers then deliver
     what the wind allows (saturating, which is what the compensation loop's anti-windup
     watches). ``on`` (B, N) marks the turbines in service: the others get nothing.
+
+    Computed by a compiled kernel (:func:`_split_kernel`), bitwise equal to the numpy
+    reference :func:`equal_thrust_split_numpy` (``tests/test_baselines.py``).
     """
+    total = np.asarray(total_w, dtype=np.float64)
+    wind, cap = np.asarray(wind_m_s, dtype=np.float64), np.asarray(cap_w, dtype=np.float64)
+    on = np.ones(cap.shape, dtype=bool) if on is None else np.asarray(on, dtype=bool)
+    out = np.empty(cap.shape)
+    _split_kernel(total, wind, cap, on, tmap.power_w, WIND_GRID_M_S[0], WIND_GRID_M_S[-1],
+                  WIND_GRID_M_S[1] - WIND_GRID_M_S[0], tmap.rated_power_w, out)
+    return out
+
+
+@njit(cache=True)
+def _clip(x: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float, as numpy computes it: max first, then min."""
+    x = x if x > lo else lo
+    return x if x < hi else hi
+
+
+@njit(cache=True)
+def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, wind_lo, wind_hi, wind_step, rated_w, out):
+    """:func:`equal_thrust_split_numpy`, farm by farm with scalars, in numpy's order of operations:
+    the curves' sum over turbines in turbine order, the shares' sum pairwise (:func:`row_sum`)."""
+    n_turbines, n_thrust = cap_w.shape[1], table_w.shape[1]
+    curves = np.empty((n_turbines, n_thrust))
+    farm = np.empty(n_thrust)
+    share = np.empty(n_turbines)
+    for b in range(cap_w.shape[0]):
+        farm[:] = 0.0
+        n_on = 0
+        for i in range(n_turbines):
+            cap = _clip(cap_w[b, i], 0.0, rated_w) if on[b, i] else 0.0
+            n_on += 1 if on[b, i] else 0
+            pos = (_clip(wind_m_s[b, i], wind_lo, wind_hi) - wind_lo) / wind_step
+            row = min(np.int64(pos), table_w.shape[0] - 2)
+            a = pos - row
+            for f in range(n_thrust):
+                p = (1.0 - a) * table_w[row, f] + a * table_w[row + 1, f]
+                p = p if p <= cap else cap
+                curves[i, f] = p
+                farm[f] += p
+        total = total_w[b]
+        k = 0
+        for f in range(n_thrust):
+            k += 1 if farm[f] < total else 0
+        k = min(max(k, 1), n_thrust - 1)
+        g0, g1 = farm[k - 1], farm[k]
+        frac = _clip((total - g0) / (g1 - g0) if g1 > g0 else 1.0, 0.0, 1.0)
+        for i in range(n_turbines):
+            p0 = curves[i, k - 1]
+            share[i] = p0 + frac * (curves[i, k] - p0)
+        excess = total - row_sum(share)
+        excess = excess if excess >= 0.0 else 0.0
+        each = excess / max(n_on, 1)
+        for i in range(n_turbines):
+            out[b, i] = share[i] + (each if on[b, i] else 0.0)
+
+
+def equal_thrust_split_numpy(
+    total_w: np.ndarray, wind_m_s: np.ndarray, cap_w: np.ndarray, tmap: ThrustMap, on: np.ndarray | None = None
+) -> np.ndarray:
+    """:func:`equal_thrust_split` in numpy: the readable reference the kernel is held to."""
     on = np.ones(cap_w.shape, dtype=bool) if on is None else on
     cap = np.where(on, np.clip(cap_w, 0.0, tmap.rated_power_w), 0.0)
     curves = np.minimum(tmap.power_curves(wind_m_s), cap[..., None])  # (B, N, F)

@@ -253,3 +253,22 @@ def test_ccl_compensates_saturation_that_uniform_cannot():
     row3 = uniform["saturated_fraction_per_turbine"][6:]
     assert min(row3) > 0.05, f"uniform should saturate row 3, got {row3}"
     assert ccl["tracking_rmse_w"] * 10 < uniform["tracking_rmse_w"], (ccl["tracking_rmse_w"], uniform["tracking_rmse_w"])
+
+
+def test_equal_thrust_split_kernel_equals_numpy_bitwise():
+    """The compiled equal-thrust split equals its numpy reference to the bit: winds in and outside the
+    table, caps below zero and above rated, turbines out of service, commands from zero to beyond the caps."""
+    from baselines.steady_maps import equal_thrust_split, equal_thrust_split_numpy, thrust_map
+
+    tmap = thrust_map()
+    rng = np.random.default_rng(7)
+    for n in (1, 3, 8, 9, 25, 80):
+        b = 64
+        wind = rng.uniform(1.0, 28.0, (b, n))
+        cap = rng.uniform(-1e5, 6e6, (b, n))
+        on = rng.random((b, n)) > 0.15
+        total = rng.uniform(0.0, 1.2, b) * n * 5e6
+        total[:4] = (0.0, 1.0, n * 5e6, 2 * n * 5e6)
+        fast = equal_thrust_split(total, wind, cap, tmap, on)
+        assert np.array_equal(fast, equal_thrust_split_numpy(total, wind, cap, tmap, on)), n
+        assert np.array_equal(equal_thrust_split(total, wind, cap, tmap), equal_thrust_split_numpy(total, wind, cap, tmap))

@@ -16,7 +16,6 @@ fork-safe, so a forked child, or a second thread, runs the serial kernels instea
 
 from __future__ import annotations
 
-import hashlib
 import os
 import threading
 from pathlib import Path
@@ -27,6 +26,7 @@ import numpy as np
 from numba import njit, prange
 
 from .controller import PitchLaw, TorqueCurve, pitch_step, rate_limited, saturated, torque_command_nm
+from .numba_cache import invalidate_stale_cache
 from .estimator import EstimatorLaw, available_power_w, estimator_update
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, table_cell
@@ -37,25 +37,8 @@ if TYPE_CHECKING:
     from .farm import FarmModel
 
 
-def _invalidate_stale_cache() -> None:
-    """numba's cache checks only the kernels' own file: drop it when a law they call changed."""
-    here = Path(__file__).parent
-    sources = sorted(here.glob("*.py")) + sorted((here / "wake").glob("*.py"))
-    digest = hashlib.sha256(b"".join(p.read_bytes() for p in sources)).hexdigest()
-    cache = Path(numba.config.CACHE_DIR) if numba.config.CACHE_DIR else here / "__pycache__"
-    stamp = cache / "apc_kernels.sources"
-    try:
-        if stamp.exists() and stamp.read_text() == digest:
-            return
-        cache.mkdir(parents=True, exist_ok=True)
-        for old in cache.glob("kernels.*.nb[ic]"):
-            old.unlink(missing_ok=True)
-        stamp.write_text(digest)
-    except OSError:  # a read-only install: its files cannot have changed since they were cached
-        pass
-
-
-_invalidate_stale_cache()
+_HERE = Path(__file__).parent
+invalidate_stale_cache(__file__, sorted(_HERE.glob("*.py")) + sorted((_HERE / "wake").glob("*.py")), "apc_kernels")
 
 # block rows, as compile-time constants
 _RS, _GSF, _TQ, _PITCH, _PINT = CTL["rotor_speed_rad_s"], CTL["gen_speed_filt_rad_s"], CTL["gen_torque_nm"], CTL["pitch_rad"], CTL["pitch_integral"]

@@ -211,6 +211,9 @@ class ObservationLayout:
         self.inv_scale = np.concatenate(inv + [[1.0 / self._scales[f.key] for f in self.farm_features]])
         """(D,) factors from SI values to the observation: obs = value * inv_scale."""
         self._boolean = {f.key for f in features if f.boolean}
+        scale = [np.full(n, self._scales[f.key]) for f in self.turbine_features]
+        self._scale_vector = np.concatenate(scale + [[self._scales[f.key] for f in self.farm_features]])
+        """(D,) factors from the observation back to SI values (``decode``)."""
 
     def _scale(self, f: Feature) -> float:
         if f.scale == "rated":
@@ -270,14 +273,11 @@ class ObservationLayout:
         o = np.asarray(obs)
         if o.shape[-1:] != (self.size,):
             raise ValueError(f"obs: expected a last axis of {self.size}, got shape {o.shape}")
-        o = o.astype(np.float64)
+        si = o * self._scale_vector  # float64: one pass for every feature (a boolean's scale is 1)
         out: dict[str, np.ndarray] = {}
         for key, s in self.slices.items():
-            v = o[..., s]
-            if key in self._boolean:
-                out[key] = v > 0.5
-            else:
-                out[key] = v * self._scales[key]
+            v = si[..., s]
+            out[key] = v > 0.5 if key in self._boolean else v
         return out
 
     def __repr__(self) -> str:
