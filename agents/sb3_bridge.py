@@ -147,7 +147,7 @@ class SB3VecEnv(VecEnv):
 def make_sb3_vec_env(num_envs: int, seed: int | None = None, info_keys: Sequence[str] | None = None, **env_kwargs: Any) -> SB3VecEnv:
     """An :class:`SB3VecEnv` of ``num_envs`` farms; ``seed`` seeds sub-env i with ``seed + i``
     at the first reset; ``env_kwargs`` are the env's (``scenario``, overrides, ...)."""
-    venv = WakedFarmVectorEnv(num_envs, autoreset_mode=AutoresetMode.SAME_STEP, **env_kwargs)
+    venv = WakedFarmVectorEnv(num_envs, autoreset_mode=AutoresetMode.SAME_STEP, info_keys=info_keys, **env_kwargs)
     env = SB3VecEnv(venv, info_keys=info_keys)
     if seed is not None:
         env.seed(seed)

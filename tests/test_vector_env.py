@@ -302,3 +302,23 @@ def test_big_batch_sub_envs_equal_single_envs():
         for i, env in singles.items():
             o, r, *_ = env.step(a[i])
             assert np.array_equal(obs[i], o) and rew[i] == r
+
+
+def test_info_keys_select_the_info_and_change_nothing_else():
+    full = WakedFarmVectorEnv(2, "paper_13", autoreset_mode="same_step", episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+    some = WakedFarmVectorEnv(2, "paper_13", autoreset_mode="same_step", info_keys=("power_w", "reward_tracking"),
+                              episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+    none = WakedFarmVectorEnv(2, "paper_13", autoreset_mode="same_step", info_keys=(),
+                              episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+    outs = [env.reset(seed=4) for env in (full, some, none)]
+    assert set(outs[1][1]) == {"power_w", "_power_w", "reward_tracking", "_reward_tracking"} and outs[2][1] == {}
+    for _ in range(25):
+        a = np.full((2, 9), 0.3)
+        (of, rf, _, tf, inf_), (os_, rs, _, ts, ins), (on, rn, _, tn, inn) = (env.step(a) for env in (full, some, none))
+        assert np.array_equal(of, os_) and np.array_equal(of, on) and np.array_equal(rf, rn) and np.array_equal(tf, tn)
+        assert np.array_equal(ins["power_w"], inf_["power_w"])
+        assert set(inn) <= {"final_obs", "_final_obs", "final_info", "_final_info"}
+    with pytest.raises(ValueError, match="info_keys: unknown"):
+        WakedFarmVectorEnv(1, "paper_13", info_keys=("power",))
+    with pytest.raises(ValueError, match="the string"):
+        WakedFarmVectorEnv(1, "paper_13", info_keys="power_w")

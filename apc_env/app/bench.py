@@ -219,11 +219,18 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     yard: dict[str, float] = {}
 
     def add(what: str, value: float, unit: str, target: float | None = None, lower: bool = False,
-            versus: str | None = None) -> None:
-        target = None if quick else target  # a smoke run's figures are not measurements
-        met = "" if target is None else ("yes" if (value <= target if lower else value >= target) else "NO")
-        tgt = "" if target is None else ("<= " if lower else ">= ") + f"{target:,.0f}"
-        ratio = "" if versus is None else f"{value / yard[versus]:.3f}"
+            versus: str | None = None, ratio_target: float | None = None) -> None:
+        """One row; ``target`` an absolute figure, ``ratio_target`` a share of the ``versus`` yardstick."""
+        if quick:  # a smoke run's figures are not measurements
+            target = ratio_target = None
+        ratio_value = None if versus is None else value / yard[versus]
+        if ratio_target is not None:
+            met = "yes" if ratio_value >= ratio_target else "NO"
+            tgt = f">= {ratio_target:.3g} x CartPole"
+        else:
+            met = "" if target is None else ("yes" if (value <= target if lower else value >= target) else "NO")
+            tgt = "" if target is None else ("<= " if lower else ">= ") + f"{target:,.0f}"
+        ratio = "" if ratio_value is None else f"{ratio_value:.3f}"
         rows.append({"what": what, "value": value, "unit": unit, "target": target, "met": met, "ratio": ratio})
         print(f"| {what} | {value:,.1f} {unit} | {ratio} | {tgt} | {met} |", flush=True)
 
@@ -232,7 +239,7 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
     add("core, 1 farm", _median(lambda: core(1, n1), reps), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms", _median(lambda: core(big, nb), reps), "farm steps/s", versus="vec")
+    add(f"core, {big} farms", _median(lambda: core(big, nb), reps), "farm steps/s", versus="vec", ratio_target=0.25)
     add(f"core, {big} farms, numba threads (prange)", _median(lambda: core(big, nb, SimParams(parallel_min_farms=1)), reps),
         "farm steps/s", versus="vec")
     add("core, 1 farm, 2 physics substeps", _median(lambda: core(1, n1, SimParams(n_substeps=2)), reps),
@@ -255,9 +262,11 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     if not quick:
         add("first wake tick from a fresh process, empty numba cache (compile)", first_step_s(cold=True), "s")
         add("first wake tick from a fresh process, numba cache on disk", _median(lambda: first_step_s(cold=False), 3), "s")
-    add("single env via gymnasium.make", _median(lambda: single_env(n1 // 4), reps), "steps/s", 5_000, versus="raw")
-    add(f"vector env, {big} farms", _median(lambda: vector_env(big, nb), reps), "farm steps/s", versus="vec")
-    add("PettingZoo parallel env", _median(lambda: parallel(n1 // 4), reps), "steps/s", 2_000, versus="raw")
+    add("single env via gymnasium.make", _median(lambda: single_env(n1 // 4), reps), "steps/s", versus="raw",
+        ratio_target=1 / 6)
+    add(f"vector env, {big} farms", _median(lambda: vector_env(big, nb), reps), "farm steps/s", versus="vec",
+        ratio_target=0.25)
+    add("PettingZoo parallel env", _median(lambda: parallel(n1 // 4), reps), "steps/s", 10_000, versus="raw")
     add("env reset, paper_13", _median(lambda: env_reset_ms("paper_13", nr), reps), "ms", 20, lower=True)
     add("env reset, train_3x3 (draw + fluctuations)", _median(lambda: env_reset_ms("train_3x3", nr), reps), "ms", 20, lower=True)
     add("render rgb_array, 960 x 400 (step + frame)", _median(lambda: render_fps(5 if quick else 100), reps), "frames/s", 30)

@@ -381,25 +381,21 @@ class EpisodeBatch:
 
     def info_arrays(self, copy: bool = False) -> dict[str, np.ndarray]:
         """``info`` as batched arrays without the reward terms: per-turbine (B, N), farm (B,).
-        ``copy`` detaches them."""
+        ``copy`` detaches them (the per-turbine ones as rows of one new block: one copy, not eleven)."""
         s = self.state
-        c = np.copy if copy else _same
-        return {
-            "power_w": c(s.power_w),
-            "power_demand_w": c(s.power_demand_w),
-            "thrust_n": c(s.thrust_n),
-            "rotor_speed_rpm": s.rotor_speed_rad_s * _RAD_S_TO_RPM,
-            "pitch_deg": s.pitch_rad * _RAD_TO_DEG,
-            "gen_torque_nm": c(s.gen_torque_nm),
-            "wind_speed_m_s": c(s.wind_speed_m_s),
-            "wind_speed_est_m_s": c(s.wind_speed_est_m_s),
-            "available_power_w": c(s.available_power_w),
-            "saturated": c(s.saturated),
-            "in_service": c(s.in_service),
-            "farm_power_w": c(self.farm_power_w),
-            "farm_reference_w": c(self.farm_reference_now_w),
-            "time_s": self.time_grid_s[self.steps],
-        }
+        if copy:
+            ctl, flags, rows = s.ctl[_INFO_CTL_ROWS], s.flags.copy(), _INFO_ROWS_COPIED
+            farm = np.copy
+        else:
+            ctl, flags, rows, farm = s.ctl, s.flags, _INFO_ROWS_LIVE, _same
+        info = {key: ctl[row] for key, row in rows.items()}
+        info["rotor_speed_rpm"] = info["rotor_speed_rpm"] * _RAD_S_TO_RPM
+        info["pitch_deg"] = info["pitch_deg"] * _RAD_TO_DEG
+        info["saturated"], info["in_service"] = flags[_F_SAT], flags[_F_IN_SERVICE]
+        info["farm_power_w"] = farm(self.farm_power_w)
+        info["farm_reference_w"] = farm(self.farm_reference_now_w)
+        info["time_s"] = self.time_grid_s[self.steps]
+        return {key: info[key] for key in INFO_KEYS}
 
     def info_single(self) -> dict[str, Any]:
         """``info`` of farm 0 of a batch of one (``INFO_KEYS``): arrays of length N and Python floats."""
@@ -429,6 +425,14 @@ _C_POWER, _C_DEMAND, _C_THRUST, _C_ROTOR, _C_PITCH, _C_TORQUE, _C_WIND, _C_WIND_
     CTL[k] for k in ("power_w", "power_demand_w", "thrust_n", "rotor_speed_rad_s", "pitch_rad", "gen_torque_nm",
                      "wind_speed_m_s", "wind_speed_est_m_s", "available_power_w"))
 _F_SAT, _F_IN_SERVICE = FLAG["saturated"], FLAG["in_service"]
+_INFO_ROWS_LIVE: dict[str, int] = {
+    "power_w": _C_POWER, "power_demand_w": _C_DEMAND, "thrust_n": _C_THRUST, "rotor_speed_rpm": _C_ROTOR,
+    "pitch_deg": _C_PITCH, "gen_torque_nm": _C_TORQUE, "wind_speed_m_s": _C_WIND, "wind_speed_est_m_s": _C_WIND_EST,
+    "available_power_w": _C_AVAIL,
+}
+"""The ``ctl`` row behind each per-turbine float ``info`` entry (rotor speed and pitch before their unit change)."""
+_INFO_CTL_ROWS = np.array(list(_INFO_ROWS_LIVE.values()))
+_INFO_ROWS_COPIED = {key: k for k, key in enumerate(_INFO_ROWS_LIVE)}
 _max = np.maximum.reduce
 _add = np.add.reduce  # the ufunc reduction without ndarray.sum's Python wrapper
 
@@ -529,7 +533,7 @@ class Scada:
         self.noise = measurement.scada_noise
         self.active = self.delay > 0 or self.noise > 0
         self.num = num
-        self._noisy = np.array([k in NOISY_MEASUREMENTS for k in TURBINE_INFO_FOR_OBS])
+        self._noisy_rows = np.flatnonzero([k in NOISY_MEASUREMENTS for k in TURBINE_INFO_FOR_OBS])
         self._ring = np.zeros((self.delay + 1, n_features, num, n_turbines)) if self.active else None
         self._head = 0
         self._rngs: list[np.random.Generator | None] = [None] * num
@@ -568,11 +572,15 @@ class Scada:
         return list(self._ring[oldest])
 
     def _noisy_sample(self, exact: list[np.ndarray], farms: np.ndarray) -> np.ndarray:
-        x = np.stack([np.asarray(e, dtype=float)[farms] for e in exact])  # (F, b, N)
+        """(F, b, N) measurements of ``farms``, each noisy one times (1 + noise eps), eps drawn farm by farm
+        from the farm's own generator (so a farm sees the same noise in any batch)."""
+        every = farms.size == self.num
+        x = np.stack([np.asarray(e, dtype=float) if every else np.asarray(e, dtype=float)[farms] for e in exact])
         if self.noise > 0:
+            eps = np.empty((farms.size, self._noisy_rows.size, x.shape[2]))  # farm-major: one draw fills one farm
             for j, b in enumerate(farms):
-                eps = self._rngs[b].standard_normal((int(self._noisy.sum()), x.shape[2]))
-                x[self._noisy, j] *= 1.0 + self.noise * eps
+                self._rngs[b].standard_normal(out=eps[j])
+            x[self._noisy_rows] *= 1.0 + self.noise * eps.transpose(1, 0, 2)
         return x
 
 

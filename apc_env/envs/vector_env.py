@@ -19,6 +19,7 @@ the same keys (the reward terms are 0 for a sub-env that was just reset).
 from __future__ import annotations
 
 from collections import deque
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -30,7 +31,7 @@ from gymnasium.vector.utils import batch_space
 from apc_env.core import SimParams, check_memory, layout_nbytes
 from apc_env.scenario import Scenario
 
-from .episodes import EpisodeBatch, resolve
+from .episodes import INFO_KEYS, EpisodeBatch, resolve
 from .observation import ObservationLayout
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 
@@ -44,7 +45,9 @@ class WakedFarmVectorEnv(VectorEnv):
     ``render_mode``, ``sim``) plus ``autoreset_mode`` (an ``AutoresetMode`` or its name as a
     string, ``"next_step"``, ``"same_step"``, ``"disabled"``). ``reset(seed=s)`` seeds sub-env i
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
-    ``options={"reset_mask": mask}`` resets only the masked sub-envs.
+    ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
+    all) keeps only those entries in ``info``: ``()`` skips building it, which training loops
+    that read no info (the SB3 bridge) use.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -60,6 +63,7 @@ class WakedFarmVectorEnv(VectorEnv):
         sim: SimParams | None = None,
         version: int = 1,
         privileged: bool = False,
+        info_keys: Sequence[str] | None = None,
         **overrides: Any,
     ) -> None:
         mode = parse_autoreset_mode(autoreset_mode)
@@ -68,6 +72,7 @@ class WakedFarmVectorEnv(VectorEnv):
         self.render_mode = check_render_mode(render_mode)
         self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged)
         self.num_envs = self._batch.num
+        self.info_keys = self._check_info_keys(info_keys)
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         n = base.n_turbines
@@ -238,12 +243,27 @@ class WakedFarmVectorEnv(VectorEnv):
         reset and step."""
         b = self._batch
         info: dict[str, Any] = {}
+        if not self.info_keys:
+            return info
         values = b.info_arrays(copy=True)
         values.update((key, value.copy()) for key, value in b.reward_terms.items())
-        for key, value in values.items():
-            info[key] = value
+        for key in self.info_keys:
+            info[key] = values[key]
             info["_" + key] = mask.copy()
         return info
+
+    def _check_info_keys(self, keys: Sequence[str] | None) -> tuple[str, ...]:
+        """The info entries to return: all (None) or the given ones, each an info key of this env."""
+        every = INFO_KEYS + self._batch.reward_keys
+        if keys is None:
+            return every
+        if isinstance(keys, str):
+            raise ValueError(f"info_keys: expected a sequence of keys, got the string {keys!r}")
+        keys = tuple(keys)
+        unknown = [k for k in keys if k not in every]
+        if unknown:
+            raise ValueError(f"info_keys: unknown {unknown}; the keys are {', '.join(every)}")
+        return keys
 
     def _record(self) -> None:
         b = self._batch
