@@ -222,7 +222,8 @@ def _report(out: Path, labels: list[str], scenarios: list[str] | None, seeds: li
     agg = aggregate(score_table(report / "baselines" / "results.csv", report / "agents" / "results.csv"),
                     agent_names(configs)[0])
     (report / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
-    text = test_markdown(agg, seeds)
+    where = "Held-out test scenarios" if scenarios is None else "Scenarios " + ", ".join(Path(s).stem for s in scenarios)
+    text = test_markdown(agg, seeds, where)
     (report / "test_results.md").write_text(text)
     print(text)
     return report / "test_results.md"
