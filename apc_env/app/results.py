@@ -176,9 +176,11 @@ def _table(header: Sequence[str], body: Sequence[Sequence[str]], align: str) -> 
 
 
 def _ranked(policies: Iterable[str], key, privileged: Collection[str]) -> list[tuple[str, str]]:
-    """(rank label, policy): competitors by descending key, then the privileged ones marked."""
+    """(rank label, policy): competitors by descending key, those without a value (a key of inf: a
+    policy that cannot act on every scenario of the table) after them unranked, then the privileged ones."""
     comp = sorted((p for p in policies if p not in privileged), key=key)
-    out = [(str(i), p) for i, p in enumerate(comp, 1)]
+    ranked = [p for p in comp if key(p)[0] != math.inf]
+    out = [(str(i), p) for i, p in enumerate(ranked, 1)] + [("—", p) for p in comp if p not in ranked]
     return out + [("—", p) for p in sorted(p for p in policies if p in privileged)]
 
 
