@@ -16,6 +16,13 @@ A script module provides:
   model's tensors are loaded (:mod:`agents.loading`): no SB3 ``load``, nothing unpickled;
 - ``make_policy(args, network, layout, normalizer, positions=None, name="agent")``: the
   benchmark policy around a network (features, normalisation, residual composition).
+
+and optionally:
+
+- ``check_train(args, resume)``: what ``apc-bench train`` refuses before any work (ValueError,
+  one line), beyond the config and the run folder: e.g. a missing extra;
+- ``trained_turbines(folder)``: the number of turbines a saved model acts on (None: any),
+  when the row's ``shared`` does not decide it alone.
 """
 
 from __future__ import annotations
@@ -39,6 +46,8 @@ class Algorithm:
     """one network acts for each turbine (any layout); False: one network dispatches all N"""
     summary: str
     """one line for ``--help``"""
+    extra: str = "train"
+    """the install extra its training needs (``train``; ``ray`` for RLlib); loading a saved model needs only ``train``"""
 
 
 ALGORITHMS: dict[str, Algorithm] = {
@@ -48,6 +57,9 @@ ALGORITHMS: dict[str, Algorithm] = {
         Algorithm("sac", "agents.sac", "sac.yaml", False, "SAC, one agent dispatching every turbine"),
         Algorithm("ppo-ma", "agents.ppo_ma", "ppo_ma.yaml", True, "parameter-shared PPO, one network per turbine"),
         Algorithm("rppo", "agents.rppo", "rppo.yaml", False, "recurrent PPO (LSTM, sb3-contrib), one agent dispatching every turbine"),
+        Algorithm("rllib-ppo-ma", "agents.rllib_ppo_ma", "rllib_ppo_ma.yaml", True,
+                  "RLlib multi-agent PPO over the PettingZoo env, a shared or a per-turbine policy ([ray] extra)",
+                  extra="ray"),
     )
 }
 """Algorithm name -> its row."""

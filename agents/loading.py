@@ -60,14 +60,18 @@ def policy_info(path: str | Path) -> dict[str, Any]:
     """What a saved agent is and where it can act; checks every file of it (ModelFileError).
 
     ``{"algo", "action_mode", "n_turbines", "env_id"}``; ``n_turbines`` is None for a
-    parameter-shared agent (one network per turbine), which acts on any number of turbines;
+    parameter-shared agent (one network per turbine), which acts on any number of turbines
+    (a script's ``trained_turbines`` decides, when it has one: per-turbine policies);
     ``env_id`` is the env the agent was trained on (its observation layout).
     """
     folder, _ = load_network(path)
     _normalizer(folder)
-    shared = algorithm(folder.algo).shared
-    return {"algo": folder.algo, "action_mode": folder.args.action_mode,
-            "n_turbines": None if shared else folder.action_shape[0], "env_id": ENV_ID}
+    module = script(folder.algo)
+    if hasattr(module, "trained_turbines"):
+        n_turbines = module.trained_turbines(folder)
+    else:
+        n_turbines = None if algorithm(folder.algo).shared else folder.action_shape[0]
+    return {"algo": folder.algo, "action_mode": folder.args.action_mode, "n_turbines": n_turbines, "env_id": ENV_ID}
 
 
 def load_policy(path: str | Path, layout: ObservationLayout, positions: np.ndarray | None = None,

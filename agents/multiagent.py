@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode
+from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 
 from apc_env.envs.observation import ObservationLayout
@@ -236,3 +237,88 @@ class SharedPolicyVecEnv(VecEnv):
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs
+
+
+class FeaturedParallelEnv(ParallelEnv):
+    """The PettingZoo env as an agent trains on it: each turbine sees the features a loaded policy computes.
+
+    Wraps ``apc_env.parallel_env`` (one agent per turbine) for trainers that take a PettingZoo
+    ``ParallelEnv`` (RLlib's ``ParallelPettingZooEnv``, :mod:`agents.rllib_ppo_ma`). Each agent's
+    observation is what :class:`agents.policies.SharedAgentPolicy` feeds the network at
+    evaluation, built from the env's global observation (``state()``) by the same functions:
+    the local observation (position features zeroed without ``use_positions``), the
+    ``obs_features``, the last ``frame_stack`` frames. Each agent's action is its output of the
+    action mode (:class:`agents.wrappers.Dispatch`: the farm's baseline runs on the global
+    observation). The reward is the PettingZoo env's (shared farm reward, local thrust term),
+    optionally through the robust transform. Not normalised: the trainer normalises.
+    """
+
+    metadata = {"name": "waked_farm_featured_v0", "is_parallelizable": True}
+
+    def __init__(self, env_kwargs: dict[str, Any], action_mode: str = "absolute", residual_scale: float = 0.1,
+                 use_positions: bool = True, obs_features: str = "raw", local_thrust_weight: float = 0.0,
+                 frame_stack: int = 1, robust_reward_scale_pct: float | None = None) -> None:
+        from apc_env.envs.parallel_env import parallel_env
+
+        from .features import FrameStack, stacked_space
+        from .wrappers import robust_reward
+
+        kwargs = dict(env_kwargs)
+        self.env = parallel_env(kwargs.pop("scenario"), local_thrust_weight=local_thrust_weight, **kwargs)
+        self.layout = self.env.env.obs_layout
+        self.possible_agents = list(self.env.possible_agents)
+        self.agents: list[str] = []
+        self.positions = turbine_positions(self.env.env.base_scenario) if use_positions else None
+        self.obs_features = check_obs_features(obs_features)
+        check_action_mode(action_mode)
+        self.dispatch = Dispatch(action_mode, self.layout, residual_scale)
+        self.stack = FrameStack(frame_stack) if frame_stack > 1 else None
+        size = local_feature_size(self.layout, obs_features)
+        low = np.full(size, -np.inf, np.float32)
+        self._obs_space = stacked_space(spaces.Box(low, -low, dtype=np.float32), frame_stack)
+        self._act_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
+        self._inv_s2 = None if robust_reward_scale_pct is None else 1.0 / (robust_reward_scale_pct / 100.0) ** 2
+        self._robust = robust_reward
+        self._state: Any = None
+        self._frames: np.ndarray | None = None
+        self._start = True
+
+    def observation_space(self, agent: str) -> spaces.Box:
+        return self._obs_space
+
+    def action_space(self, agent: str) -> spaces.Box:
+        return self._act_space
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        """Each agent's featured (and stacked) observation of the env's current global observation."""
+        local = local_observations(self.env.state()[None], self.layout, self.positions)
+        x = augment_local(local, self.layout, self.obs_features).reshape(self.layout.n_turbines, -1)
+        if self.stack is not None:
+            start = np.full(len(x), self._start)
+            self._frames, x = self.stack.push(self._frames, x, start)
+        return dict(zip(self.possible_agents, x))
+
+    def reset(self, seed: int | None = None, options: dict[str, Any] | None = None):
+        _, infos = self.env.reset(seed=seed, options=options)
+        self.agents = self.possible_agents[:]
+        self._state, self._start = None, True
+        return self._observe(), infos
+
+    def step(self, actions: dict[str, Any]):
+        if not self.agents:
+            raise RuntimeError("step() with no live agents: the episode has ended (or not started); call reset()")
+        out = np.array([np.asarray(actions[a], dtype=np.float64).reshape(-1)[0] for a in self.possible_agents])
+        act, self._state = self.dispatch.act(self.env.state()[None], self._state, np.array([self._start]), out[None])
+        _, rewards, terminations, truncations, infos = self.env.step(dict(zip(self.possible_agents, act[0, :, None])))
+        self._start = False
+        if self._inv_s2 is not None:
+            shaped = self._robust(np.array([rewards[a] for a in self.possible_agents]), self._inv_s2)
+            rewards = dict(zip(self.possible_agents, shaped.tolist()))
+        self.agents = list(self.env.agents)
+        return self._observe(), rewards, terminations, truncations, infos
+
+    def state(self) -> np.ndarray:
+        return self.env.state()
+
+    def close(self) -> None:
+        self.env.close()

@@ -244,16 +244,23 @@ class Run:
         return results
 
     def evaluate(self, model: Any, policy_builder: Callable[..., Any]) -> dict[str, float]:
+        """Evaluate an SB3 model at its step (:meth:`evaluate_at`), with its VecNormalize's statistics now."""
+        vn = model.get_vec_normalize_env()
+        normalizer = ObsNormalizer.from_vecnormalize(vn) if vn is not None else None
+        return self.evaluate_at(int(model.num_timesteps),
+                                lambda layout, sc: policy_builder(model, layout, normalizer, sc))
+
+    def evaluate_at(self, step: int, build: Callable[[Any, Any], Any]) -> dict[str, float]:
+        """One row of evaluations.csv at ``step``: ``build(layout, scenario)`` is the policy on each evaluation
+        scenario (a trainer without an SB3 model, :mod:`agents.rllib_ppo_ma`, calls this directly)."""
         from apc_env.scoring import passes_gate
 
         t0 = time.perf_counter()
-        vn = model.get_vec_normalize_env()
-        normalizer = ObsNormalizer.from_vecnormalize(vn) if vn is not None else None
-        row: dict[str, Any] = {"step": int(model.num_timesteps), "env_steps": int(model.num_timesteps) // self.agents_per_farm,
+        row: dict[str, Any] = {"step": int(step), "env_steps": int(step) // self.agents_per_farm,
                                "wall_s": round(self.wall_s(), 2)}
         every = []
         for scenario in self.evaluation_scenarios():
-            results = self.score_runs(lambda layout, sc=scenario: policy_builder(model, layout, normalizer, sc), scenario)
+            results = self.score_runs(lambda layout, sc=scenario: build(layout, sc), scenario)
             row[f"score:{scenario.name}"] = float(np.mean([r.metrics["score"] for r in results]))
             every.extend(results)
         row["score"] = float(np.mean([r.metrics["score"] for r in every]))

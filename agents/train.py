@@ -40,6 +40,9 @@ def check_run(algo: str, config_path: str | Path, out_dir: str | Path, total_ste
     from .runner import check_run_dir
 
     args = resolve_args(algo, config_path, total_steps, seed)
+    check = getattr(script(algo), "check_train", None)
+    if check is not None:  # the script's own refusals (agents.algos), e.g. a missing extra
+        check(args, resume)
     check_run_dir(algo, args, out_dir, resume)
     return args
 

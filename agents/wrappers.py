@@ -191,6 +191,12 @@ def check_reward_transform(mode: str) -> str:
     return mode
 
 
+def robust_reward(rewards: Any, inv_s2: float) -> np.ndarray:
+    """-log(1 + (-r) / s^2) of rewards r (``inv_s2`` = 1 / s^2): :class:`RobustReward`'s transform, also
+    applied by the RLlib trainer's env (:class:`agents.multiagent.FeaturedParallelEnv`)."""
+    return (-np.log1p(np.maximum(-np.asarray(rewards, dtype=np.float64), 0.0) * inv_s2)).astype(np.float32)
+
+
 class RobustReward(VecEnvWrapper):
     """Train on r' = -log(1 + (-r) / s^2): a Cauchy-type loss of the tracking error.
 
@@ -215,8 +221,7 @@ class RobustReward(VecEnvWrapper):
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        shaped = -np.log1p(np.maximum(-np.asarray(rewards, dtype=np.float64), 0.0) * self.inv_s2)
-        return obs, shaped.astype(np.float32), dones, infos
+        return obs, robust_reward(rewards, self.inv_s2), dones, infos
 
     def state_dict(self) -> dict[str, Any]:
         """Stateless: a function of each step's reward."""

@@ -31,6 +31,8 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
         block.update(n_steps=64, batch_size=128, n_epochs=2)
     if algo == "ppo-ma":
         block.update(total_timesteps=2304, num_envs=1, batch_size=192, eval_every=1152, checkpoint_every=1152)
+    if algo == "rllib-ppo-ma":  # iterations of 2 farms x 32 steps = 576 agent steps
+        block.update(total_timesteps=1152, num_envs=2, n_steps=32, batch_size=64, n_epochs=2, eval_every=1152)
     if algo == "sac":
         block.update(total_timesteps=400, learning_starts=100, buffer_size=2000, batch_size=64,
                      eval_every=200, checkpoint_every=200)

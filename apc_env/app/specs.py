@@ -147,16 +147,20 @@ def check_spec(spec: str) -> None:
 
 
 def cannot_act(spec: str | PolicySpec, scenario: str | Scenario) -> str | None:
-    """Why a policy cannot act on a scenario (a single-agent agent's turbine count), or None."""
+    """Why a policy cannot act on a scenario (a single-agent or per-turbine agent's turbine count), or None."""
     ps = parse_spec(spec)
     if ps.path is None:
         return None
     from agents.loading import policy_info
 
-    trained = policy_info(ps.path)["n_turbines"]
+    info = policy_info(ps.path)
+    trained = info["n_turbines"]
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if trained is not None and trained != sc.n_turbines:
-        return f"a single-agent policy for {trained} turbines cannot act on {sc.name} ({sc.n_turbines} turbines)"
+        from agents.algos import algorithm
+
+        kind = "per-turbine" if algorithm(info["algo"]).shared else "single-agent"
+        return f"a {kind} policy for {trained} turbines cannot act on {sc.name} ({sc.n_turbines} turbines)"
     return None
 
 
