@@ -106,7 +106,30 @@ def shipped_actions() -> dict[str, np.ndarray]:
     return out
 
 
-if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped: record a golden file
+RLLIB_MODELS = {policies: Path(__file__).resolve().parent / "data" / f"rllib_ppo_ma_{policies}"
+                for policies in ("shared", "per_turbine")}
+"""Tiny rllib-ppo-ma model folders (a few kB) that the main suite loads and evaluates without Ray."""
+RLLIB_NET_ARCH = {"shared": [16, 16], "per_turbine": [8]}
+
+
+def record_rllib_models() -> None:
+    """Train the tiny models of :data:`RLLIB_MODELS` with ``apc-bench train`` (needs the [ray] extra)."""
+    import shutil
+    import tempfile
+
+    from apc_env.app.cli import main
+
+    for policies, target in RLLIB_MODELS.items():
+        with tempfile.TemporaryDirectory() as tmp:
+            config = tiny_config("rllib-ppo-ma", Path(tmp), policies=policies, net_arch=RLLIB_NET_ARCH[policies],
+                                 eval_seeds=[10000])
+            assert main(["train", "--algo", "rllib-ppo-ma", "--config", str(config), "--out", f"{tmp}/run"]) == 0
+            shutil.rmtree(target, ignore_errors=True)
+            shutil.copytree(Path(tmp) / "run" / "model", target)
+        print(target)
+
+
+if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped | rllib: record a golden file or the tiny models
     import json
     import sys
     import tempfile
@@ -122,5 +145,7 @@ if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped: record a g
     elif sys.argv[1:] == ["shipped"]:
         np.savez(SHIPPED_GOLDEN, **shipped_actions())
         print(SHIPPED_GOLDEN)
+    elif sys.argv[1:] == ["rllib"]:  # in the Ray venv
+        record_rllib_models()
     else:
-        raise SystemExit("usage: python tests/_tiny.py prefix|shipped")
+        raise SystemExit("usage: python tests/_tiny.py prefix|shipped|rllib")

@@ -134,3 +134,73 @@ def test_sweep_finishes_and_a_killed_trial_resumes(local_ray, tmp_path):
     assert main(argv[:-4] + ["--resume", "--no-report"]) == 0
     assert (runs[1] / "model" / "policy.safetensors").read_bytes() == finished  # exact resume
     assert (runs[1] / "timing.json").is_file()
+
+
+# ---------------------------------------------------------------------------- RLlib multi-agent PPO
+
+def _rllib_config(tmp_path: Path, policies: str) -> Path:
+    """A tiny rllib-ppo-ma config: 2 iterations of 2 farms x 32 steps (576 agent steps each), evaluations only
+    at the start and the end."""
+    from _tiny import tiny_config
+
+    return tiny_config("rllib-ppo-ma", tmp_path, name=f"rllib_{policies}", policies=policies, eval_seeds=[10000])
+
+
+@pytest.mark.parametrize("policies", ["shared", "per_turbine"])
+def test_rllib_ppo_ma_trains_and_its_export_is_evaluated(local_ray, tiny_yaml, policies, tmp_path):
+    run = tmp_path / "run"
+    argv = ["train", "--algo", "rllib-ppo-ma", "--config", str(_rllib_config(tmp_path, policies)), "--out", str(run)]
+    assert main(argv) == 0
+    assert [r["timesteps"] for r in json.loads((run / "iterations.json").read_text())] == [576, 1152]
+    assert sorted(p.name for p in (run / "model").iterdir()) == [
+        "config.yaml", "model.json", "policy.safetensors", "vecnormalize.npz"]
+    assert [row.split(",")[0] for row in (run / "evaluations.csv").read_text().splitlines()[1:]] == ["0", "1152"]
+
+    out = tmp_path / "evaluation.json"
+    assert main(["evaluate", "--policy", str(run), "--scenario", tiny_yaml, "--seeds", "0", "--out", str(out)]) == 0
+    result = json.loads(out.read_text())
+    assert result["policy"] == "run" and result["scenario"] == "short_13" and result["score"] > 0
+
+    # the Ray leaderboard ranks it beside a baseline, its row the same as evaluate's
+    rows = run_leaderboard([tiny_yaml], [0], ["ccl", f"rllib={run}"], tmp_path / "lb", workers=2, progress=False,
+                           ray="local")
+    row = next(r for r in rows if r["policy"] == "rllib")
+    assert {k: v for k, v in row.items() if k != "policy"} == {k: v for k, v in result.items() if k != "policy"}
+    assert main(argv + ["--resume"]) == 2  # not resumable: a one-line refusal before any work
+
+
+@pytest.mark.parametrize("policies", ["shared", "per_turbine"])
+def test_exported_actions_equal_rllibs_deterministic_actions(local_ray, policies, tmp_path):
+    """The exported network (tensors mapped by name onto plain torch) against RLlib's own modules, on the
+    normalised observations of an episode of the training env: the same deterministic actions, bitwise."""
+    import numpy as np
+    import torch
+
+    from agents import rllib_ppo_ma
+    from agents.train import resolve_args
+
+    args = resolve_args("rllib-ppo-ma", _rllib_config(tmp_path, policies))
+    algo = rllib_ppo_ma.build_algo(args)
+    try:
+        algo.train()
+        exported = rllib_ppo_ma.export(algo, args, rllib_ppo_ma.observation_space(args))
+        env = rllib_ppo_ma._featured_env(args, args.scenarios()[0])
+        obs, _ = env.reset(seed=3)
+        rng, rows = np.random.default_rng(0), []
+        for _ in range(40):
+            rows.append(np.stack([obs[a] for a in env.possible_agents]))
+            obs, *_ = env.step({a: rng.uniform(-1, 1, 1).astype(np.float32) for a in env.possible_agents})
+        x = exported.normalizer(np.concatenate(rows))  # (40 * 9, d): farm by farm, turbine by turbine
+        ours, _ = exported.network.predict(x)
+        theirs = np.empty((40, 9), np.float32)
+        per_turbine = torch.as_tensor(x).reshape(40, 9, -1)
+        for i, agent in enumerate(env.possible_agents):
+            module = algo.get_module("shared" if policies == "shared" else agent)
+            with torch.no_grad():
+                inputs = module.forward_inference({"obs": per_turbine[:, i]})["action_dist_inputs"]
+                mean = module.get_inference_action_dist_cls().from_logits(inputs).to_deterministic().sample()
+            theirs[:, i] = np.clip(mean.numpy()[:, 0], -1.0, 1.0)
+    finally:
+        algo.stop()
+    np.testing.assert_array_equal(ours.reshape(40, 9), theirs)
+    assert np.std(theirs) > 0

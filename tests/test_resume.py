@@ -63,7 +63,15 @@ def _same_tensors(a: Path, b: Path) -> None:
         assert torch.equal(ta[key], tb[key]), key
 
 
-@pytest.mark.parametrize("algo", list(ALGORITHMS))
+RESUMABLE = [name for name, row in ALGORITHMS.items() if row.extra == "train"]
+"""The SB3 trainers (rllib-ppo-ma, of the [ray] extra, is not resumable: its checkpoints would be pickled)."""
+
+
+def test_every_resumable_algorithm_has_a_case():
+    assert sorted(CASES) == sorted(RESUMABLE)
+
+
+@pytest.mark.parametrize("algo", RESUMABLE)
 def test_resume_equals_an_uninterrupted_run_bitwise(algo, tmp_path):
     total, half = CASES[algo]
     config = tiny_config(algo, tmp_path, total_timesteps=total, **{**QUICK, "checkpoint_every": half}, keep_checkpoints=2)
