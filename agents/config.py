@@ -1,9 +1,9 @@
 """Strict hyperparameter files: YAML keyed by env id, loaded into an ``Args`` dataclass.
 
-A file (``configs/agents/{ppo,sac,ppo_ma}.yaml``) reads::
+A file (``configs/agents/{ppo,sac,ppo_ma,rppo,rllib_ppo_ma}.yaml``) reads::
 
     version: 1
-    algo: ppo                      # a name of agents.algos (ppo | sac | ppo-ma): the script the file is for
+    algo: ppo                      # a name of agents.algos (ppo | sac | ppo-ma | ...): the script the file is for
     apc_env/WakedFarm-v1:          # hyperparameters per env id (rl-zoo3 style)
       seed: 1
       ...                          # every field of the script's Args dataclass

@@ -17,7 +17,9 @@ for its turbine: the baseline runs on the farm's global observation, the Petting
 
 :func:`local_observations` builds the same local observations from a batch of single-agent
 observations, which is how a parameter-shared policy acts in ``evaluate`` (the single-agent
-vector env) and on any number of turbines.
+vector env) and on any number of turbines. :class:`FeaturedParallelEnv` is the PettingZoo env
+with the same features and action modes, for trainers that take a ``ParallelEnv`` (RLlib,
+:mod:`agents.rllib_ppo_ma`).
 """
 
 from __future__ import annotations

@@ -65,7 +65,8 @@ class Args(BaseArgs):
     """steps per farm per iteration (RLlib ``rollout_fragment_length``; an iteration samples n_steps * num_envs
     farm steps)"""
     batch_size: int
-    """minibatch size of the PPO update (RLlib ``minibatch_size``)"""
+    """minibatch size of the PPO update, in rows of each module (RLlib ``minibatch_size``): the shared module gets
+    N rows per farm step, a per-turbine module one; at most the farm steps of an iteration (RLlib's rule)"""
     n_epochs: int
     """passes over each iteration's samples (RLlib ``num_epochs``)"""
     gamma: float
@@ -103,6 +104,9 @@ class Args(BaseArgs):
                 raise ValueError(f"{key}: must be >= 1, got {getattr(self, key)}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
+        if self.batch_size > self.farm_steps_per_iteration():
+            raise ValueError(f"batch_size: RLlib takes at most the farm steps of an iteration, n_steps * num_envs = "
+                             f"{self.farm_steps_per_iteration()}, got {self.batch_size}")
         if self.policies == "per_turbine":
             self.n_turbines()
 

@@ -90,6 +90,31 @@ def test_the_library_never_imports_torch():
     assert not heavy, heavy
 
 
+def _module_level_imports(path: Path) -> set[str]:
+    """The top-level package of every import outside a function body (run when the module is imported)."""
+    found = set()
+
+    def visit(node: ast.AST) -> None:
+        for child in ast.iter_child_nodes(node):
+            if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            if isinstance(child, ast.Import):
+                found.update(a.name.split(".")[0] for a in child.names)
+            elif isinstance(child, ast.ImportFrom) and not child.level:
+                found.add((child.module or "").split(".")[0])
+            visit(child)
+
+    visit(ast.parse(path.read_text(), filename=str(path)))
+    return found
+
+
+def test_ray_is_imported_only_inside_functions():
+    """Ray is the [ray] extra: importing any module (the CLI, the leaderboard, loading an RLlib-trained model)
+    must work without it, so ``ray`` is imported only in the functions that run Ray or RLlib."""
+    eager = [name for name, path in MODULES.items() if "ray" in _module_level_imports(path)]
+    assert not eager, eager
+
+
 def test_no_module_imports_itself_through_a_cycle():
     # a cycle through a package's __init__ re-exporting its submodules is not one: drop package -> own child edges
     graph = {n: {m for m in deps if not m.startswith(n + ".")} for n, deps in GRAPH.items()}

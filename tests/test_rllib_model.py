@@ -110,7 +110,10 @@ def test_training_without_ray_is_one_line(tmp_path, capsys, monkeypatch):
     from _tiny import tiny_config
 
     real = importlib.util.find_spec
-    monkeypatch.setattr(importlib.util, "find_spec", lambda name, *a: None if name.startswith("ray") else real(name, *a))
+    def without_ray(name, *rest):
+        return None if name.split(".")[0] == "ray" else real(name, *rest)
+
+    monkeypatch.setattr(importlib.util, "find_spec", without_ray)
     config = tiny_config("rllib-ppo-ma", tmp_path)
     assert main(["train", "--algo", "rllib-ppo-ma", "--config", str(config), "--out", str(tmp_path / "run")]) == 2
     err = capsys.readouterr().err

@@ -3,8 +3,11 @@
 # policies: shared (one policy, acts on any layout) or per_turbine (one policy per turbine, its layout only).
 # Every field of agents.rllib_ppo_ma.Args is required. Timesteps count agent transitions (9 per farm step of the
 # 3 x 3 farm); an iteration samples n_steps steps of each of the num_envs farms (1,024 farm steps, 9,216
-# timesteps), so 552,960 timesteps are 60 iterations. checkpoint_every and keep_checkpoints are not used (runs
-# cannot be resumed: RLlib's checkpoints are pickled); norm_reward must be false (RLlib has no VecNormalize).
+# timesteps), so 552,960 timesteps are 60 iterations. batch_size counts rows of each module per minibatch (the
+# shared module: 9,216 rows per iteration, 9 minibatches; a per-turbine module: 1,024, one). checkpoint_every
+# and keep_checkpoints are not used (runs cannot be resumed: RLlib's checkpoints are pickled); norm_reward
+# must be false (RLlib has no VecNormalize): the env's reward trains unscaled (RLlib standardises each module's
+# advantages).
 version: 1
 algo: rllib-ppo-ma
 apc_env/WakedFarm-v1:
@@ -19,8 +22,8 @@ apc_env/WakedFarm-v1:
   residual_scale: 0.02
   obs_features: tracking
   frame_stack: 1
-  reward_transform: robust
-  reward_scale_pct: 0.5
+  reward_transform: env
+  reward_scale_pct: 0.01
   norm_obs: true
   norm_reward: false
   clip_obs: 10.0
@@ -34,7 +37,7 @@ apc_env/WakedFarm-v1:
   policies: shared
   learning_rate: 0.0003
   n_steps: 64
-  batch_size: 2304
+  batch_size: 1024
   n_epochs: 5
   gamma: 0.98
   gae_lambda: 0.95
