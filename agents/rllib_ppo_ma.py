@@ -134,9 +134,11 @@ class Args(BaseArgs):
 
 
 def check_train(args: Args, resume: bool) -> None:
-    """What ``apc-bench train`` refuses before any work: a missing ``[ray]`` extra, ``--resume``."""
+    """What ``apc-bench train`` refuses before any work: training farms of several sizes, a missing ``[ray]``
+    extra, ``--resume``."""
     import importlib.util
 
+    args.n_turbines()
     if importlib.util.find_spec("ray") is None or importlib.util.find_spec("ray.rllib") is None:
         raise ValueError("--algo rllib-ppo-ma needs Ray's RLlib, the [ray] extra: pip install -e '.[ray]' "
                          "(in a venv of its own: it pins gymnasium 1.2.2)")
