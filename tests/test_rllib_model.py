@@ -165,3 +165,12 @@ class _Stub:
 
         size = local_feature_size(env.layout, env.obs_features)
         self.observation_space = spaces.Box(-np.inf, np.inf, (size,), np.float32)
+
+
+def test_the_trainers_env_passes_pettingzoos_parallel_api_test():
+    from pettingzoo.test import parallel_api_test
+
+    kwargs = {"version": 1, "scenario": "train_3x3_short", "episode_s": 10.0, "signal_start_s": 2.0,
+              "eval_start_s": 2.0}
+    env = FeaturedParallelEnv(kwargs, action_mode="residual_teq_ccl", residual_scale=0.02, obs_features="tracking")
+    parallel_api_test(env, num_cycles=120)  # runs past the 100-step truncation
