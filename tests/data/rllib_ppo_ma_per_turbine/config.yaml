@@ -12,8 +12,8 @@ apc_env/WakedFarm-v1:
   residual_scale: 0.02
   obs_features: tracking
   frame_stack: 1
-  reward_transform: robust
-  reward_scale_pct: 0.5
+  reward_transform: env
+  reward_scale_pct: 0.01
   norm_obs: true
   norm_reward: false
   clip_obs: 10.0
