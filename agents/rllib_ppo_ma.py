@@ -24,12 +24,17 @@ training iteration samples ``n_steps`` steps of each of the ``num_envs`` farms. 
 in the driver (no remote env runners, one local learner): on a small machine this is the
 fastest, and the normaliser's statistics stay in one process. Runs cannot be resumed
 (``checkpoint_every`` and ``keep_checkpoints`` are not used): an RLlib checkpoint is pickled.
+A run is seeded from its config's seed alone (RLlib's, the farms' seed + i) and is bitwise
+reproducible for a fixed ``PYTHONHASHSEED``: RLlib keeps an episode's agents in sets, whose
+order of string ids (and with it which agent draws which exploration noise) changes with the
+hash seed of the process.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -286,7 +291,12 @@ class _FarmCreator:
         names = self.args.scenarios()
         farm = self.created % self.args.num_envs
         self.created += 1
-        return ParallelPettingZooEnv(_featured_env(self.args, names[farm // (self.args.num_envs // len(names))]))
+        env = _featured_env(self.args, names[farm // (self.args.num_envs // len(names))])
+        wrapped = ParallelPettingZooEnv(env)
+        # the wrapper lists the agents from a set (an order that changes with PYTHONHASHSEED, and with it which
+        # agent gets which exploration noise): give RLlib the env's order, turbine_0 ... turbine_{N-1}
+        wrapped.agents, wrapped.possible_agents = list(env.possible_agents), list(env.possible_agents)
+        return wrapped
 
 
 def _pooled_normalizer(clip_obs: float):
@@ -321,7 +331,10 @@ def _pooled_normalizer(clip_obs: float):
             return z.astype(np.float32)
 
         def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None, **kwargs):
-            agents = list(self.single_agent_episode_iterator(episodes))
+            # farm by farm, turbine by turbine: RLlib's agent order follows a set's (PYTHONHASHSEED), and the
+            # statistics' sums must not depend on it
+            agents = [a for farm in episodes for a in sorted(self.single_agent_episode_iterator([farm]),
+                                                             key=lambda e: _turbine_index(e.agent_id))]
             if not agents:
                 return batch
             x = np.stack([np.asarray(e.get_observations(indices=-1), dtype=np.float64) for e in agents])
@@ -337,6 +350,11 @@ def _pooled_normalizer(clip_obs: float):
             self.mean, self.var, self.count = state["mean"], state["var"], state["count"]
 
     return PooledNormalizer
+
+
+def _turbine_index(agent_id: str) -> int:
+    """i of an agent ``turbine_i``."""
+    return int(agent_id.rsplit("_", 1)[1])
 
 
 def _module_ids(args: Args) -> list[str]:
@@ -500,6 +518,9 @@ def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool =
     from .common import seed_everything
     from .modelfile import MODEL_DIR, save_model
 
+    if not os.environ.get("PYTHONHASHSEED"):
+        print("rllib-ppo-ma: PYTHONHASHSEED is not set, so this run is not bitwise reproducible (RLlib keeps an "
+              "episode's agents in sets of strings); PYTHONHASHSEED=0 makes it so")
     n = args.n_turbines()
     run = runner.Run("rllib-ppo-ma", args, out_dir, n_agents_per_farm=n)
     run.prepare(False)

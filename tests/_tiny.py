@@ -113,7 +113,8 @@ RLLIB_NET_ARCH = {"shared": [16, 16], "per_turbine": [8]}
 
 
 def record_rllib_models() -> None:
-    """Train the tiny models of :data:`RLLIB_MODELS` with ``apc-bench train`` (needs the [ray] extra)."""
+    """Train the tiny models of :data:`RLLIB_MODELS` with ``apc-bench train`` (needs the [ray] extra; run with
+    ``PYTHONHASHSEED=0 python tests/_tiny.py rllib``, which makes them bitwise reproducible)."""
     import shutil
     import tempfile
 
@@ -145,7 +146,7 @@ if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped | rllib: re
     elif sys.argv[1:] == ["shipped"]:
         np.savez(SHIPPED_GOLDEN, **shipped_actions())
         print(SHIPPED_GOLDEN)
-    elif sys.argv[1:] == ["rllib"]:  # in the Ray venv
+    elif sys.argv[1:] == ["rllib"]:  # in the Ray venv, with PYTHONHASHSEED=0 (reproducible: agents/rllib_ppo_ma.py)
         record_rllib_models()
     else:
         raise SystemExit("usage: python tests/_tiny.py prefix|shipped|rllib")
