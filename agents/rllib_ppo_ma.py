@@ -291,12 +291,7 @@ class _FarmCreator:
         names = self.args.scenarios()
         farm = self.created % self.args.num_envs
         self.created += 1
-        env = _featured_env(self.args, names[farm // (self.args.num_envs // len(names))])
-        wrapped = ParallelPettingZooEnv(env)
-        # the wrapper lists the agents from a set (an order that changes with PYTHONHASHSEED, and with it which
-        # agent gets which exploration noise): give RLlib the env's order, turbine_0 ... turbine_{N-1}
-        wrapped.agents, wrapped.possible_agents = list(env.possible_agents), list(env.possible_agents)
-        return wrapped
+        return ParallelPettingZooEnv(_featured_env(self.args, names[farm // (self.args.num_envs // len(names))]))
 
 
 def _pooled_normalizer(clip_obs: float):
