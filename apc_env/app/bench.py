@@ -141,6 +141,7 @@ def single_env(steps: int) -> float:
     env = gym.make(ENV_ID, scenario="paper_13")
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, env.action_space.shape[0])).astype(np.float32)
+    env.step(actions[0])  # warm: the first step loads the compiled kernels and runs the env checker
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
 
 
@@ -150,6 +151,7 @@ def vector_env(num_envs: int, steps: int) -> float:
     env = WakedFarmVectorEnv(num_envs, scenario="paper_13")
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
+    env.step(actions[0])  # warm: the first step loads the compiled kernels
     return _rate(lambda: num_envs * sum(1 for a in actions if env.step(a)))
 
 
@@ -160,6 +162,7 @@ def parallel(steps: int) -> float:
     env.reset(seed=0)
     acts = np.random.default_rng(0).uniform(-1, 1, (steps, len(env.possible_agents), 1)).astype(np.float32)
     actions = [dict(zip(env.possible_agents, row)) for row in acts]
+    env.step(actions[0])  # warm: the first step loads the compiled kernels
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
 
 
