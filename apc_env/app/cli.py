@@ -163,9 +163,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
     p.set_defaults(handler=_cmd_reproduce, subparser=p)
 
-    p = add("train", "Train an RL agent (PPO, SAC or parameter-shared multi-agent PPO) with stable-baselines3.",
+    p = add("train", "Train an RL agent: stable-baselines3 and sb3-contrib (the [train] extra) or RLlib (the [ray] extra).",
             "apc-bench train --algo ppo --config configs/agents/ppo.yaml --out runs/ppo --seed 1")
-    p.add_argument("--algo", required=True, choices=_algo_names(), help="the algorithm (agents/algos.py)")
+    p.add_argument("--algo", required=True, choices=_algo_names(), metavar="ALGO",
+                   help="the algorithm: " + _algo_summaries() + " (agents/algos.py)")
     p.add_argument("--config", metavar="FILE",
                    help="hyperparameters (YAML), or the name of a shipped one in configs/agents/ "
                         "(default: the shipped config of --algo)")
@@ -243,6 +244,15 @@ def _check_ray(args: argparse.Namespace) -> None:
     from .ray_backend import check_ray
 
     _checked(check_ray, args.ray, args.seeds_per_task)
+
+
+def _algo_summaries() -> str:
+    """``--algo``'s help: each algorithm's name and summary line."""
+    try:
+        from agents.algos import ALGORITHMS
+    except ImportError:
+        return "none (install the [train] extra)"
+    return "; ".join(f"{a.name} ({a.summary})" for a in ALGORITHMS.values())
 
 
 def _algo_names() -> tuple[str, ...]:
