@@ -33,6 +33,41 @@ from .normalization import ObsNormalizer
 from .wrappers import Dispatch
 
 
+class MeanAction:
+    """The deterministic action of an SB3 Gaussian MLP policy (PPO's ``MlpPolicy``) on a batch, computed
+    like ``policy.predict(x, deterministic=True)`` (the same tensors, bitwise) without SB3's per-call
+    overhead (training-mode switch, distribution objects): the actor's mean, clipped to the action space."""
+
+    def __init__(self, policy: Any) -> None:
+        policy.set_training_mode(False)
+        self.policy = policy
+        self.low = policy.action_space.low
+        self.high = policy.action_space.high
+        self.shape = policy.action_space.shape
+
+    @classmethod
+    def applies(cls, model: Any) -> bool:
+        """Whether ``model`` (an SB3 algorithm or its policy) is a policy this path computes exactly."""
+        from gymnasium import spaces
+        from stable_baselines3.common.distributions import DiagGaussianDistribution
+        from stable_baselines3.common.policies import ActorCriticPolicy
+
+        policy = getattr(model, "policy", model)
+        return (type(policy) is ActorCriticPolicy and isinstance(policy.action_dist, DiagGaussianDistribution)
+                and isinstance(policy.action_space, spaces.Box) and not policy.squash_output
+                and isinstance(policy.observation_space, spaces.Box))
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        import torch
+
+        p = self.policy
+        with torch.no_grad():
+            # a copy, as SB3's obs_to_tensor makes: a fresh allocation, so the kernels see the same alignment
+            features = p.pi_features_extractor(torch.as_tensor(np.array(x), device=p.device).float())
+            mean = p.action_net(p.mlp_extractor.forward_actor(features))
+        return np.clip(mean.cpu().numpy().reshape((-1, *self.shape)), self.low, self.high)
+
+
 class _Composed:
     """Shared plumbing: batch handling, features, frames, normalisation, the network, the dispatch."""
 
@@ -51,10 +86,40 @@ class _Composed:
         self.stack = FrameStack(frame_stack) if frame_stack > 1 else None
         self.frame_stack = frame_stack
         self.recurrent = recurrent
+        self.mean_action = MeanAction(getattr(model, "policy", model)) if not recurrent and MeanAction.applies(model) else None
+
+    block_farms: int | None = None
+    """When set, the network acts on blocks of this many farms' rows at a time (the last block may be
+    shorter). torch's matrix products can differ in the last bit with the batch size, so an evaluation
+    that batches several scenarios sets this to one scenario's batch to compute each scenario's actions
+    bitwise as when it runs alone (:meth:`agents.runner.Run.evaluate`)."""
 
     def _features(self, obs: np.ndarray) -> np.ndarray:
         """(B * rows_per_farm, d) network inputs of one frame."""
         raise NotImplementedError
+
+    def _network(self, x: np.ndarray, hidden: Any, row_start: np.ndarray) -> tuple[np.ndarray, Any]:
+        """The network's deterministic output on network inputs ``x`` and (recurrent) its next hidden state."""
+        if self.recurrent:
+            return self.model.predict(x, state=hidden, episode_start=row_start, deterministic=True)
+        if self.mean_action is not None:
+            return self.mean_action(x), None
+        return self.model.predict(x, deterministic=True)[0], None
+
+    def _network_blocks(self, x: np.ndarray, hidden: Any, row_start: np.ndarray) -> tuple[np.ndarray, Any]:
+        """:meth:`_network` on blocks of ``block_farms`` farms (all rows at once when it is None)."""
+        rows = None if self.block_farms is None else self.block_farms * self.rows_per_farm
+        if rows is None or len(x) <= rows:
+            return self._network(x, hidden, row_start)
+        outs, states = [], []
+        for i in range(0, len(x), rows):
+            part = None if hidden is None else tuple(h[:, i : i + rows] for h in hidden)
+            out, part = self._network(x[i : i + rows], part, row_start[i : i + rows])
+            outs.append(np.asarray(out))
+            states.append(part)
+        if states[0] is None:
+            return np.concatenate(outs), None
+        return np.concatenate(outs), tuple(np.concatenate(h, axis=1) for h in zip(*states))
 
     def predict(self, observation: np.ndarray, state: Any = None, episode_start: np.ndarray | None = None,
                 deterministic: bool = True) -> tuple[np.ndarray, Any]:
@@ -72,10 +137,7 @@ class _Composed:
             frames, x = self.stack.push(frames, x, row_start)
         if self.normalizer is not None:
             x = self.normalizer(x)
-        if self.recurrent:
-            out, hidden = self.model.predict(x, state=hidden, episode_start=row_start, deterministic=True)
-        else:
-            out, _ = self.model.predict(x, deterministic=True)
+        out, hidden = self._network_blocks(x, hidden, row_start)
         out = np.asarray(out).reshape(b, self.layout.n_turbines)
         action, dispatch_state = self.dispatch.act(batch, dispatch_state, start, out)
         state = (dispatch_state, frames, hidden)

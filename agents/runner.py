@@ -15,8 +15,11 @@ the same for every algorithm::
       checkpoints/step_000123456/   a checkpoint (agents.checkpoint): model/, tensors, arrays, state.json
 
 Each evaluation scores the policy with the primary score (:mod:`apc_env.scoring`: 100 is
-``ccl_tcl`` on the same episode) on every ``eval_scenarios`` x ``eval_seeds`` episode. The
-reference's runs are the same at every evaluation: they are computed once per process or,
+``ccl_tcl`` on the same episode) on every ``eval_scenarios`` x ``eval_seeds`` episode.
+Scenarios with the same farm layout and episode length run as one batch
+(:func:`apc_env.evaluation.evaluate_together`: one policy call per control step for all of
+them, the network in blocks of one scenario's seeds), which gives bitwise the numbers of
+evaluating each scenario alone at about half the cost. The reference's runs are the same at every evaluation: they are computed once per process or,
 when the environment variable ``APC_BENCH_REFERENCE_CACHE`` names a folder, once per
 machine (one JSON of metrics per scenario hash, seed, backend and package version).
 
@@ -36,6 +39,7 @@ checkpoint); ``apc-bench train`` calls it before any work through
 from __future__ import annotations
 
 import csv
+import functools
 import json
 import shutil
 import signal
@@ -101,6 +105,25 @@ def reference_metrics(scenario: Any, seeds: list[int], meta: dict[str, Any]) -> 
             tmp.write_text(json.dumps(r.metrics))
             tmp.rename(path)
     return [out[s] for s in seeds]
+
+
+def _blocked_policy(policy_builder: Callable[..., Any], model: Any, normalizer: Any, scenario: Any, n_seeds: int,
+                    layout: Any) -> Any:
+    """The evaluation policy, its network acting on one scenario's batch of ``n_seeds`` farms at a time
+    (``block_farms``: the batch sizes, hence the actions, of evaluating each scenario alone)."""
+    policy = policy_builder(model, layout, normalizer, scenario)
+    if hasattr(policy, "block_farms"):
+        policy.block_farms = n_seeds
+    return policy
+
+
+def batch_groups(keys: list[Any], scenarios: list[Any]) -> list[list[Any]]:
+    """``keys`` of the scenarios that can be evaluated as one batch (the same farm layout and episode
+    length), grouped in first-seen order."""
+    groups: dict[tuple, list[Any]] = {}
+    for key, sc in zip(keys, scenarios):
+        groups.setdefault((repr(sc.layout), sc.n_steps), []).append(key)
+    return list(groups.values())
 
 
 def check_run_dir(algo: str, args: Any, out_dir: str | Path, resume: bool) -> ckpt_format.Checkpoint | None:
@@ -229,21 +252,27 @@ class Run:
 
         return [load_scenario(name, **self.args.eval_overrides) for name in self.args.eval_scenarios]
 
-    def score_runs(self, policy_factory: Callable[[Any], Any], scenario: Any) -> list[Any]:
-        """``evaluate`` on one evaluation scenario and the eval seeds, each run scored against ``ccl_tcl``."""
-        from apc_env.evaluation import evaluate
+    def score_runs(self, policy_factory: Callable[[Any], Any], scenarios: list[Any]) -> list[list[Any]]:
+        """``evaluate`` on evaluation scenarios that share a farm layout and the eval seeds (one batch:
+        :func:`apc_env.evaluation.evaluate_together`), each run scored against ``ccl_tcl``; one list per scenario."""
+        from apc_env.evaluation import evaluate_together
         from apc_env.scoring import score
 
         from .common import env_version
 
         seeds = list(self.args.eval_seeds)
-        results = evaluate(policy_factory, scenario, seeds, env_kwargs={"version": env_version()})
-        refs = reference_metrics(scenario, seeds, results[0].meta)
-        for r, ref in zip(results, refs):
-            r.metrics = {"score": score(r.metrics, ref), **r.metrics}
-        return results
+        together = evaluate_together(policy_factory, scenarios, seeds, env_kwargs={"version": env_version()})
+        for scenario, results in zip(scenarios, together):
+            refs = reference_metrics(scenario, seeds, results[0].meta)
+            for r, ref in zip(results, refs):
+                r.metrics = {"score": score(r.metrics, ref), **r.metrics}
+        return together
 
     def evaluate(self, model: Any, policy_builder: Callable[..., Any]) -> dict[str, float]:
+        """Score ``model`` on every evaluation scenario and seed; append the row to evaluations.csv and return it.
+
+        Scenarios with the same farm layout and episode length run as one batch (the policy is
+        built with the first of them), which gives the runs of separate evaluations bitwise."""
         from apc_env.scoring import passes_gate
 
         t0 = time.perf_counter()
@@ -251,11 +280,17 @@ class Run:
         normalizer = ObsNormalizer.from_vecnormalize(vn) if vn is not None else None
         row: dict[str, Any] = {"step": int(model.num_timesteps), "env_steps": int(model.num_timesteps) // self.agents_per_farm,
                                "wall_s": round(self.wall_s(), 2)}
+        scenarios = self.evaluation_scenarios()
+        runs: dict[int, list[Any]] = {}
+        for group in batch_groups(list(range(len(scenarios))), scenarios):
+            first = scenarios[group[0]]
+            factory = functools.partial(_blocked_policy, policy_builder, model, normalizer, first,
+                                        len(self.args.eval_seeds))
+            runs.update(zip(group, self.score_runs(factory, [scenarios[i] for i in group])))
         every = []
-        for scenario in self.evaluation_scenarios():
-            results = self.score_runs(lambda layout, sc=scenario: policy_builder(model, layout, normalizer, sc), scenario)
-            row[f"score:{scenario.name}"] = float(np.mean([r.metrics["score"] for r in results]))
-            every.extend(results)
+        for i, scenario in enumerate(scenarios):
+            row[f"score:{scenario.name}"] = float(np.mean([r.metrics["score"] for r in runs[i]]))
+            every.extend(runs[i])
         row["score"] = float(np.mean([r.metrics["score"] for r in every]))
         row["gate_pass_fraction"] = float(np.mean([passes_gate(r.metrics) for r in every]))
         for key in SUMMARY_METRICS:

@@ -4,7 +4,10 @@ The CLI (``apc-bench evaluate``), the leaderboard, ``reproduce`` and the tests a
 :func:`evaluate`, so every policy — baseline or trained agent — is scored by the same code
 on the same episodes. The seeds of one call run together as one batch of the native vector
 env (sub-env i reset with seed ``seeds[i]``), and one ``predict`` call per control step
-serves the whole batch.
+serves the whole batch. :func:`evaluate_together` runs several scenarios of one farm layout
+and episode length the same way, one ``predict`` call per step for all of them (the
+training-time evaluation of :mod:`agents.runner`); each scenario's runs are bitwise those of
+:func:`evaluate` on it alone.
 """
 
 from __future__ import annotations
@@ -155,41 +158,106 @@ def evaluate(
     each run against the reference's anchor on the same scenario and seeds
     (:func:`apc_env.scoring.score`); reference runs are cached in this process.
     """
+    results = evaluate_together(policy, [scenario], seeds, record=record, env_kwargs=env_kwargs,
+                                progress=progress)[0]
+    if reference is not None:
+        base = load_scenario(scenario) if not isinstance(scenario, Scenario) else scenario
+        kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
+        anchor = Anchor.from_runs(_reference_metrics(reference, base, seeds, kwargs, r_meta=results[0].meta))
+        for r in results:
+            r.metrics = {"score": score(r.metrics, anchor), **r.metrics}
+    return results
+
+
+def evaluate_together(
+    policy: PolicyFactory | Any,
+    scenarios: list[str | Scenario],
+    seeds: list[int] | tuple[int, ...] = (0,),
+    *,
+    record: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> list[list[RunResult]]:
+    """:func:`evaluate` of one policy on several scenarios at once: ``[evaluate(policy, sc, seeds) for sc in
+    scenarios]``, the same runs and metrics, but the policy is built once and acts on every scenario's
+    batch in one ``predict`` call per control step (observations concatenated, scenario after scenario).
+
+    The scenarios must give the same observation layout and episode length (ValueError otherwise);
+    a policy whose rows do not depend on one another (every baseline and agent here) gives each
+    scenario's runs bitwise as :func:`evaluate` of that scenario alone.
+    """
     from .envs.vector_env import WakedFarmVectorEnv
 
     seeds = check_seeds(seeds)
     name, factory = policy_factory(policy)
-    base = load_scenario(scenario) if not isinstance(scenario, Scenario) else scenario
+    bases = [load_scenario(sc) if not isinstance(sc, Scenario) else sc for sc in scenarios]
+    if not bases:
+        raise ValueError("scenarios: at least one is needed")
     env_kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
-    env = WakedFarmVectorEnv(len(seeds), scenario=base, **env_kwargs)
+    envs: list[Any] = []
     try:
-        layout = env.obs_layout
+        for base in bases:
+            envs.append(WakedFarmVectorEnv(len(seeds), scenario=base, **env_kwargs))
+        layout = _common_layout(envs, bases)
         agent = factory(layout)
-        obs, info = env.reset(seed=seeds)
-        n_steps = env.scenarios[0].n_steps
+        resets = [env.reset(seed=seeds) for env in envs]
+        n_steps = envs[0].scenarios[0].n_steps
+        if any(env.scenarios[0].n_steps != n_steps for env in envs):
+            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; evaluate them apart")
         keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
-        rec = {k: np.empty((n_steps,) + np.shape(info[k]), dtype=np.asarray(info[k]).dtype) for k in keep}
+        recs = [_record_buffers(info, keep, n_steps) for _, info in resets]
+        returns = [np.zeros(len(seeds)) for _ in envs]
+        obs = resets[0][0] if len(envs) == 1 else np.concatenate([o for o, _ in resets])
+        n = len(seeds)
         state = None
-        start = np.ones(len(seeds), dtype=bool)
-        returns = np.zeros(len(seeds))
+        start = np.ones(n * len(envs), dtype=bool)
         steps = range(n_steps)
         if progress:
             from tqdm import tqdm
 
-            steps = tqdm(steps, desc=f"{name} on {base.name}", unit="step", leave=False)
+            steps = tqdm(steps, desc=f"{name} on {', '.join(b.name for b in bases)}", unit="step", leave=False)
         for k in steps:
             action, state = agent.predict(obs, state=state, episode_start=start, deterministic=True)
             start[:] = False
-            obs, reward, _, truncated, info = env.step(action)
-            returns += reward
-            for key in keep:
-                rec[key][k] = info[key]
-        if not np.all(truncated):
-            raise RuntimeError(f"episode of {base.name} did not end after {n_steps} steps")
-        scenarios = env.scenarios
-        meta = run_meta(base, env)
+            parts = []
+            for j, (env, rec) in enumerate(zip(envs, recs)):
+                o, reward, _, truncated, info = env.step(action if len(envs) == 1 else action[j * n : (j + 1) * n])
+                returns[j] += reward
+                for key in keep:
+                    rec[key][k] = info[key]
+                parts.append(o)
+                if k == n_steps - 1 and not np.all(truncated):
+                    raise RuntimeError(f"episode of {bases[j].name} did not end after {n_steps} steps")
+            obs = parts[0] if len(envs) == 1 else np.concatenate(parts)
+        done = [(env.scenarios, run_meta(base, env)) for env, base in zip(envs, bases)]
     finally:
-        env.close()
+        for env in envs:
+            env.close()
+    return [_results(name, base, seeds, rec, ret, scs, meta, layout, record)
+            for base, rec, ret, (scs, meta) in zip(bases, recs, returns, done)]
+
+
+def _common_layout(envs: list[Any], bases: list[Scenario]) -> Any:
+    """The observation layout every env shares (ValueError naming the scenarios when they differ)."""
+    def key(lay: Any) -> tuple:
+        return lay.n_turbines, lay.rated_power_w, lay.control_dt_s, lay.version, lay.privileged
+
+    layout = envs[0].obs_layout
+    for env, base in zip(envs[1:], bases[1:]):
+        if key(env.obs_layout) != key(layout):
+            raise ValueError(f"scenarios: {bases[0].name} and {base.name} have different observation layouts; "
+                             "evaluate them apart")
+    return layout
+
+
+def _record_buffers(info: dict[str, Any], keep: tuple[str, ...], n_steps: int) -> dict[str, np.ndarray]:
+    """Empty (n_steps, ...) arrays for the ``info`` entries ``keep``, shaped and typed as in ``info``."""
+    return {k: np.empty((n_steps,) + np.shape(info[k]), dtype=np.asarray(info[k]).dtype) for k in keep}
+
+
+def _results(name: str, base: Scenario, seeds: list[int], rec: dict[str, np.ndarray], returns: np.ndarray,
+             scenarios: list[Scenario], meta: dict[str, Any], layout: Any, record: bool) -> list[RunResult]:
+    """One :class:`RunResult` per seed from the recorded arrays of one scenario's batch."""
     results = []
     for i, seed in enumerate(seeds):
         sc = scenarios[i]
@@ -208,10 +276,6 @@ def evaluate(
         metrics = compute_metrics(traj, eval_start_s=sc.eval_start_s)
         kept = {k: v[:, i].copy() for k, v in rec.items()} if record else None
         results.append(RunResult(name, base.name, seed, metrics, kept, meta, float(returns[i])))
-    if reference is not None:
-        anchor = Anchor.from_runs(_reference_metrics(reference, base, seeds, env_kwargs, r_meta=meta))
-        for r in results:
-            r.metrics = {"score": score(r.metrics, anchor), **r.metrics}
     return results
 
 

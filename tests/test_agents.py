@@ -336,6 +336,59 @@ def test_loaded_network_is_the_trained_one(ppo_run, tmp_path):
     assert (folder.algo, folder.observation_shape, folder.action_shape) == ("ppo", (9 * 9 + 9 + 9 + 4,), (9,))
 
 
+def _metrics_equal(a, b) -> None:
+    """Two lists of RunResults with bitwise equal metrics and returns."""
+    assert [r.seed for r in a] == [r.seed for r in b]
+    for x, y in zip(a, b):
+        assert x.metrics == y.metrics and x.episode_return == y.episode_return and x.meta == y.meta
+
+
+def test_evaluating_scenarios_together_equals_evaluating_them_apart():
+    """evaluate_together (one predict call per step over every scenario's batch) gives a baseline's runs of
+    evaluate on each scenario alone, bitwise; scenarios of different lengths are refused."""
+    from apc_env.evaluation import evaluate_together
+    from apc_env.evaluation import evaluate as evaluate_policy
+    from baselines import make_baseline
+
+    def factory(layout):
+        return make_baseline("teq_ccl", layout)
+
+    scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_ccl_saturates", "val_field")]
+    together = evaluate_together(factory, scenarios, [10000, 10001])
+    for sc, runs in zip(scenarios, together):
+        _metrics_equal(runs, evaluate_policy(factory, sc, [10000, 10001]))
+    with pytest.raises(ValueError, match="episode length"):
+        evaluate_together(factory, [scenarios[0], load_scenario("val_easy", **{**SHORT, "episode_s": 40.0})], [0])
+
+
+def test_training_evaluation_batches_scenarios_bitwise(ppo_run):
+    """A trained network evaluated on several scenarios at once, in blocks of one scenario's batch (as
+    Run.evaluate does), acts as when each scenario is evaluated alone; the fast deterministic path
+    (MeanAction) is SB3's predict bitwise."""
+    from agents.policies import MeanAction
+    from agents.runner import batch_groups
+    from apc_env.evaluation import evaluate_together
+    from apc_env.evaluation import evaluate as evaluate_policy
+
+    _, model_path = ppo_run
+    scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_tcl_saturates")]
+    assert batch_groups([0, 1], scenarios) == [[0, 1]]
+
+    def blocked(layout):
+        policy = load_policy(model_path, layout)
+        policy.block_farms = 2
+        return policy
+
+    together = evaluate_together(blocked, scenarios, [10000, 10001])
+    for sc, runs in zip(scenarios, together):
+        _metrics_equal(runs, evaluate_policy(lambda layout: load_policy(model_path, layout), sc, [10000, 10001]))
+    _, network = load_network(model_path)
+    assert MeanAction.applies(network)
+    x = np.random.default_rng(0).standard_normal((7, network.observation_space.shape[0])).astype(np.float32)
+    for rows in (1, 3, 7):
+        np.testing.assert_array_equal(MeanAction(network)(x[:rows]), network.predict(x[:rows], deterministic=True)[0])
+
+
 def test_loaded_residual_policy_equals_the_wrapper(ppo_run):
     """Evaluating the loaded policy == running its network through the dispatch wrapper."""
     _, model_path = ppo_run
