@@ -51,7 +51,9 @@ class BaseArgs:
     frame_stack: int
     """the network sees the last frame_stack (featured) observations, oldest first (1: only the current one)"""
     reward_transform: str
-    """env | robust: train on the env's reward, or on -log(1 + (e / s)^2) (agents/wrappers.py RobustReward)"""
+    """env | robust | teq_spread: train on the env's reward, on -log(1 + (e / s)^2) (agents/wrappers.py
+    RobustReward), or on the env's reward with its thrust-spread term doubled, as the score weighs spread at
+    teq_ccl's loads (SpreadReweight)"""
     reward_scale_pct: float
     """robust: the error scale s, in % of farm rated power (errors beyond it count logarithmically)"""
     norm_obs: bool
@@ -158,13 +160,15 @@ def finish_env(env, args: BaseArgs):
     from stable_baselines3.common.vec_env import VecMonitor
 
     from .features import FrameStackVecEnv
-    from .wrappers import RobustReward
+    from .wrappers import RobustReward, SpreadReweight
 
     if args.frame_stack > 1:
         env = FrameStackVecEnv(env, args.frame_stack)
     env = VecMonitor(env)
     if args.reward_transform == "robust":
         env = RobustReward(env, args.reward_scale_pct)
+    if args.reward_transform == "teq_spread":
+        env = SpreadReweight(env)
     return env
 
 
@@ -174,7 +178,10 @@ def make_farms(args: BaseArgs):
     from .sb3_bridge import make_sb3_vec_env
 
     names = args.scenarios()
-    parts = [make_sb3_vec_env(args.num_envs // len(names), seed=None, info_keys=(), **args.env_kwargs(name))
+    from .wrappers import SPREAD_INFO_KEY
+
+    keys = (SPREAD_INFO_KEY,) if args.reward_transform == "teq_spread" else ()
+    parts = [make_sb3_vec_env(args.num_envs // len(names), seed=None, info_keys=keys, **args.env_kwargs(name))
              for name in names]
     if len(parts) == 1:
         base = parts[0]

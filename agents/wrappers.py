@@ -181,8 +181,17 @@ class DispatchVecEnv(VecEnvWrapper):
         self._obs, self._state, self._start = saved["obs"], saved["dispatch_state"], np.asarray(saved["start"], bool)
 
 
-REWARD_TRANSFORMS = ("env", "robust")
-"""``env``: train on the env's reward; ``robust``: on -log(1 + r_env / -s^2) (see RobustReward)."""
+REWARD_TRANSFORMS = ("env", "robust", "teq_spread")
+"""``env``: train on the env's reward; ``robust``: on -log(1 + r_env / -s^2) (see RobustReward);
+``teq_spread``: the env's reward with its thrust-spread term weighted as the score weighs it at
+``teq_ccl``'s loads (see SpreadReweight)."""
+TEQ_SPREAD_FACTOR = 2.0
+"""The thrust-spread term's weight in ``teq_spread``, relative to the env's reward. The score's spread
+term is 100 w ln(L + 1 kN) (w = 1/2): 50 / (L + 1 kN) points per kN; the reward's is linear, w / 20 kN
+per kN, worth 2.5 points per kN at the score's exchange rate of tracking (1 point per 0.01 % of P_n of
+MAE). They agree near ccl_tcl's spread (about 19 kN); at teq_ccl's validation spread (8.9 kN, models/
+val runs) the score values a kN 50 / 9.9 = 5.05 points, 2.0 times the reward."""
+SPREAD_INFO_KEY = "reward_thrust_spread"
 
 
 def check_reward_transform(mode: str) -> str:
@@ -220,6 +229,37 @@ class RobustReward(VecEnvWrapper):
 
     def state_dict(self) -> dict[str, Any]:
         """Stateless: a function of each step's reward."""
+        return {}
+
+    def load_state_dict(self, saved: dict[str, Any]) -> None:
+        pass
+
+
+class SpreadReweight(VecEnvWrapper):
+    """Train on r + (factor - 1) r_spread: the env's reward with its thrust-spread term scaled by
+    ``factor`` (:data:`TEQ_SPREAD_FACTOR`), read from each env's info (``reward_thrust_spread``, the
+    finished episode's last step where an env was reset). Applied after the monitor: logged episode
+    returns stay the env's; the evaluation metrics and the score are untouched."""
+
+    def __init__(self, venv: VecEnv, factor: float = TEQ_SPREAD_FACTOR) -> None:
+        super().__init__(venv)
+        self.extra = float(factor) - 1.0
+
+    def reset(self):
+        return self.venv.reset()
+
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        try:
+            spread = np.array([info[SPREAD_INFO_KEY] for info in infos], dtype=np.float64)
+        except KeyError:
+            raise RuntimeError(f"reward_transform teq_spread: the env's infos lack {SPREAD_INFO_KEY!r} "
+                               "(only the single-agent envs of agents.common.make_env give it)") from None
+        shaped = np.asarray(rewards, dtype=np.float64) + self.extra * spread
+        return obs, shaped.astype(np.float32), dones, infos
+
+    def state_dict(self) -> dict[str, Any]:
+        """Stateless: a function of each step's reward terms."""
         return {}
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:

@@ -501,6 +501,29 @@ def test_robust_reward_transform():
     assert r[0] == pytest.approx(-np.log1p(100.0))
 
 
+def test_teq_spread_reward_doubles_the_spread_term(tmp_path):
+    """teq_spread trains on the env's reward plus its thrust-spread term once more (the score's weight of
+    spread at teq_ccl's loads), over the training envs of make_env, whose infos carry the term."""
+    from agents.common import make_env
+    from agents.train import resolve_args
+    from agents.wrappers import SPREAD_INFO_KEY, TEQ_SPREAD_FACTOR
+
+    plain = resolve_args("ppo", _tiny("ppo", tmp_path, name="plain"))
+    shaped = resolve_args("ppo", _tiny("ppo", tmp_path, name="shaped", reward_transform="teq_spread"))
+    envs = [make_env(args)[0] for args in (plain, shaped)]
+    for env in envs:
+        env.seed(3)
+        env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = rng.uniform(-1, 1, (2, 9)).astype(np.float32)
+        _, r_env, _, _ = envs[0].step(action)
+        _, r_shaped, _, infos = envs[1].step(action)
+        spread = np.array([info[SPREAD_INFO_KEY] for info in infos])
+        assert np.all(spread < 0)
+        np.testing.assert_allclose(r_shaped, r_env + (TEQ_SPREAD_FACTOR - 1.0) * spread, rtol=1e-6)
+
+
 def test_ppo_ma_trains_and_acts_on_any_layout(tmp_path):
     config = _tiny("ppo-ma", tmp_path, frame_stack=2)
     model = train("ppo-ma", config, tmp_path / "run", progress=False)
