@@ -6,7 +6,7 @@ version: 1
 algo: ppo
 apc_env/WakedFarm-v1:
   seed: 1
-  total_timesteps: 131072
+  total_timesteps: 983040
   torch_threads: 1
   torch_deterministic: true
   scenario: [train_3x3_short, train_field]
@@ -25,8 +25,8 @@ apc_env/WakedFarm-v1:
   eval_scenarios: [val_easy, val_ccl_saturates, val_tcl_saturates, val_field]
   eval_overrides: {}
   eval_seeds: [10000, 10001, 10002]
-  eval_every: 65536
-  checkpoint_every: 131072
+  eval_every: 131072
+  checkpoint_every: 983040
   keep_checkpoints: 1
   learning_rate: 0.0003
   n_steps: 256
