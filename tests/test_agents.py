@@ -336,6 +336,59 @@ def test_loaded_network_is_the_trained_one(ppo_run, tmp_path):
     assert (folder.algo, folder.observation_shape, folder.action_shape) == ("ppo", (9 * 9 + 9 + 9 + 4,), (9,))
 
 
+def _metrics_equal(a, b) -> None:
+    """Two lists of RunResults with bitwise equal metrics and returns."""
+    assert [r.seed for r in a] == [r.seed for r in b]
+    for x, y in zip(a, b):
+        assert x.metrics == y.metrics and x.episode_return == y.episode_return and x.meta == y.meta
+
+
+def test_evaluating_scenarios_together_equals_evaluating_them_apart():
+    """evaluate_together (one predict call per step over every scenario's batch) gives a baseline's runs of
+    evaluate on each scenario alone, bitwise; scenarios of different lengths are refused."""
+    from apc_env.evaluation import evaluate_together
+    from apc_env.evaluation import evaluate as evaluate_policy
+    from baselines import make_baseline
+
+    def factory(layout):
+        return make_baseline("teq_ccl", layout)
+
+    scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_ccl_saturates", "val_field")]
+    together = evaluate_together(factory, scenarios, [10000, 10001])
+    for sc, runs in zip(scenarios, together):
+        _metrics_equal(runs, evaluate_policy(factory, sc, [10000, 10001]))
+    with pytest.raises(ValueError, match="episode length"):
+        evaluate_together(factory, [scenarios[0], load_scenario("val_easy", **{**SHORT, "episode_s": 40.0})], [0])
+
+
+def test_training_evaluation_batches_scenarios_bitwise(ppo_run):
+    """A trained network evaluated on several scenarios at once, in blocks of one scenario's batch (as
+    Run.evaluate does), acts as when each scenario is evaluated alone; the fast deterministic path
+    (MeanAction) is SB3's predict bitwise."""
+    from agents.policies import MeanAction
+    from agents.runner import batch_groups
+    from apc_env.evaluation import evaluate_together
+    from apc_env.evaluation import evaluate as evaluate_policy
+
+    _, model_path = ppo_run
+    scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_tcl_saturates")]
+    assert batch_groups([0, 1], scenarios) == [[0, 1]]
+
+    def blocked(layout):
+        policy = load_policy(model_path, layout)
+        policy.block_farms = 2
+        return policy
+
+    together = evaluate_together(blocked, scenarios, [10000, 10001])
+    for sc, runs in zip(scenarios, together):
+        _metrics_equal(runs, evaluate_policy(lambda layout: load_policy(model_path, layout), sc, [10000, 10001]))
+    _, network = load_network(model_path)
+    assert MeanAction.applies(network)
+    x = np.random.default_rng(0).standard_normal((7, network.observation_space.shape[0])).astype(np.float32)
+    for rows in (1, 3, 7):
+        np.testing.assert_array_equal(MeanAction(network)(x[:rows]), network.predict(x[:rows], deterministic=True)[0])
+
+
 def test_loaded_residual_policy_equals_the_wrapper(ppo_run):
     """Evaluating the loaded policy == running its network through the dispatch wrapper."""
     _, model_path = ppo_run
@@ -446,6 +499,29 @@ def test_robust_reward_transform():
     env.reset()
     _, r, _, _ = env.step(np.zeros((1, 1), np.float32))
     assert r[0] == pytest.approx(-np.log1p(100.0))
+
+
+def test_teq_spread_reward_doubles_the_spread_term(tmp_path):
+    """teq_spread trains on the env's reward plus its thrust-spread term once more (the score's weight of
+    spread at teq_ccl's loads), over the training envs of make_env, whose infos carry the term."""
+    from agents.common import make_env
+    from agents.train import resolve_args
+    from agents.wrappers import SPREAD_INFO_KEY, TEQ_SPREAD_FACTOR
+
+    plain = resolve_args("ppo", _tiny("ppo", tmp_path, name="plain"))
+    shaped = resolve_args("ppo", _tiny("ppo", tmp_path, name="shaped", reward_transform="teq_spread"))
+    envs = [make_env(args)[0] for args in (plain, shaped)]
+    for env in envs:
+        env.seed(3)
+        env.reset()
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        action = rng.uniform(-1, 1, (2, 9)).astype(np.float32)
+        _, r_env, _, _ = envs[0].step(action)
+        _, r_shaped, _, infos = envs[1].step(action)
+        spread = np.array([info[SPREAD_INFO_KEY] for info in infos])
+        assert np.all(spread < 0)
+        np.testing.assert_allclose(r_shaped, r_env + (TEQ_SPREAD_FACTOR - 1.0) * spread, rtol=1e-6)
 
 
 def test_ppo_ma_trains_and_acts_on_any_layout(tmp_path):
