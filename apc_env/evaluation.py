@@ -195,16 +195,16 @@ def evaluate_together(
         raise ValueError("scenarios: at least one is needed")
     env_kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
     envs: list[Any] = []
+    keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     try:
-        for base in bases:
-            envs.append(WakedFarmVectorEnv(len(seeds), scenario=base, **env_kwargs))
+        for base in bases:  # the env builds only the info it records
+            envs.append(WakedFarmVectorEnv(len(seeds), scenario=base, info_keys=keep, **env_kwargs))
         layout = _common_layout(envs, bases)
         agent = factory(layout)
         resets = [env.reset(seed=seeds) for env in envs]
         n_steps = envs[0].scenarios[0].n_steps
         if any(env.scenarios[0].n_steps != n_steps for env in envs):
             raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; evaluate them apart")
-        keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
         recs = [_record_buffers(info, keep, n_steps) for _, info in resets]
         returns = [np.zeros(len(seeds)) for _ in envs]
         obs = resets[0][0] if len(envs) == 1 else np.concatenate([o for o, _ in resets])

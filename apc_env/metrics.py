@@ -235,21 +235,33 @@ def damage_equivalent_load(
     m = _check_scalar("woehler_m", woehler_m)
     f_eq = _check_scalar("f_eq_hz", f_eq_hz)
     duration = _check_scalar("duration_s", duration_s)
+    return del_from_cycles(rainflow_cycles(series), duration, m, f_eq, residue)
+
+
+def rainflow_cycles(series: np.ndarray) -> list[tuple[float, float]]:
+    """(range, count) of the ASTM E1049 rainflow cycles of a load signal (``rainflow.extract_cycles``):
+    count 1 for a full cycle, 0.5 for a half cycle of the residue; none for fewer than two samples."""
     x = np.asarray(series, dtype=float).ravel()
     _check_finite("series", x)
     if x.size < 2:
-        return 0.0
+        return []
     if x.size == 2:
         # rainflow 3.2 returns no cycle for two points; ASTM counts the
         # residue as one half cycle.
-        cycles = [(abs(x[1] - x[0]), 0.5)]
-    else:
-        cycles = [(rng, count) for rng, _mean, count, _i0, _i1 in rainflow.extract_cycles(x)]
+        return [(abs(x[1] - x[0]), 0.5)]
+    return [(rng, count) for rng, _mean, count, _i0, _i1 in rainflow.extract_cycles(x)]
+
+
+def del_from_cycles(cycles: list[tuple[float, float]], duration_s: float, woehler_m: float, f_eq_hz: float,
+                    residue: bool = True) -> float:
+    """:func:`damage_equivalent_load` from counted cycles (so that one count serves several DELs)."""
+    if not cycles:
+        return 0.0
     if not residue:
         cycles = [(rng, count) for rng, count in cycles if count == 1.0]
-    damage = float(sum(count * float(rng) ** m for rng, count in cycles))
-    n_eq = duration * f_eq
-    return float((damage / n_eq) ** (1.0 / m))
+    damage = float(sum(count * float(rng) ** woehler_m for rng, count in cycles))
+    n_eq = duration_s * f_eq_hz
+    return float((damage / n_eq) ** (1.0 / woehler_m))
 
 
 # --------------------------------------------------------------------------- the registry
@@ -283,6 +295,12 @@ class Window:
     @property
     def thrust_kn(self) -> np.ndarray:
         return self.traj.thrust_n[self.mask] / 1e3
+
+    @cached_property
+    def thrust_cycles(self) -> list[list[tuple[float, float]]]:
+        """Each turbine's rainflow cycles of its thrust (kN), counted once for the three DEL metrics."""
+        f = self.thrust_kn
+        return [rainflow_cycles(f[:, i]) for i in range(f.shape[1])]
 
     @cached_property
     def pjm(self) -> dict[str, float | None]:
@@ -459,9 +477,7 @@ def _thrust_spread_kn(w: Window) -> float:
 
 
 def _dels(w: Window, residue: bool) -> list[float]:
-    f = w.thrust_kn
-    return [damage_equivalent_load(f[:, i], w.duration_s, woehler_m=w.woehler_m, f_eq_hz=w.f_eq_hz, residue=residue)
-            for i in range(f.shape[1])]
+    return [del_from_cycles(c, w.duration_s, w.woehler_m, w.f_eq_hz, residue) for c in w.thrust_cycles]
 
 
 @metric("thrust_del_kn", "thrust DEL", "kN",
