@@ -384,14 +384,10 @@ class EpisodeBatch:
         ``copy`` detaches them (the per-turbine ones as rows of one new block: one copy, not eleven)."""
         s = self.state
         if copy:
-            ctl, flags, rows = s.ctl[_INFO_CTL_ROWS], s.flags.copy(), _INFO_ROWS_COPIED
+            info = _turbine_info(s.ctl[_INFO_CTL_ROWS], s.flags.copy(), _INFO_ROWS_COPIED)
             farm = np.copy
         else:
-            ctl, flags, rows, farm = s.ctl, s.flags, _INFO_ROWS_LIVE, _same
-        info = {key: ctl[row] for key, row in rows.items()}
-        info["rotor_speed_rpm"] = info["rotor_speed_rpm"] * _RAD_S_TO_RPM
-        info["pitch_deg"] = info["pitch_deg"] * _RAD_TO_DEG
-        info["saturated"], info["in_service"] = flags[_F_SAT], flags[_F_IN_SERVICE]
+            info, farm = _turbine_info(s.ctl, s.flags, _INFO_ROWS_LIVE), _same
         info["farm_power_w"] = farm(self.farm_power_w)
         info["farm_reference_w"] = farm(self.farm_reference_now_w)
         info["time_s"] = self.time_grid_s[self.steps]
@@ -399,40 +395,35 @@ class EpisodeBatch:
 
     def info_single(self) -> dict[str, Any]:
         """``info`` of farm 0 of a batch of one (``INFO_KEYS``): arrays of length N and Python floats."""
-        ctl, flags = self.state.ctl[:, 0], self.state.flags[:, 0]  # (F, N) views of farm 0
-        info = {
-            "power_w": ctl[_C_POWER],
-            "power_demand_w": ctl[_C_DEMAND],
-            "thrust_n": ctl[_C_THRUST],
-            "rotor_speed_rpm": ctl[_C_ROTOR] * _RAD_S_TO_RPM,
-            "pitch_deg": ctl[_C_PITCH] * _RAD_TO_DEG,
-            "gen_torque_nm": ctl[_C_TORQUE],
-            "wind_speed_m_s": ctl[_C_WIND],
-            "wind_speed_est_m_s": ctl[_C_WIND_EST],
-            "available_power_w": ctl[_C_AVAIL],
-            "saturated": flags[_F_SAT],
-            "in_service": flags[_F_IN_SERVICE],
-            "farm_power_w": float(self.farm_power_w[0]),
-            "farm_reference_w": float(self.farm_reference_now_w[0]),
-            "time_s": float(self.time_grid_s[self.steps[0]]),
-        }
+        info = _turbine_info(self.state.ctl[:, 0], self.state.flags[:, 0], _INFO_ROWS_LIVE)  # views of farm 0
+        info["farm_power_w"] = float(self.farm_power_w[0])
+        info["farm_reference_w"] = float(self.farm_reference_now_w[0])
+        info["time_s"] = float(self.time_grid_s[self.steps[0]])
         for key, value in self.reward_terms.items():
             info[key] = float(value[0])
         return info
 
 
-_C_POWER, _C_DEMAND, _C_THRUST, _C_ROTOR, _C_PITCH, _C_TORQUE, _C_WIND, _C_WIND_EST, _C_AVAIL = (
-    CTL[k] for k in ("power_w", "power_demand_w", "thrust_n", "rotor_speed_rad_s", "pitch_rad", "gen_torque_nm",
-                     "wind_speed_m_s", "wind_speed_est_m_s", "available_power_w"))
-_F_SAT, _F_IN_SERVICE = FLAG["saturated"], FLAG["in_service"]
 _INFO_ROWS_LIVE: dict[str, int] = {
-    "power_w": _C_POWER, "power_demand_w": _C_DEMAND, "thrust_n": _C_THRUST, "rotor_speed_rpm": _C_ROTOR,
-    "pitch_deg": _C_PITCH, "gen_torque_nm": _C_TORQUE, "wind_speed_m_s": _C_WIND, "wind_speed_est_m_s": _C_WIND_EST,
-    "available_power_w": _C_AVAIL,
+    "power_w": CTL["power_w"], "power_demand_w": CTL["power_demand_w"], "thrust_n": CTL["thrust_n"],
+    "rotor_speed_rpm": CTL["rotor_speed_rad_s"], "pitch_deg": CTL["pitch_rad"], "gen_torque_nm": CTL["gen_torque_nm"],
+    "wind_speed_m_s": CTL["wind_speed_m_s"], "wind_speed_est_m_s": CTL["wind_speed_est_m_s"],
+    "available_power_w": CTL["available_power_w"],
 }
 """The ``ctl`` row behind each per-turbine float ``info`` entry (rotor speed and pitch before their unit change)."""
 _INFO_CTL_ROWS = np.array(list(_INFO_ROWS_LIVE.values()))
 _INFO_ROWS_COPIED = {key: k for k, key in enumerate(_INFO_ROWS_LIVE)}
+"""The same entries' rows in ``ctl[_INFO_CTL_ROWS]``, the one-block copy."""
+
+
+def _turbine_info(ctl: np.ndarray, flags: np.ndarray, rows: dict[str, int]) -> dict[str, np.ndarray]:
+    """The per-turbine ``info`` entries from a ``ctl`` block (its ``rows`` for each entry) and a flags block:
+    rows of the blocks, rotor speed and pitch in rpm and degrees (new arrays), the two flags."""
+    info = {key: ctl[row] for key, row in rows.items()}
+    info["rotor_speed_rpm"] = info["rotor_speed_rpm"] * _RAD_S_TO_RPM
+    info["pitch_deg"] = info["pitch_deg"] * _RAD_TO_DEG
+    info["saturated"], info["in_service"] = flags[FLAG["saturated"]], flags[FLAG["in_service"]]
+    return info
 _max = np.maximum.reduce
 _add = np.add.reduce  # the ufunc reduction without ndarray.sum's Python wrapper
 
