@@ -194,11 +194,10 @@ class WakedFarmParallelEnv(ParallelEnv):
         values = [actions[agent] for agent in self.possible_agents]
         try:
             stacked = np.asarray(values)
-        except (ValueError, TypeError):  # ragged: some action has a wrong shape
-            stacked = None
-        if (stacked is not None and stacked.dtype.kind in "iuf" and stacked.shape in ((self._n,), (self._n, 1))
-                and np.isfinite(np.add.reduce(stacked, axis=None))):
-            return stacked.reshape(self._n).astype(np.float64, copy=False)
+            if stacked.shape in ((self._n,), (self._n, 1)):
+                return check_action(stacked.reshape(self._n), (self._n,))
+        except (ValueError, TypeError):  # ragged, or a bad value: the loop below names the agent
+            pass
         vec = np.empty(self._n)
         for i, (agent, value) in enumerate(zip(self.possible_agents, values)):
             a = np.asarray(value)
