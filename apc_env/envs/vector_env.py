@@ -246,7 +246,7 @@ class WakedFarmVectorEnv(VectorEnv):
         if not self.info_keys:
             return info
         values = b.info_arrays(copy=True)
-        values.update((key, value.copy()) for key, value in b.reward_terms.items())
+        values.update((key, value.copy()) for key, value in b.reward_terms.items() if key in self.info_keys)
         for key in self.info_keys:
             info[key] = values[key]
             info["_" + key] = mask.copy()
