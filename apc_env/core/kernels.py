@@ -26,8 +26,8 @@ import numpy as np
 from numba import njit, prange
 
 from .controller import PitchLaw, TorqueCurve, pitch_step, rate_limited, saturated, torque_command_nm
-from .numba_cache import invalidate_stale_cache
 from .estimator import EstimatorLaw, available_power_w, estimator_update
+from .numba_cache import invalidate_stale_cache
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, table_cell
 from .wake import gauss, jensen
