@@ -49,7 +49,7 @@ _FPREV, _FNEXT, _WTICK, _WRATE = WAKE["wind_factor_prev"], WAKE["wind_factor_nex
 _TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"]
 
 _N_CONTROL = 44
-_CHUNK_FARMS = 32  # farms per thread task of the parallel control kernel
+_CHUNK_FARMS = 32  # farms per thread task of the parallel kernels
 _N_WAKE = 20
 
 
@@ -66,7 +66,7 @@ def control_constants(m: "FarmModel") -> np.ndarray:
 
 
 def wake_constants(m: "FarmModel") -> np.ndarray:
-    """Every scalar the wake kernel needs, in the order :func:`_wake_farm` reads them."""
+    """Every scalar the wake kernel needs, in the order :func:`_wake_farms` reads them."""
     sim, w = m.sim, m.sim.wake
     g, j, cr = gauss.constants(w), jensen.constants(w), m.crespo
     out = np.array([sim.steps_per_wake_tick, sim.control_dt_s, sim.wake_dt_s, w.advection_factor,
@@ -217,8 +217,9 @@ def _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, dynamic, arrival, u_
 
 
 @njit(cache=True)
-def _wake_farm(b, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-               xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover - compiled
+def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+                xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover - compiled
+    """One wake tick of the farms ``farms[lo:hi]``; the block rows are taken once as views."""
     k, control_dt, wake_dt, advection, overlap_threshold = int(c[0]), c[1], c[2], c[3], c[4]
     diameter, gain, sample_dt = c[5], c[6], c[7]
     gc = gauss.GaussConstants(c[8], c[9], c[10], c[11], c[12], c[13])
@@ -226,110 +227,116 @@ def _wake_farm(b, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, d
     cr = CrespoConstants(c[15], c[16], c[17], c[18])
     model_id = int(c[19])
     length = hist.shape[1]
+    ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
+    f_prev, f_next, w_tick, w_rate = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE]
+    ti_now, ti_next, w_sigma = wake[_TINOW], wake[_TINEXT], wake[_SIGMA]
     nt = ctl.shape[2]
     npts = points.shape[0]
-    h = (head[b] + 1) % length
-    head[b] = h
-    for i in range(nt):
-        hist[0, h, b, i] = ctl[_CT, b, i]
-        hist[1, h, b, i] = wake[_TINEXT, b, i]
-        wake[_TINOW, b, i] = wake[_TINEXT, b, i]
-    u = speed[b]
-    u_adv = advection * u
-    ambient_ti = ti0[b]
-    threshold = overlap_threshold / u
-    arrival = time_s[b] + k * control_dt
     sumsq = np.zeros(npts)
-    for i in range(nt):
-        sumsq[:] = 0.0
-        ti_max = 0.0
-        waked = False
-        for j in range(nt):
-            if j == i:
-                continue
-            dx, dy = _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, dynamic, arrival, u_adv)
-            if not dx > 1.0:  # i is not downstream of j
-                continue
-            if model_id == 0:
-                cutoff = gauss.lateral_cutoff_m(gc, dx, ambient_ti, diameter)
-            else:
-                cutoff = jensen.lateral_cutoff_m(jc, dx, ambient_ti, diameter)
-            if not np.abs(dy) < cutoff:
-                continue
-            lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
-            whole = int(np.floor(lag))
-            frac = lag - whole
-            pos = (h - whole) % length
-            prev = pos - 1 if pos > 0 else length - 1
-            ct_up = (1.0 - frac) * hist[0, pos, b, j] + frac * hist[0, prev, b, j]
-            ti_up = (1.0 - frac) * hist[1, pos, b, j] + frac * hist[1, prev, b, j]
-            if model_id == 0:
-                amplitude, profile = gauss.pair_terms(gc, ct_up, ti_up, dx, diameter)
-            else:
-                amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
-            overlapped = 0
-            for p in range(npts):
-                lateral = dy + points[p, 0]
-                r2 = lateral * lateral + points[p, 1] * points[p, 1]
+    for n in range(lo, hi):
+        b = farms[n]
+        h = (head[b] + 1) % length
+        head[b] = h
+        for i in range(nt):
+            ct_hist[h, b, i] = ct_now[b, i]
+            ti_hist[h, b, i] = ti_next[b, i]
+            ti_now[b, i] = ti_next[b, i]
+        u = speed[b]
+        u_adv = advection * u
+        ambient_ti = ti0[b]
+        threshold = overlap_threshold / u
+        arrival = time_s[b] + k * control_dt
+        for i in range(nt):
+            sumsq[:] = 0.0
+            ti_max = 0.0
+            waked = False
+            for j in range(nt):
+                if j == i:
+                    continue
+                dx, dy = _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, dynamic, arrival, u_adv)
+                if not dx > 1.0:  # i is not downstream of j
+                    continue
                 if model_id == 0:
-                    deficit = gauss.point_deficit(amplitude, profile, r2)
+                    cutoff = gauss.lateral_cutoff_m(gc, dx, ambient_ti, diameter)
                 else:
-                    deficit = jensen.point_deficit(amplitude, profile, r2)
-                if deficit > threshold:
-                    overlapped += 1
-                sumsq[p] += deficit * deficit
-            ti_add = (overlapped * (1.0 / npts)) * added_turbulence(cr, ct_up, ambient_ti, dx, diameter)
-            ti_max = np.maximum(ti_max, ti_add)
-            waked = True
-        factor = 1.0
-        if waked:
-            mean_cube = 0.0
-            for p in range(npts):
-                u_rel = np.maximum(1.0 - np.sqrt(sumsq[p]), 0.0)
-                mean_cube += u_rel * u_rel * u_rel
-            factor = np.cbrt(mean_cube / npts)
-        wake[_FPREV, b, i] = wake[_FNEXT, b, i]
-        wake[_FNEXT, b, i] = factor
-        wake[_TINEXT, b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
-        wake[_SIGMA, b, i] = wake_turbulence_sigma_m_s(gain, u, wake[_TINOW, b, i], ambient_ti)
-    # the rotor wind at the next tick, and the ramp towards it (step_numpy.next_tick_wind)
-    n_xi = xi.shape[0]
-    n_fl = fluct.shape[2]
-    for i in range(nt):
-        tick = wake[_WTICK, b, i] + k * wake[_WRATE, b, i]
-        wake[_WTICK, b, i] = tick
-        ambient = u
-        if n_fl > 0:
-            pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
-            whole = int(pos)
-            f = pos - whole
-            lane = fluct_lane[b, i] - b * fluct.shape[1]
-            ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
-        v = ambient * wake[_FNEXT, b, i]
-        if n_xi > 0:
-            pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
-            whole = int(pos)
-            f = pos - whole
-            lo = xi[whole, b, i]
-            v = v + wake[_SIGMA, b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
-        v = np.maximum(v, 1.0)
-        wake[_WRATE, b, i] = (v - tick) * (1.0 / k)
+                    cutoff = jensen.lateral_cutoff_m(jc, dx, ambient_ti, diameter)
+                if not np.abs(dy) < cutoff:
+                    continue
+                lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
+                whole = int(np.floor(lag))
+                frac = lag - whole
+                pos = (h - whole) % length
+                prev = pos - 1 if pos > 0 else length - 1
+                ct_up = (1.0 - frac) * ct_hist[pos, b, j] + frac * ct_hist[prev, b, j]
+                ti_up = (1.0 - frac) * ti_hist[pos, b, j] + frac * ti_hist[prev, b, j]
+                if model_id == 0:
+                    amplitude, profile = gauss.pair_terms(gc, ct_up, ti_up, dx, diameter)
+                else:
+                    amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
+                overlapped = 0
+                for p in range(npts):
+                    lateral = dy + points[p, 0]
+                    r2 = lateral * lateral + points[p, 1] * points[p, 1]
+                    if model_id == 0:
+                        deficit = gauss.point_deficit(amplitude, profile, r2)
+                    else:
+                        deficit = jensen.point_deficit(amplitude, profile, r2)
+                    if deficit > threshold:
+                        overlapped += 1
+                    sumsq[p] += deficit * deficit
+                ti_add = (overlapped * (1.0 / npts)) * added_turbulence(cr, ct_up, ambient_ti, dx, diameter)
+                ti_max = np.maximum(ti_max, ti_add)
+                waked = True
+            factor = 1.0
+            if waked:
+                mean_cube = 0.0
+                for p in range(npts):
+                    u_rel = np.maximum(1.0 - np.sqrt(sumsq[p]), 0.0)
+                    mean_cube += u_rel * u_rel * u_rel
+                factor = np.cbrt(mean_cube / npts)
+            f_prev[b, i] = f_next[b, i]
+            f_next[b, i] = factor
+            ti_next[b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
+            w_sigma[b, i] = wake_turbulence_sigma_m_s(gain, u, ti_now[b, i], ambient_ti)
+        # the rotor wind at the next tick, and the ramp towards it (step_numpy.next_tick_wind)
+        n_xi = xi.shape[0]
+        n_fl = fluct.shape[2]
+        for i in range(nt):
+            tick = w_tick[b, i] + k * w_rate[b, i]
+            w_tick[b, i] = tick
+            ambient = u
+            if n_fl > 0:
+                pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lane = fluct_lane[b, i] - b * fluct.shape[1]
+                ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+            v = ambient * f_next[b, i]
+            if n_xi > 0:
+                pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lo = xi[whole, b, i]
+                v = v + w_sigma[b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
+            v = np.maximum(v, 1.0)
+            w_rate[b, i] = (v - tick) * (1.0 / k)
 
 
 @njit(cache=True)
 def _wake_serial(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
                  xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover
-    for n in range(farms.size):
-        _wake_farm(farms[n], hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                   xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
+    _wake_farms(farms, 0, farms.size, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+                xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
 
 
 @njit(cache=True, parallel=True)
 def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
                    xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover
-    for n in prange(farms.size):
-        _wake_farm(farms[n], hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                   xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
+    n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        lo = n * _CHUNK_FARMS
+        _wake_farms(farms, lo, min(lo + _CHUNK_FARMS, farms.size), hist, head, ctl, wake, stream, cross, xy, speed,
+                    ti0, dir_t, dir_d, dynamic, xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
 
 
 # ---------------------------------------------------------------------- dispatch
