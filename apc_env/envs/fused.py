@@ -105,10 +105,17 @@ def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
             top -= 1
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def row_sum(a: np.ndarray) -> float:
-    """``np.add.reduce`` of a 1-D row: the identity 0.0 plus the pairwise sum."""
-    return 0.0 + pairwise_sum(a, 0, a.size)
+    """``np.add.reduce`` of a 1-D row: the identity 0.0 plus the pairwise sum.
+
+    Inlined into its callers, with the leaf of a farm's row (n <= 128) called directly: a
+    call per sum costs more than the nine additions of a 3 x 3 farm.
+    """
+    n = a.size
+    if n <= 128:
+        return 0.0 + _leaf_sum(a, 0, n)
+    return 0.0 + pairwise_sum(a, 0, n)
 
 
 @njit(cache=True)
@@ -148,12 +155,17 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
     kn_per_n_per_s, per_s, deg_per_rad = consts[6], consts[7], consts[8]
     n = ctl.shape[2]
     work = np.empty(n)
+    # a farm's rows are copied into these, not sliced: a view per farm costs more than its sums
+    thrust, pitch = np.empty(n), np.empty(n)
     for b in range(ctl.shape[1]):
         steps[b] += 1
-        power = row_sum(ctl[p_row, b])
+        for i in range(n):
+            work[i] = ctl[p_row, b, i]
+            thrust[i] = ctl[f_row, b, i]
+            pitch[i] = ctl[th_row, b, i]
+        power = row_sum(work)
         ref = set_point_w(table_w, start_s, initial_w, b, steps[b], dt_s, inv_table_dt, size, hold)
         err_pct = abs(ref - power) * err_pct_per_w
-        thrust = ctl[f_row, b]
         mean = row_sum(thrust) / n
         for i in range(n):
             d = thrust[i] - mean
@@ -162,7 +174,6 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
         for i in range(n):
             work[i] = abs(thrust[i] - prev_thrust[b, i])
         rate_kn_s = row_sum(work) / n * kn_per_n_per_s
-        pitch = ctl[th_row, b]
         for i in range(n):
             work[i] = abs(pitch[i] * deg_per_rad - prev_pitch[b, i] * deg_per_rad)
         pitch_rate = row_sum(work) / n * per_s
