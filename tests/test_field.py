@@ -81,6 +81,43 @@ def test_scada_noise_is_seeded_relative_and_leaves_the_physics_alone():
     np.testing.assert_array_equal(o, o2[1])
 
 
+def test_scada_noise_drawn_in_blocks_is_the_per_sample_stream_of_each_farms_generator(monkeypatch):
+    """Each farm draws ``NOISE_BLOCK`` samples per generator call: the samples, across block
+    boundaries and a partial reset, are those of one draw per sample from that farm's
+    generator ``default_rng([noise seed, 1])``, so a farm sees the same noise in any batch."""
+    from apc_env.envs.episodes import NOISY_MEASUREMENTS, TURBINE_INFO_FOR_OBS, Scada
+
+    seeds: dict[int, int] = {}
+    reset = Scada.reset
+
+    def spy(self, farms, noise_seeds, exact):
+        seeds.update({int(b): s for b, s in zip(farms, noise_seeds)})
+        return reset(self, farms, noise_seeds, exact)
+
+    monkeypatch.setattr(Scada, "reset", spy)
+    noise, rows = 0.02, [TURBINE_INFO_FOR_OBS.index(k) for k in NOISY_MEASUREMENTS]
+    env = WakedFarmVectorEnv(3, _with("paper_13", measurement=Measurement(scada_noise=noise)))
+    env.reset(seed=[5, 6, 7])
+    batch = env.unwrapped._batch
+
+    def fresh(b):  # farm b's stream after its reset's sample
+        rng = np.random.default_rng([seeds[b], 1])
+        rng.standard_normal((len(rows), 9))
+        return rng
+
+    streams = {b: fresh(b) for b in range(3)}
+    for k in range(2 * Scada.NOISE_BLOCK + 5):
+        if k == Scada.NOISE_BLOCK // 2:  # farm 2 restarts mid-block
+            env.reset(options={"reset_mask": np.array([False, False, True])})
+            streams[2] = fresh(2)
+        env.step(np.zeros((3, 9), np.float32))
+        exact = np.stack([np.asarray(e, dtype=float) for e in batch._turbine_measurements()])
+        noisy = batch.scada._ring[batch.scada._head]
+        for b, rng in streams.items():
+            expected = exact[rows, b] * (1.0 + noise * rng.standard_normal((len(rows), 9)))
+            np.testing.assert_array_equal(noisy[rows, b], expected)
+
+
 def test_an_outage_is_told_to_the_controller_and_the_baselines_stop_dispatching_it():
     from baselines import make_baseline
 

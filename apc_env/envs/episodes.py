@@ -519,6 +519,9 @@ class Scada:
     no delay and no noise the exact measurements pass through untouched.
     """
 
+    NOISE_BLOCK = 32
+    """Samples of noise drawn per call of a farm's generator."""
+
     def __init__(self, measurement: Any, num: int, n_features: int, n_turbines: int, dt_s: float) -> None:
         self.delay = int(round(measurement.scada_delay_s / dt_s))
         self.noise = measurement.scada_noise
@@ -529,12 +532,21 @@ class Scada:
         self._head = 0
         self._rngs: list[np.random.Generator | None] = [None] * num
         self._latest: list[np.ndarray] = []
+        # each farm's noise is drawn NOISE_BLOCK samples at a time (the same numbers, in the same
+        # order, as a draw per sample: one generator call per farm per block instead of per step)
+        self._eps = np.empty((num, self.NOISE_BLOCK, self._noisy_rows.size, n_turbines)) if self.noise > 0 else None
+        self._used = np.full(num, self.NOISE_BLOCK)
 
     def state_dict(self) -> dict[str, Any]:
-        return {"ring": self._ring, "head": self._head, "rngs": list(self._rngs)}
+        eps = None if self._eps is None else self._eps.copy()
+        return {"ring": self._ring, "head": self._head, "rngs": list(self._rngs), "noise": eps, "used": self._used.copy()}
 
     def load_state_dict(self, saved: dict[str, Any], exact: list[np.ndarray]) -> None:
         self._ring, self._head, self._rngs = saved["ring"], int(saved["head"]), list(saved["rngs"])
+        if saved.get("noise") is not None:
+            self._eps, self._used = saved["noise"].copy(), saved["used"].copy()
+        else:  # saved by a version that drew per sample: its generators are where its samples end
+            self._used[:] = self.NOISE_BLOCK
         self._latest = exact
 
     def reset(self, farms: np.ndarray, seeds: list[int], exact: list[np.ndarray]) -> None:
@@ -544,6 +556,7 @@ class Scada:
             return
         for b, seed in zip(farms, seeds):
             self._rngs[b] = np.random.default_rng([seed, 1])  # a stream of its own: the core's draws are unchanged
+        self._used[farms] = self.NOISE_BLOCK  # a new generator: draw afresh
         sample = self._noisy_sample(exact, farms)
         self._ring[:, :, farms] = sample[None]
 
@@ -568,9 +581,13 @@ class Scada:
         every = farms.size == self.num
         x = np.stack([np.asarray(e, dtype=float) if every else np.asarray(e, dtype=float)[farms] for e in exact])
         if self.noise > 0:
-            eps = np.empty((farms.size, self._noisy_rows.size, x.shape[2]))  # farm-major: one draw fills one farm
-            for j, b in enumerate(farms):
-                self._rngs[b].standard_normal(out=eps[j])
+            used = self._used[farms]
+            drained = used >= self.NOISE_BLOCK
+            for b in farms[drained]:  # fills farm b's next NOISE_BLOCK samples in one draw
+                self._rngs[b].standard_normal(out=self._eps[b])
+            used = np.where(drained, 0, used)
+            self._used[farms] = used + 1
+            eps = self._eps[farms, used]  # (F, rows, N): each farm's next sample
             x[self._noisy_rows] *= 1.0 + self.noise * eps.transpose(1, 0, 2)
         return x
 
