@@ -34,9 +34,11 @@ def _round_trip(env, fresh):
         fresh.load_state_dict(from_tree(tree, npz, fresh.state_dict()))
 
 
+@pytest.mark.parametrize("scenario", ["train_3x3_short", "train_field"])
 @pytest.mark.parametrize("mode", [AutoresetMode.SAME_STEP, AutoresetMode.NEXT_STEP])
-def test_vector_env_continues_bitwise_across_resets(mode):
-    kw = dict(scenario="train_3x3_short", autoreset_mode=mode, **SHORT)  # randomised draws, fluctuations
+def test_vector_env_continues_bitwise_across_resets(mode, scenario):
+    # randomised draws, fluctuations; train_field adds SCADA delay and noise (saved mid-way through a noise block)
+    kw = dict(scenario=scenario, autoreset_mode=mode, **SHORT)
     env = WakedFarmVectorEnv(3, **kw)
     env.reset(seed=5)
     actions = np.random.default_rng(0).uniform(-1, 1, (700, 3, 9))
