@@ -118,7 +118,8 @@ def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c
             greedy = 0.0
             track = 0.0
             for _ in range(n_substeps):
-                cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, rotor_speed * r_over_v, pitch)
+                tsr = rotor_speed * r_over_v
+                cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, tsr, pitch)
                 cp, ct = cp_ct_at(coeffs, cell, fu, fw)
                 aero = qv * cp / rotor_speed
                 gen_speed_filt = gen_speed_filt + filter_alpha * (gearbox * rotor_speed - gen_speed_filt)
@@ -133,9 +134,11 @@ def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c
                 rotor_speed = rotor_speed + dt_over_j * (aero - gearbox * torque)
             rotor_speed = np.maximum(rotor_speed, 1e-2)
             wind_est = wind_est_in[b, i]
-            cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, rotor_speed * (radius / wind_est), pitch)
+            tsr_est = rotor_speed * (radius / wind_est)
+            cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, tsr_est, pitch)
             cp_est = cp_at(coeffs, cell, fu, fw)
-            est_w, est_i, v_hat = estimator_update(est, cp_est, est_speed_in[b, i], est_int_in[b, i], wind_est, rotor_speed, torque)
+            est_w, est_i, v_hat = estimator_update(est, cp_est, est_speed_in[b, i], est_int_in[b, i], wind_est,
+                                                   rotor_speed, torque)
             rotor_out[b, i] = rotor_speed
             gen_filt_out[b, i] = gen_speed_filt
             torque_out[b, i] = torque
