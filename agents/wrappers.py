@@ -49,6 +49,7 @@ ACTION_MODES: dict[str, str | None] = {
     "residual_ccl_tcl": "ccl_tcl",
     "residual_prop_ccl": "prop_ccl",
     "residual_teq_ccl": "teq_ccl",
+    "residual_teq_ccl_ff": "teq_ccl_ff",
 }
 """Action mode -> the baseline a residual agent corrects (None: absolute or incremental dispatch)."""
 

@@ -2,7 +2,7 @@
 
 ``make_baseline(name, layout)`` builds one from its name: ``uniform``, ``proportional``,
 ``ccl`` (the paper's setting case 1) and ``ccl_tcl`` (setting case 2), and the stronger ones
-that bound the benchmark's question: ``prop_ccl``, ``teq_ccl``, ``ccl_tcl_ff``, the
+that bound the benchmark's question: ``prop_ccl``, ``teq_ccl``, ``teq_ccl_ff``, ``ccl_tcl_ff``, the
 decentralised ``dec_ccl``, and the privileged reference ``oracle`` (ranked apart).
 """
 
@@ -18,7 +18,7 @@ from .dec_ccl import DecCCLPolicy
 from .oracle import OraclePolicy
 from .prop_ccl import PropCCLPolicy
 from .proportional import ProportionalPolicy
-from .teq_ccl import TeqCCLPolicy
+from .teq_ccl import TeqCCLFFPolicy, TeqCCLPolicy
 from .uniform import UniformPolicy
 
 BASELINES: dict[str, type[BaselinePolicy]] = {
@@ -28,6 +28,7 @@ BASELINES: dict[str, type[BaselinePolicy]] = {
     "ccl_tcl": CCLTCLPolicy,
     "prop_ccl": PropCCLPolicy,
     "teq_ccl": TeqCCLPolicy,
+    "teq_ccl_ff": TeqCCLFFPolicy,
     "ccl_tcl_ff": CCLTCLFFPolicy,
     "dec_ccl": DecCCLPolicy,
     "oracle": OraclePolicy,

@@ -64,6 +64,10 @@ class CCLAllocationPolicy(BaselinePolicy):
     """
 
     state_size = 1
+    next_set_point = False
+    """Split the set point the next step is scored against (``farm_reference_next_w``, v1
+    observations; v0 has only the one now) instead of the one now. The integrator still
+    acts on the error now."""
 
     def __init__(self, layout) -> None:
         super().__init__(layout)
@@ -75,5 +79,6 @@ class CCLAllocationPolicy(BaselinePolicy):
 
     def dispatch(self, meas, state):
         u_p = self.ccl.update(state[:, 0], meas)
-        return self.split(meas["farm_reference_w"] + self.n_turbines * u_p, meas), u_p[:, None]
+        key = "farm_reference_next_w" if self.next_set_point and "farm_reference_next_w" in meas else "farm_reference_w"
+        return self.split(meas[key] + self.n_turbines * u_p, meas), u_p[:, None]
 

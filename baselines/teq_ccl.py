@@ -29,3 +29,18 @@ class TeqCCLPolicy(CCLAllocationPolicy):
     def split(self, total_w, meas):
         return equal_thrust_split(total_w, meas["wind_speed_est_m_s"], meas["available_power_w"], self.map,
                                   in_service(meas))
+
+
+class TeqCCLFFPolicy(TeqCCLPolicy):
+    """``teq_ccl`` splitting the next set point (causal feedforward), as ``ccl_tcl_ff`` does for ``ccl_tcl``.
+
+    The observation holds the set point the next step's power is scored against; ``teq_ccl``
+    splits the one now, so after each change of a held or fast-moving set point its farm
+    power lags one step and the CCL integrator has to catch it up. Only the set point
+    changes: ``ccl_tcl_ff``'s speed compensation was tried on top and scored 0.3 points
+    lower on the validation scenarios (mean of the four: 141.35 against 141.67), so it is
+    not used.
+    """
+
+    name = "teq_ccl_ff"
+    next_set_point = True

@@ -57,7 +57,7 @@ def run_policy(env, name, n_steps=300, seed=0):
 
 
 def crafted_obs(layout, *, reference_w=30e6, farm_power_w=29.1e6, saturated=None, thrust_n=None,
-                available_w=None, signal_started=True):
+                available_w=None, signal_started=True, next_w=None):
     """An observation with chosen farm error, saturation flags and thrusts (other values plausible)."""
     n = layout.n_turbines
     saturated = np.zeros(n, bool) if saturated is None else np.asarray(saturated, bool)
@@ -73,7 +73,7 @@ def crafted_obs(layout, *, reference_w=30e6, farm_power_w=29.1e6, saturated=None
         rotor_speed_rad_s=np.full(n, 1.267), pitch_rad=np.full(n, 0.1), wind_speed_est_m_s=np.full(n, 12.0),
         available_power_w=available_w, saturated=saturated, farm_reference_w=reference_w, farm_power_w=farm_power_w,
         reference_lag1_w=reference_w, reference_lag10_w=reference_w, reference_lag50_w=reference_w,
-        time_fraction=0.5, signal_started=signal_started,
+        time_fraction=0.5, signal_started=signal_started, farm_reference_next_w=reference_w if next_w is None else next_w,
     )
 
 
@@ -244,6 +244,19 @@ def test_unknown_baseline(layout):
 
 
 # --------------------------------------------------------------------------- integration
+
+
+def test_teq_ccl_ff_splits_the_next_set_point(layout):
+    """teq_ccl_ff is teq_ccl on the next set point: the same demands when the set point holds, and
+    demands that add up to the next set point's change more when it moves (the integrator, on the
+    error now, is the same in both)."""
+    teq, ff = make_baseline("teq_ccl", layout), make_baseline("teq_ccl_ff", layout)
+    held = crafted_obs(layout, reference_w=30e6, farm_power_w=29.1e6)
+    np.testing.assert_array_equal(ff.predict(held)[0], teq.predict(held)[0])
+    moving = crafted_obs(layout, reference_w=30e6, farm_power_w=29.1e6, next_w=31.5e6)
+    (a_teq, s_teq), (a_ff, s_ff) = teq.predict(moving), ff.predict(moving)
+    np.testing.assert_array_equal(s_ff, s_teq)
+    np.testing.assert_allclose(demand_of(a_ff).sum() - demand_of(a_teq).sum(), 1.5e6, rtol=1e-6)
 
 
 def test_ccl_compensates_saturation_that_uniform_cannot():

@@ -43,9 +43,9 @@ from typing import Any
 
 import numpy as np
 
-NON_LEARNED = ("ccl_tcl", "prop_ccl", "teq_ccl", "ccl_tcl_ff")
+NON_LEARNED = ("ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
 """The non-privileged, non-learned baselines an agent must beat (the best of them on the test set)."""
-LEVELS = ("uniform", "ccl_tcl", "prop_ccl", "teq_ccl", "ccl_tcl_ff")
+LEVELS = ("uniform", "ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
 """Baselines drawn as levels in the learning curves."""
 REPS = 5000
 """Bootstrap resamples."""
@@ -154,14 +154,15 @@ def baseline_scores(configs: Sequence[Path], cache: Path) -> dict[str, dict[str,
     key = json.dumps({"scenarios": args.eval_scenarios, "overrides": args.eval_overrides, "seeds": args.eval_seeds},
                      sort_keys=True)
     saved = json.loads(cache.read_text()) if cache.is_file() else {}
-    if saved.get("key") == key and "per_scenario" in saved:
-        return saved["per_scenario"]
-    per: dict[str, dict[str, float]] = {}
-    for name in LEVELS:
+    per: dict[str, dict[str, float]] = dict(saved.get("per_scenario", {})) if saved.get("key") == key else {}
+    if set(LEVELS) <= set(per):
+        return {name: per[name] for name in LEVELS}
+    for name in (n for n in LEVELS if n not in per):  # a level added since the cache was written
         per[name] = {}
         for sc in args.eval_scenarios:
             res = evaluate(name, load_scenario(sc, **args.eval_overrides), list(args.eval_seeds))
             per[name][sc] = float(np.mean([r.metrics["score"] for r in res]))
+    per = {name: per[name] for name in LEVELS}
     levels = {name: float(np.mean(list(v.values()))) for name, v in per.items()}
     cache.write_text(json.dumps({"key": key, "levels": levels, "per_scenario": per}, indent=1) + "\n")
     return per
@@ -213,7 +214,7 @@ def plot_curves(data: dict[str, dict[str, Any]], levels: dict[str, float], out: 
 
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.6), dpi=110)
     styles = {"uniform": ("tab:gray", "--"), "ccl_tcl": ("black", ":"), "prop_ccl": ("tab:olive", "-."),
-              "teq_ccl": ("tab:red", "--"), "ccl_tcl_ff": ("tab:purple", ":")}
+              "teq_ccl": ("tab:red", "--"), "teq_ccl_ff": ("tab:brown", "-"), "ccl_tcl_ff": ("tab:purple", ":")}
     for a in (ax, zoom):
         for label, d in data.items():
             x = np.asarray(d["env_steps"]) / 1e6

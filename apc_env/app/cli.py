@@ -42,7 +42,7 @@ examples:
   apc-bench suite                                     # the scenarios: groups, tiers, feasibility margins
 
 Policies by name: uniform, proportional, ccl (the paper's setting case 1), ccl_tcl
-(setting case 2, the score's reference: 100), prop_ccl, teq_ccl, ccl_tcl_ff, dec_ccl and the
+(setting case 2, the score's reference: 100), prop_ccl, teq_ccl, teq_ccl_ff, ccl_tcl_ff, dec_ccl and the
 privileged oracle (ranked apart); a trained agent by the path of its run folder (or its
 model/ folder). Scenarios by name (apc-bench suite lists them: paper_*, test_*, val_*,
 train_*) or a YAML path. Run 'apc-bench COMMAND --help' for a command's
