@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import csv
 import math
+import zlib
 from collections.abc import Collection, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -117,6 +118,12 @@ def _bootstrap_ci(per_scenario: list[np.ndarray], rng: np.random.Generator) -> t
     return float(lo), float(hi)
 
 
+def _policy_rng(policy: str) -> np.random.Generator:
+    """The bootstrap's generator for one policy: seeded by its name, so that a policy's CIs do not
+    depend on which other policies share the table."""
+    return np.random.default_rng([0, zlib.crc32(policy.encode())])
+
+
 def tier_table(rows: Sequence[Mapping[str, Any]], group: str = "test") -> dict[str, dict[str, tuple[float, float, float]]]:
     """``{policy: {tier or "overall": (mean, ci_low, ci_high)}}`` of the score over a group's scenarios and seeds.
 
@@ -128,9 +135,9 @@ def tier_table(rows: Sequence[Mapping[str, Any]], group: str = "test") -> dict[s
     scenarios_of: dict[str, set[str]] = {}
     for r in scoped:
         scenarios_of.setdefault(r["tier"], set()).add(r["scenario"])
-    rng = np.random.default_rng(0)
     out: dict[str, dict[str, tuple[float, float, float]]] = {}
     for policy in dict.fromkeys(r["policy"] for r in scoped):
+        rng = _policy_rng(policy)
         mine = [r for r in scoped if r["policy"] == policy]
         out[policy] = {}
         for tier in [t for t in TIERS if t in scenarios_of] + ["overall"]:
