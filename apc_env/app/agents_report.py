@@ -229,9 +229,14 @@ def plot_curves(data: dict[str, dict[str, Any]], levels: dict[str, float], out: 
     ax.set_ylabel("primary score, validation (100 = ccl_tcl)")
     ax.set_title(title)
     ax.legend(fontsize=7, loc="lower right")
+    # the zoom frames the curves and the best baseline (no lower than 15 below ccl_tcl): the
+    # differences that matter here are tenths of a point
     top = max(max(levels.values()), max(max(np.asarray(d["mean"]) + np.asarray(d["ci"])) for d in data.values()))
-    zoom.set_ylim(min(levels.get("ccl_tcl", 100.0), top) - 15, top + 8)
-    zoom.set_title("zoom above ccl_tcl")
+    low = min(max(levels.values()), min(min(np.asarray(d["mean"]) - np.asarray(d["ci"])) for d in data.values()))
+    low = max(low, levels.get("ccl_tcl", 100.0) - 15)
+    pad = max(0.3, 0.1 * (top - low))
+    zoom.set_ylim(low - pad, top + pad)
+    zoom.set_title("zoom on the curves and the best baseline")
     fig.tight_layout()
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out)
