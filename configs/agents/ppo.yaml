@@ -1,4 +1,5 @@
-# Residual PPO on teq_ccl, the strongest non-learned baseline (agents/ppo.py): one agent corrects
+# Residual PPO on teq_ccl (agents/ppo.py; the strongest non-learned baseline when the shipped agents were
+# trained: teq_ccl_ff is stronger now, action_mode residual_teq_ccl_ff corrects it): one agent corrects
 # the demands of all turbines by at most 0.02 P_rated each, trained on the env's default reward (the
 # primary score's per-step form) over the 3 x 3 training scenarios. Every field of agents.ppo.Args is
 # required; see its docstrings. Timesteps count farm control steps (0.1 s each).
