@@ -118,6 +118,19 @@ def test_scada_noise_drawn_in_blocks_is_the_per_sample_stream_of_each_farms_gene
             np.testing.assert_array_equal(noisy[rows, b], expected)
 
 
+def test_scada_buffers_are_what_the_memory_check_counts():
+    """The vector env's memory check counts each farm's SCADA ring and noise buffer exactly."""
+    from apc_env.envs.episodes import Scada
+
+    for measurement in (Measurement(scada_delay_s=1.0, scada_noise=0.02), Measurement(scada_delay_s=1.0),
+                        Measurement()):
+        env = WakedFarmVectorEnv(3, _with("paper_13", measurement=measurement))
+        env.reset(seed=0)
+        scada = env.unwrapped._batch.scada
+        held = sum(a.nbytes for a in (scada._ring, scada._eps) if a is not None)
+        assert held == 3 * Scada.nbytes_per_farm(measurement, 9, env.unwrapped._batch.control_dt_s)
+
+
 def test_an_outage_is_told_to_the_controller_and_the_baselines_stop_dispatching_it():
     from baselines import make_baseline
 

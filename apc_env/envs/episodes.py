@@ -537,6 +537,14 @@ class Scada:
         self._eps = np.empty((num, self.NOISE_BLOCK, self._noisy_rows.size, n_turbines)) if self.noise > 0 else None
         self._used = np.full(num, self.NOISE_BLOCK)
 
+    @classmethod
+    def nbytes_per_farm(cls, measurement: Any, n_turbines: int, dt_s: float) -> int:
+        """Bytes of one farm's ring and noise buffer (the arrays ``__init__`` allocates), for memory checks."""
+        delay = int(round(measurement.scada_delay_s / dt_s))
+        ring = (delay + 1) * len(TURBINE_INFO_FOR_OBS) if delay > 0 or measurement.scada_noise > 0 else 0
+        noise = cls.NOISE_BLOCK * len(NOISY_MEASUREMENTS) if measurement.scada_noise > 0 else 0
+        return 8 * n_turbines * (ring + noise)
+
     def state_dict(self) -> dict[str, Any]:
         eps = None if self._eps is None else self._eps.copy()
         return {"ring": self._ring, "head": self._head, "rngs": list(self._rngs), "noise": eps, "used": self._used.copy()}

@@ -31,7 +31,7 @@ from gymnasium.vector.utils import batch_space
 from apc_env.core import SimParams, check_memory, layout_nbytes
 from apc_env.scenario import Scenario
 
-from .episodes import INFO_KEYS, EpisodeBatch, resolve
+from .episodes import INFO_KEYS, EpisodeBatch, Scada, resolve
 from .observation import ObservationLayout
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 
@@ -281,8 +281,8 @@ class WakedFarmVectorEnv(VectorEnv):
 
 
 def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
-    """Refuse, before anything is allocated, a batch whose core state and reference rows would
-    exceed the allowed share of available memory (:func:`apc_env.core.check_memory`)."""
+    """Refuse, before anything is allocated, a batch whose core state, reference rows and SCADA
+    buffers would exceed the allowed share of available memory (:func:`apc_env.core.check_memory`)."""
     if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         return  # EpisodeBatch names the problem
     rnd = base.randomize
@@ -291,6 +291,7 @@ def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
     nbytes = layout_nbytes(num_envs, base.layout.xy_m(), base.episode_s, min(speeds), fluctuations=max(fluct) > 0,
                            wake_turbulence=sim.wake.wake_turbulence_gain > 0)
     nbytes += num_envs * (base.n_steps + 1) * 8  # each sub-env's farm reference
+    nbytes += num_envs * Scada.nbytes_per_farm(base.measurement, base.n_turbines, sim.control_dt_s)
     check_memory(nbytes, f"a vector env of {num_envs} farms of {base.n_turbines} turbines and {base.episode_s:g} s")
 
 
