@@ -38,8 +38,8 @@ class TeqCCLFFPolicy(TeqCCLPolicy):
     splits the one now, so after each change of a held or fast-moving set point its farm
     power lags one step and the CCL integrator has to catch it up. Only the set point
     changes: ``ccl_tcl_ff``'s speed compensation was tried on top and scored 0.3 points
-    lower on the validation scenarios (mean of the four: 141.35 against 141.67), so it is
-    not used.
+    lower on the validation scenarios (mean of the four, episode seeds 10000-10002: 141.35
+    against 141.67), so it is not used.
     """
 
     name = "teq_ccl_ff"
