@@ -37,7 +37,7 @@ from apc_env.envs.observation import ObservationLayout
 from apc_env.scoring import local_thrust_penalty
 
 from .features import N_POSITION, augment_local, check_obs_features, featured_space, local_feature_size
-from .wrappers import Dispatch, check_action_mode
+from .wrappers import Dispatch, check_action_mode, robust_reward
 
 
 def turbine_positions(scenario: Any) -> np.ndarray:
@@ -263,7 +263,6 @@ class FeaturedParallelEnv(ParallelEnv):
         from apc_env.envs.parallel_env import parallel_env
 
         from .features import FrameStack, stacked_space
-        from .wrappers import robust_reward
 
         kwargs = dict(env_kwargs)
         self.env = parallel_env(kwargs.pop("scenario"), local_thrust_weight=local_thrust_weight, **kwargs)
@@ -279,8 +278,7 @@ class FeaturedParallelEnv(ParallelEnv):
         low = np.full(size, -np.inf, np.float32)
         self._obs_space = stacked_space(spaces.Box(low, -low, dtype=np.float32), frame_stack)
         self._act_space = spaces.Box(-1.0, 1.0, (1,), dtype=np.float32)
-        self._inv_s2 = None if robust_reward_scale_pct is None else 1.0 / (robust_reward_scale_pct / 100.0) ** 2
-        self._robust = robust_reward
+        self._robust_scale_pct = robust_reward_scale_pct
         self._state: Any = None
         self._frames: np.ndarray | None = None
         self._start = True
@@ -313,8 +311,8 @@ class FeaturedParallelEnv(ParallelEnv):
         act, self._state = self.dispatch.act(self.env.state()[None], self._state, np.array([self._start]), out[None])
         _, rewards, terminations, truncations, infos = self.env.step(dict(zip(self.possible_agents, act[0, :, None])))
         self._start = False
-        if self._inv_s2 is not None:
-            shaped = self._robust(np.array([rewards[a] for a in self.possible_agents]), self._inv_s2)
+        if self._robust_scale_pct is not None:
+            shaped = robust_reward(np.array([rewards[a] for a in self.possible_agents]), self._robust_scale_pct)
             rewards = dict(zip(self.possible_agents, shaped.tolist()))
         self.agents = list(self.env.agents)
         return self._observe(), rewards, terminations, truncations, infos

@@ -201,9 +201,10 @@ def check_reward_transform(mode: str) -> str:
     return mode
 
 
-def robust_reward(rewards: Any, inv_s2: float) -> np.ndarray:
-    """-log(1 + (-r) / s^2) of rewards r (``inv_s2`` = 1 / s^2): :class:`RobustReward`'s transform, also
+def robust_reward(rewards: Any, scale_pct: float) -> np.ndarray:
+    """-log(1 + (-r) / s^2) of rewards r, s = ``scale_pct`` / 100: :class:`RobustReward`'s transform, also
     applied by the RLlib trainer's env (:class:`agents.multiagent.FeaturedParallelEnv`)."""
+    inv_s2 = 1.0 / (scale_pct / 100.0) ** 2
     return (-np.log1p(np.maximum(-np.asarray(rewards, dtype=np.float64), 0.0) * inv_s2)).astype(np.float32)
 
 
@@ -224,14 +225,14 @@ class RobustReward(VecEnvWrapper):
         super().__init__(venv)
         if not scale_pct > 0:
             raise ValueError(f"reward_scale_pct: must be > 0, got {scale_pct}")
-        self.inv_s2 = 1.0 / (scale_pct / 100.0) ** 2
+        self.scale_pct = scale_pct
 
     def reset(self):
         return self.venv.reset()
 
     def step_wait(self):
         obs, rewards, dones, infos = self.venv.step_wait()
-        return obs, robust_reward(rewards, self.inv_s2), dones, infos
+        return obs, robust_reward(rewards, self.scale_pct), dones, infos
 
     def state_dict(self) -> dict[str, Any]:
         """Stateless: a function of each step's reward."""
