@@ -539,11 +539,9 @@ class Scada:
 
     @classmethod
     def nbytes_per_farm(cls, measurement: Any, n_turbines: int, dt_s: float) -> int:
-        """Bytes of one farm's ring and noise buffer (the arrays ``__init__`` allocates), for memory checks."""
-        delay = int(round(measurement.scada_delay_s / dt_s))
-        ring = (delay + 1) * len(TURBINE_INFO_FOR_OBS) if delay > 0 or measurement.scada_noise > 0 else 0
-        noise = cls.NOISE_BLOCK * len(NOISY_MEASUREMENTS) if measurement.scada_noise > 0 else 0
-        return 8 * n_turbines * (ring + noise)
+        """Bytes of one farm's ring and noise buffer, for memory checks: those of a batch of one."""
+        one = cls(measurement, 1, len(TURBINE_INFO_FOR_OBS), n_turbines, dt_s)
+        return sum(a.nbytes for a in (one._ring, one._eps) if a is not None)
 
     def state_dict(self) -> dict[str, Any]:
         eps = None if self._eps is None else self._eps.copy()
