@@ -65,11 +65,6 @@ ALGORITHMS: dict[str, Algorithm] = {
 """Algorithm name -> its row."""
 
 
-def names() -> tuple[str, ...]:
-    """The algorithms' names, in table order."""
-    return tuple(ALGORITHMS)
-
-
 def algorithm(name: str) -> Algorithm:
     """The row of ``name``; ValueError naming the choices for an unknown one."""
     if name not in ALGORITHMS:

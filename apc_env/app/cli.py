@@ -246,22 +246,24 @@ def _check_ray(args: argparse.Namespace) -> None:
     _checked(check_ray, args.ray, args.seeds_per_task)
 
 
-def _algo_summaries() -> str:
-    """``--algo``'s help: each algorithm's name and summary line."""
+def _algorithms() -> dict[str, Any]:
+    """The table of agents.algos (importable without torch), or empty without the agents package."""
     try:
         from agents.algos import ALGORITHMS
     except ImportError:
-        return "none (install the [train] extra)"
-    return "; ".join(f"{a.name} ({a.summary})" for a in ALGORITHMS.values())
+        return {}
+    return ALGORITHMS
+
+
+def _algo_summaries() -> str:
+    """``--algo``'s help: each algorithm's name and summary line."""
+    rows = _algorithms().values()
+    return "; ".join(f"{a.name} ({a.summary})" for a in rows) if rows else "none (install the [train] extra)"
 
 
 def _algo_names() -> tuple[str, ...]:
-    """``--algo`` choices: the table of agents.algos (importable without torch)."""
-    try:
-        from agents.algos import names
-    except ImportError:
-        return ()
-    return names()
+    """``--algo`` choices, in table order."""
+    return tuple(_algorithms())
 
 
 # --------------------------------------------------------------------------- checks
