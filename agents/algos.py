@@ -57,6 +57,8 @@ ALGORITHMS: dict[str, Algorithm] = {
         Algorithm("sac", "agents.sac", "sac.yaml", False, "SAC, one agent dispatching every turbine"),
         Algorithm("ppo-ma", "agents.ppo_ma", "ppo_ma.yaml", True, "parameter-shared PPO, one network per turbine"),
         Algorithm("rppo", "agents.rppo", "rppo.yaml", False, "recurrent PPO (LSTM, sb3-contrib), one agent dispatching every turbine"),
+        Algorithm("ars", "agents.ars", "ars.yaml", True,
+                  "augmented random search (Mania et al. 2018) of one network per turbine, on whole-episode returns"),
         Algorithm("rllib-ppo-ma", "agents.rllib_ppo_ma", "rllib_ppo_ma.yaml", True,
                   "RLlib multi-agent PPO over the PettingZoo env, a shared or a per-turbine policy ([ray] extra)",
                   extra="ray"),

@@ -283,6 +283,41 @@ def save(path: Path, model: Any, algo: str, args: Any, info: dict[str, Any]) -> 
                                    "torch": desc, "trees": trees})
 
 
+def save_plain(path: Path, algo: str, info: dict[str, Any], state: dict[str, Any]) -> None:
+    """The rest of a checkpoint of a trainer without an SB3 model (:mod:`agents.ars`), whose model folder
+    is already in ``path``: its ``state`` (arrays, numbers, generators) as the ``model`` tree, no env
+    state (its episodes start afresh at every boundary), torch's RNG, Python's and numpy's global ones."""
+    import torch
+
+    arrays: dict[str, np.ndarray] = {}
+    trees = {"model": to_tree(state, arrays, "model"), "env": to_tree([], arrays, "env"),
+             "rng": to_tree({"python": random.getstate(), "numpy": np.random.get_state(legacy=False)}, arrays, "rng")}
+    np.savez(path / ARRAY_FILE, **arrays)
+    write_tensors(path / TENSOR_FILE, {"rng/torch": torch.get_rng_state()})
+    write_json(path / STATE_FILE, {"format": FORMAT, "format_version": FORMAT_VERSION, "algo": algo,
+                                   **{k: info[k] for k in ("step", "seed", "wall_s", "resumed_from")},
+                                   "torch": {"optimizers": {}, "modules": {}, "variables": []}, "trees": trees})
+
+
+def plain_state(ckpt: Checkpoint, template: dict[str, Any]) -> dict[str, Any]:
+    """The state :func:`save_plain` wrote, rebuilt on ``template`` (its generators set in place); the
+    global generators and torch's restored. ModelFileError when it does not fit."""
+    import torch
+
+    trees, where = ckpt.state["trees"], ckpt.path / STATE_FILE
+    try:
+        state = from_tree(trees["model"], ckpt.arrays, template, "model")
+        rng = from_tree(trees["rng"], ckpt.arrays, {"python": random.getstate(),
+                                                    "numpy": np.random.get_state(legacy=False)}, "rng")
+    except (ValueError, KeyError, TypeError) as err:
+        raise ModelFileError(f"{where}: does not fit the run ({err})") from None
+    version, internal, gauss = rng["python"]
+    random.setstate((version, tuple(internal), gauss))
+    np.random.set_state(rng["numpy"])
+    torch.set_rng_state(ckpt.tensors["rng/torch"])
+    return state
+
+
 def read(path: str | Path) -> Checkpoint:
     """Check a checkpoint folder and read it (ModelFileError naming the file for anything it should not hold)."""
     path = Path(path)

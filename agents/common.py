@@ -63,7 +63,7 @@ class BaseArgs:
     clip_obs: float
     """clip normalised observations to +-clip_obs"""
     net_arch: list[int]
-    """hidden layer sizes of the policy and value (or Q) networks"""
+    """hidden layer sizes of the policy and value (or Q) networks ([]: linear)"""
     eval_scenarios: list[str]
     """scenarios of the periodic evaluation during training (the validation scenarios: held out by their seeds)"""
     eval_overrides: dict
@@ -101,8 +101,8 @@ class BaseArgs:
             raise ValueError(f"seed: training farms are seeded seed .. seed + num_envs - 1, which must lie in [0, {EVAL_SEED_MIN})")
         if not self.eval_seeds or min(self.eval_seeds) < EVAL_SEED_MIN:
             raise ValueError(f"eval_seeds: need at least one, all >= {EVAL_SEED_MIN} (held out from training)")
-        if not self.net_arch or min(self.net_arch) < 1:
-            raise ValueError(f"net_arch: need at least one layer of positive size, got {self.net_arch}")
+        if min(self.net_arch, default=1) < 1:
+            raise ValueError(f"net_arch: hidden layer sizes must be positive ([] is a linear policy), got {self.net_arch}")
         if self.clip_obs <= 0:
             raise ValueError("clip_obs must be > 0")
 

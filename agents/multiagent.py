@@ -80,6 +80,14 @@ def local_observations(obs: np.ndarray, layout: ObservationLayout, positions: np
     return buf[:, _gather(layout)]
 
 
+def local_features(obs: np.ndarray, layout: ObservationLayout, obs_features: str,
+                   positions: np.ndarray | None = None) -> np.ndarray:
+    """(B, N, d) network inputs of a shared policy: each turbine's local observation with ``obs_features``
+    (:mod:`agents.features`), from single-agent observations (B, D). Training envs, the PettingZoo
+    trainers' env and the loaded policy all build them here."""
+    return augment_local(local_observations(obs, layout, positions), layout, obs_features)
+
+
 class SharedPolicyVecEnv(VecEnv):
     """``num_farms`` batched farms as ``num_farms * N`` SB3 env slots (see the module docstring).
 
@@ -140,8 +148,8 @@ class SharedPolicyVecEnv(VecEnv):
     # ------------------------------------------------------------------ core API
     def _local(self, p: int, obs: np.ndarray) -> np.ndarray:
         """(farms * N, features) local observations of part ``p``'s global observations (farms, D)."""
-        local = local_observations(obs, self.layouts[p], self.positions[p])
-        return augment_local(local, self.layouts[p], self.obs_features).reshape(-1, self.observation_space.shape[0])
+        local = local_features(obs, self.layouts[p], self.obs_features, self.positions[p])
+        return local.reshape(-1, self.observation_space.shape[0])
 
     def _slots(self, p: int) -> slice:
         return slice(int(self.slot_bounds[p]), int(self.slot_bounds[p + 1]))
@@ -291,8 +299,8 @@ class FeaturedParallelEnv(ParallelEnv):
 
     def _observe(self) -> dict[str, np.ndarray]:
         """Each agent's featured (and stacked) observation of the env's current global observation."""
-        local = local_observations(self.env.state()[None], self.layout, self.positions)
-        x = augment_local(local, self.layout, self.obs_features).reshape(self.layout.n_turbines, -1)
+        x = local_features(self.env.state()[None], self.layout, self.obs_features, self.positions)
+        x = x.reshape(self.layout.n_turbines, -1)
         if self.stack is not None:
             start = np.full(len(x), self._start)
             self._frames, x = self.stack.push(self._frames, x, start)

@@ -27,8 +27,8 @@ import numpy as np
 
 from apc_env.envs.observation import ObservationLayout
 
-from .features import FrameStack, augment_global, augment_local, global_size, local_feature_size
-from .multiagent import local_observations
+from .features import FrameStack, augment_global, global_size, local_feature_size
+from .multiagent import local_features
 from .normalization import ObsNormalizer
 from .wrappers import Dispatch
 
@@ -180,5 +180,5 @@ class SharedAgentPolicy(_Composed):
         self.name = name
 
     def _features(self, obs: np.ndarray) -> np.ndarray:
-        local = augment_local(local_observations(obs, self.layout, self.positions), self.layout, self.obs_features)
+        local = local_features(obs, self.layout, self.obs_features, self.positions)
         return local.reshape(len(obs) * self.layout.n_turbines, -1)

@@ -227,8 +227,11 @@ class Run:
         return self.wall_offset + time.perf_counter() - self.session_start
 
     # ------------------------------------------------------------ checkpoints
-    def save_checkpoint(self, model: Any) -> Path:
-        """A checkpoint of ``model`` at its step (:mod:`agents.checkpoint`), written whole or not at all."""
+    def save_checkpoint(self, model: Any, writer: Callable[..., None] | None = None) -> Path:
+        """A checkpoint of ``model`` at its step (:mod:`agents.checkpoint`), written whole or not at all.
+
+        ``writer(folder, algo, args, info)`` writes it for a trainer that is not an SB3 model
+        (default: :func:`agents.checkpoint.save`)."""
         t0 = time.perf_counter()
         step = int(model.num_timesteps)
         final = self.ckpt_dir / f"step_{step:09d}"
@@ -237,7 +240,10 @@ class Run:
         tmp.mkdir(parents=True)
         info = {"step": step, "seed": self.args.seed, "wall_s": self.wall_s(),
                 "resumed_from": None if self.resumed_from is None else self.resumed_from.name}
-        ckpt_format.save(tmp, model, self.algo, self.args, info)  # state.json last: marks it complete
+        if writer is None:
+            ckpt_format.save(tmp, model, self.algo, self.args, info)  # state.json last: marks it complete
+        else:
+            writer(tmp, self.algo, self.args, info)
         shutil.rmtree(final, ignore_errors=True)
         tmp.rename(final)
         for old in self.checkpoints()[: -self.args.keep_checkpoints]:

@@ -33,6 +33,9 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
         block.update(total_timesteps=2304, num_envs=1, batch_size=192, eval_every=1152, checkpoint_every=1152)
     if algo == "rllib-ppo-ma":  # iterations of 2 farms x 32 steps = 576 agent steps
         block.update(total_timesteps=1152, num_envs=2, n_steps=32, batch_size=64, n_epochs=2, eval_every=1152)
+    if algo == "ars":  # iterations of 2 x 2 directions x 2 farms x 300 steps = 2400 farm steps
+        block.update(total_timesteps=4800, num_envs=2, n_directions=2, top_directions=1, eval_every=2400,
+                     checkpoint_every=2400)
     if algo == "sac":
         block.update(total_timesteps=400, learning_starts=100, buffer_size=2000, batch_size=64,
                      eval_every=200, checkpoint_every=200)

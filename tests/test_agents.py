@@ -604,3 +604,64 @@ def test_shipped_models_load_and_act():
             res = evaluate(ps, load_scenario(name, **short), [0])
             assert res[0].policy == ps.name
             assert np.isfinite(res[0].metrics["score"]), (ps.name, name)
+
+
+# ---------------------------------------------------------------------------- ars
+
+def test_ars_trains_and_acts_on_any_layout(tmp_path):
+    config = _tiny("ars", tmp_path)
+    model = train("ars", config, tmp_path / "run", progress=False)
+    rows = _rows(model.parent)
+    assert [int(r["step"]) for r in rows] == [0, 2400, 4800]
+    res = evaluate(str(model), _val(), [10000, 10001])  # the loaded model scores as its last evaluation
+    assert _mean_score(res) == pytest.approx(float(rows[-1]["score"]), rel=1e-9)
+    base = evaluate("teq_ccl_ff", _val(), [10000, 10001])  # the search starts at the baseline: zero output
+    assert _mean_score(base) == pytest.approx(float(rows[0]["score"]), rel=1e-12)
+    assert policy_info(model)["n_turbines"] is None
+    four_by_two = load_scenario("test_easy_4x2", episode_s=40.0, eval_start_s=30.0, signal_start_s=10.0)
+    assert np.isfinite(evaluate(str(model), four_by_two, [0])[0].metrics["tracking_rmse_pct"])
+
+
+def test_ars_batched_network_equals_each_parameter_vector():
+    from agents.ars import SharedNetwork
+
+    torch.manual_seed(0)
+    net = SharedNetwork(gym.spaces.Box(-1, 1, (5,)), [4, 3])
+    thetas = torch.randn(3, net.n_params)
+    x = torch.randn(3, 7, 5)
+    together = net.forward_many(x, thetas)
+    for p in range(3):
+        net.set_flat(thetas[p])
+        torch.testing.assert_close(net.forward(x[p]), together[p], rtol=0, atol=0)
+        torch.testing.assert_close(net.flat(), thetas[p])
+
+
+def test_ars_update_climbs_a_known_return(tmp_path, monkeypatch):
+    """The V2-t update on a synthetic return -|theta - target|^2 (no env) moves towards the target, and the
+    per-episode standardisation makes an episode's offset (how hard its wind and demand are) irrelevant."""
+    import agents.ars as ars
+    from agents.config import load_config
+
+    _, args = load_config(_tiny("ars", tmp_path, n_directions=8, top_directions=4, net_arch=[]), ars.Args)
+    target = None
+
+    def search(offset: float) -> tuple[list[float], torch.Tensor]:
+        nonlocal target
+        trainer = ars.Trainer(args)
+        target = torch.linspace(-0.2, 0.2, trainer.network.n_params, dtype=torch.float32)
+
+        def episodes(part, theta, seeds):
+            r = -((theta - target) ** 2).sum(dim=1).double().numpy()
+            return r[:, None] + offset * np.arange(len(seeds))[None]
+
+        monkeypatch.setattr(trainer, "_episodes", episodes)
+        distance = [float((trainer.network.flat() - target).norm())]
+        for _ in range(30):
+            trainer.iterate()
+            distance.append(float((trainer.network.flat() - target).norm()))
+        return distance, trainer.network.flat()
+
+    distance, theta = search(0.0)
+    assert distance[-1] < 0.5 * distance[0]
+    _, shifted = search(1000.0)
+    torch.testing.assert_close(shifted, theta, rtol=0, atol=1e-6)

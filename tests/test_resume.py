@@ -35,6 +35,7 @@ CASES = {  # total timesteps, the checkpoint to resume from
     "sac": (300, 180),  # learning from step 100; SAC's boundary is every env step of 2 farms
     "ppo-ma": (1728, 1152),  # rollouts of 576 agent steps (1 farm x 9 agents x 64)
     "rppo": (384, 256),  # as ppo; the checkpoint holds the LSTM states of the rollout boundary
+    "ars": (2400, 1600),  # iterations of 2 x 2 directions x 2 farms x 100 steps; the checkpoint after the second
 }
 
 
