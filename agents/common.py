@@ -47,7 +47,8 @@ class BaseArgs:
     """residual modes: the largest correction per turbine; incremental: the largest change per control
     step; as a fraction of P_rated (5 MW)"""
     obs_features: str
-    """raw | tracking: the env's observation, or with tracking differences appended (agents/features.py)"""
+    """raw | tracking | relative: the env's observation, with tracking differences appended, or with those
+    and each turbine's deviations from the farm mean (agents/features.py)"""
     frame_stack: int
     """the network sees the last frame_stack (featured) observations, oldest first (1: only the current one)"""
     reward_transform: str
@@ -150,8 +151,8 @@ def make_env(args: BaseArgs):
     layout = base.obs_layout
     if args.action_mode != "absolute":
         env = DispatchVecEnv(env, layout, args.action_mode, args.residual_scale)
-    if args.obs_features == "tracking":
-        env = TrackingFeaturesVecEnv(env, layout)
+    if args.obs_features != "raw":
+        env = TrackingFeaturesVecEnv(env, layout, args.obs_features)
     return finish_env(env, args), timer
 
 

@@ -12,6 +12,10 @@
   - farm: reference now minus the reference 1, 10 and 50 steps ago, in N P_rated, and (v1)
     the next step's reference minus the reference now: the rate the farm must follow.
 
+- ``relative``: ``tracking`` plus, per turbine, its thrust, available power, power, wind
+  estimate, pitch and rotor speed minus their farm mean (:func:`relative_features`): where a
+  turbine stands in its farm, which a parameter-shared policy's local observation lacks.
+
 They are computed from the observation alone (no memory), so a trained policy recomputes
 them at predict time (:mod:`agents.policies`) exactly as in training. The indices come from
 the env's :class:`~apc_env.envs.observation.ObservationLayout`, so v0 and v1 layouts and
@@ -32,7 +36,9 @@ from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
 from apc_env.envs.observation import REFERENCE_LAGS, ObservationLayout
 
-OBS_FEATURES = ("raw", "tracking")
+OBS_FEATURES = ("raw", "tracking", "relative")
+RELATIVE_KEYS = ("thrust_n", "available_power_w", "power_w", "wind_speed_est_m_s", "pitch_rad", "rotor_speed_rad_s")
+"""The turbine features whose deviation from the farm mean ``relative`` adds (one per turbine)."""
 N_POSITION = 2
 """Position features at the end of a local observation (:mod:`agents.multiagent`)."""
 
@@ -87,16 +93,29 @@ def local_tracking_features(local: np.ndarray, layout: ObservationLayout) -> np.
     return np.concatenate([own, *farm], axis=-1)
 
 
+def relative_features(obs: np.ndarray, layout: ObservationLayout) -> np.ndarray:
+    """(B, N, len(RELATIVE_KEYS)) each turbine's :data:`RELATIVE_KEYS` minus their farm mean, from
+    single-agent observations (B, D): what a policy of one turbine needs to see where it stands in the
+    farm (above or below the mean thrust a balanced farm equalises), which its local observation lacks."""
+    o = np.asarray(obs, dtype=np.float32)
+    values = np.stack([o[:, layout.slices[k]] for k in RELATIVE_KEYS], axis=-1)
+    return values - values.mean(axis=1, keepdims=True)
+
+
 def augment_global(obs: np.ndarray, layout: ObservationLayout, mode: str) -> np.ndarray:
     """Single-agent observations (B, D) with the features of ``mode`` appended."""
     o = np.asarray(obs, dtype=np.float32)
     if mode == "raw":
         return o
-    return np.concatenate([o, global_tracking_features(o, layout)], axis=1)
+    parts = [o, global_tracking_features(o, layout)]
+    if mode == "relative":
+        parts.append(relative_features(o, layout).transpose(0, 2, 1).reshape(len(o), -1))
+    return np.concatenate(parts, axis=1)
 
 
 def augment_local(local: np.ndarray, layout: ObservationLayout, mode: str) -> np.ndarray:
-    """Local observations (..., K + F + 2) with the features of ``mode`` appended."""
+    """Local observations (..., K + F + 2) with the features of ``mode`` that they determine appended
+    (``relative`` needs the other turbines: :func:`agents.multiagent.local_features` adds it)."""
     o = np.asarray(local, dtype=np.float32)
     if mode == "raw":
         return o
@@ -105,12 +124,14 @@ def augment_local(local: np.ndarray, layout: ObservationLayout, mode: str) -> np
 
 def global_size(layout: ObservationLayout, mode: str) -> int:
     """The single-agent network's input size per frame."""
-    return layout.size + (0 if mode == "raw" else layout.n_turbines + n_farm_diffs(layout))
+    extra = 0 if mode == "raw" else layout.n_turbines + n_farm_diffs(layout)
+    return layout.size + extra + (layout.n_turbines * len(RELATIVE_KEYS) if mode == "relative" else 0)
 
 
 def local_feature_size(layout: ObservationLayout, mode: str) -> int:
     """The shared network's input size per frame."""
-    return local_size(layout) + (0 if mode == "raw" else 1 + n_farm_diffs(layout))
+    extra = 0 if mode == "raw" else 1 + n_farm_diffs(layout)
+    return local_size(layout) + extra + (len(RELATIVE_KEYS) if mode == "relative" else 0)
 
 
 def _extended(space: spaces.Box, extra: int) -> spaces.Box:
@@ -129,14 +150,16 @@ def stacked_space(space: spaces.Box, k: int) -> spaces.Box:
 
 
 class TrackingFeaturesVecEnv(VecEnvWrapper):
-    """Appends :func:`global_tracking_features` to a single-agent VecEnv's observations."""
+    """Appends the features of ``mode`` (tracking or relative, :func:`augment_global`) to a single-agent
+    VecEnv's observations."""
 
-    def __init__(self, venv: VecEnv, layout: ObservationLayout) -> None:
+    def __init__(self, venv: VecEnv, layout: ObservationLayout, mode: str = "tracking") -> None:
         self.layout = layout
-        super().__init__(venv, observation_space=featured_space(venv.observation_space, global_size(layout, "tracking")))
+        self.mode = check_obs_features(mode)
+        super().__init__(venv, observation_space=featured_space(venv.observation_space, global_size(layout, mode)))
 
     def _aug(self, obs: np.ndarray) -> np.ndarray:
-        return augment_global(obs, self.layout, "tracking")
+        return augment_global(obs, self.layout, self.mode)
 
     def reset(self):
         return self._aug(self.venv.reset())

@@ -36,7 +36,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from apc_env.envs.observation import ObservationLayout
 from apc_env.scoring import local_thrust_penalty
 
-from .features import N_POSITION, augment_local, check_obs_features, featured_space, local_feature_size
+from .features import N_POSITION, augment_local, check_obs_features, featured_space, local_feature_size, relative_features
 from .wrappers import Dispatch, check_action_mode, robust_reward
 
 
@@ -85,7 +85,10 @@ def local_features(obs: np.ndarray, layout: ObservationLayout, obs_features: str
     """(B, N, d) network inputs of a shared policy: each turbine's local observation with ``obs_features``
     (:mod:`agents.features`), from single-agent observations (B, D). Training envs, the PettingZoo
     trainers' env and the loaded policy all build them here."""
-    return augment_local(local_observations(obs, layout, positions), layout, obs_features)
+    local = augment_local(local_observations(obs, layout, positions), layout, obs_features)
+    if obs_features != "relative":
+        return local
+    return np.concatenate([local, relative_features(obs, layout)], axis=-1)
 
 
 class SharedPolicyVecEnv(VecEnv):

@@ -228,6 +228,29 @@ def test_tracking_features_agree_between_single_and_local():
     np.testing.assert_array_equal(local[:, 1:], np.broadcast_to(glob[9:], (9, 4)))
 
 
+def test_relative_features_are_deviations_from_the_farm_mean():
+    from agents.features import RELATIVE_KEYS, global_size, local_feature_size
+    from agents.multiagent import local_features
+
+    env = gym.make(ENV_ID, scenario=_short())
+    layout = env.unwrapped.obs_layout
+    obs, _ = env.reset(seed=2)
+    for _ in range(60):
+        obs, *_ = env.step(env.action_space.sample())
+    local = local_features(obs[None], layout, "relative")[0]
+    assert local.shape == (9, local_feature_size(layout, "relative"))
+    tracking = local_features(obs[None], layout, "tracking")[0]
+    np.testing.assert_array_equal(local[:, : tracking.shape[1]], tracking)
+    rel = local[:, tracking.shape[1] :]
+    s = layout.slices
+    for j, key in enumerate(RELATIVE_KEYS):
+        v = obs[s[key]]
+        np.testing.assert_allclose(rel[:, j], v - v.mean(), atol=1e-6)
+    glob = augment_global(obs[None], layout, "relative")[0]
+    assert glob.shape == (global_size(layout, "relative"),)
+    np.testing.assert_array_equal(glob[-9 * len(RELATIVE_KEYS) :].reshape(len(RELATIVE_KEYS), 9), rel.T)
+
+
 @pytest.mark.parametrize("mode", ["absolute", "residual_teq_ccl"])
 def test_batched_shared_env_equals_the_parallel_env(mode):
     """The batched training env (agent axis folded into the batch) gives each slot exactly the observations,

@@ -34,7 +34,7 @@ TEST_SET = [
     "test_field_hornsrev",
 ]
 VALIDATION = ["val_easy", "val_ccl_saturates", "val_tcl_saturates", "val_field"]
-SHIPPED = sorted([*PAPER, "train_3x3", "train_3x3_short", "train_field", *TEST_SET, *VALIDATION])
+SHIPPED = sorted([*PAPER, "train_3x3", "train_3x3_short", "train_waked", "train_field", *TEST_SET, *VALIDATION])
 
 
 def _paper_dict() -> dict[str, Any]:
@@ -418,7 +418,7 @@ def test_draw_leaves_the_global_rng_alone() -> None:
     np.testing.assert_array_equal(np.random.get_state()[1], before)
 
 
-@pytest.mark.parametrize("name", ["train_3x3", "train_3x3_short"])
+@pytest.mark.parametrize("name", ["train_3x3", "train_3x3_short", "train_waked"])
 def test_draws_stay_inside_the_ranges(name: str) -> None:
     s = load_scenario(name)
     r = s.randomize
@@ -457,6 +457,10 @@ def test_training_ranges_match_the_design() -> None:
     assert r.turbulence_intensity == (0.06, 0.10) and r.fluctuation_intensity == (0.0, 0.05)
     short = load_scenario("train_3x3_short")
     assert (short.episode_s, short.reference.signal_start_s) == (300.0, 60.0)
+    waked = load_scenario("train_waked")  # train_3x3_short narrowed to the waked near-rated band
+    assert waked.randomize.wind_speed_m_s == (11.6, 13.2) and waked.randomize.wind_direction_deg == (266.0, 274.0)
+    assert waked.randomize.turbulence_intensity == short.randomize.turbulence_intensity
+    assert waked.randomize.signal == short.randomize.signal and waked.episode_s == short.episode_s
 
 
 # --------------------------------------------------------------------------- packaging

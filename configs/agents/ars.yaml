@@ -8,7 +8,7 @@ version: 1
 algo: ars
 apc_env/WakedFarm-v1:
   seed: 1
-  total_timesteps: 200000000
+  total_timesteps: 66560000
   torch_threads: 1
   torch_deterministic: true
   scenario: [train_3x3_short, train_waked, train_field]
@@ -16,7 +16,7 @@ apc_env/WakedFarm-v1:
   num_envs: 12
   action_mode: residual_teq_ccl_ff
   residual_scale: 0.02
-  obs_features: tracking
+  obs_features: relative
   frame_stack: 1
   reward_transform: env
   reward_scale_pct: 0.01
@@ -27,8 +27,8 @@ apc_env/WakedFarm-v1:
   eval_scenarios: [val_easy, val_ccl_saturates, val_tcl_saturates, val_field]
   eval_overrides: {}
   eval_seeds: [10000, 10001, 10002]
-  eval_every: 20000000
-  checkpoint_every: 20000000
+  eval_every: 16640000
+  checkpoint_every: 16640000
   keep_checkpoints: 1
   n_directions: 32
   top_directions: 16
