@@ -45,8 +45,9 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
     return path
 
 
-PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216}
-"""A shipped configuration's first rollout and update (ppo: 16 farms x 256 steps; ppo-ma: 16 farms x 9 agents x 64)."""
+PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216, "ars": 3_328_000}
+"""A shipped configuration's first rollout and update (ppo: 16 farms x 256 steps; ppo-ma: 16 farms x 9 agents x 64;
+ars: one iteration, 64 perturbed networks x 4 episodes of each of its three scenarios)."""
 PREFIX_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_prefix.npz"
 """Every tensor of the network after the prefix (``algo/name``), recorded by ``python tests/_tiny.py prefix``."""
 PREFIX_ATOL = 1e-5
@@ -134,22 +135,37 @@ def record_rllib_models() -> None:
         print(target)
 
 
-if __name__ == "__main__":  # python tests/_tiny.py prefix | shipped | rllib: record a golden file or the tiny models
+def _merged(path: Path, new: dict[str, np.ndarray], keep: set[str]) -> dict[str, np.ndarray]:
+    """``new`` plus the recorded entries of ``path`` whose prefix (before "/") is in ``keep``: re-recording one
+    algorithm or agent leaves the others as they were recorded (on whichever machine)."""
+    if not path.is_file():
+        return new
+    with np.load(path, allow_pickle=False) as old:
+        kept = {k: old[k] for k in old.files if k.split("/", 1)[0] in keep}
+    return {**kept, **new}
+
+
+if __name__ == "__main__":  # python tests/_tiny.py prefix|shipped [NAME ...] | rllib: record a golden file or the tiny models
     import sys
     import tempfile
 
     import torch
 
     torch.set_num_threads(1)
-    if sys.argv[1:] == ["prefix"]:
+    command, names = (sys.argv[1], sys.argv[2:]) if len(sys.argv) > 1 else ("", [])
+    if command == "prefix":
+        algos = names or list(PREFIX_STEPS)
         with tempfile.TemporaryDirectory() as tmp:
-            golden = {f"{algo}/{k}": v for algo in PREFIX_STEPS for k, v in prefix_tensors(algo, Path(tmp)).items()}
-        np.savez(PREFIX_GOLDEN, **golden)
+            golden = {f"{algo}/{k}": v for algo in algos for k, v in prefix_tensors(algo, Path(tmp)).items()}
+        np.savez(PREFIX_GOLDEN, **_merged(PREFIX_GOLDEN, golden, set(PREFIX_STEPS) - set(algos)))
         print(PREFIX_GOLDEN)
-    elif sys.argv[1:] == ["shipped"]:
-        np.savez(SHIPPED_GOLDEN, **shipped_actions())
+    elif command == "shipped":
+        everything = shipped_actions()
+        agents = {k.split("/", 1)[0] for k in everything if "/" in k}
+        now = {k: v for k, v in everything.items() if not names or k.split("/", 1)[0] in names or "/" not in k}
+        np.savez(SHIPPED_GOLDEN, **_merged(SHIPPED_GOLDEN, now, agents - set(names) if names else set()))
         print(SHIPPED_GOLDEN)
-    elif sys.argv[1:] == ["rllib"]:  # in the Ray venv, with PYTHONHASHSEED=0 (reproducible: agents/rllib_ppo_ma.py)
+    elif command == "rllib" and not names:  # in the Ray venv, with PYTHONHASHSEED=0 (agents/rllib_ppo_ma.py)
         record_rllib_models()
     else:
-        raise SystemExit("usage: python tests/_tiny.py prefix|shipped|rllib")
+        raise SystemExit("usage: python tests/_tiny.py prefix|shipped [NAME ...] | rllib")
