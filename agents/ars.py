@@ -76,8 +76,6 @@ class Args(BaseArgs):
             raise ValueError(f"frame_stack: ars acts on the current observation only, set 1 (got {self.frame_stack})")
         if self.norm_reward:
             raise ValueError("norm_reward: ars standardises each episode's returns itself: set false")
-        if self.reward_transform == "teq_spread":
-            raise ValueError("reward_transform: ars takes env or robust")
         if not 1 <= self.top_directions <= self.n_directions:
             raise ValueError(f"top_directions: must be in 1..n_directions = {self.n_directions}, "
                              f"got {self.top_directions}")
@@ -238,13 +236,14 @@ class Trainer:
 
         from .features import local_feature_size
         from .multiagent import turbine_positions
-        from .wrappers import Dispatch
+        from .wrappers import SPREAD_INFO_KEY, Dispatch
 
         self.args = args
         self.per = args.num_envs // len(args.scenarios())
         self.n_policies = 2 * args.n_directions
         farms = self.n_policies * self.per
-        self.venvs = [WakedFarmVectorEnv(farms, autoreset_mode=AutoresetMode.DISABLED, info_keys=(),
+        keys = (SPREAD_INFO_KEY,) if args.reward_transform == "teq_spread" else ()
+        self.venvs = [WakedFarmVectorEnv(farms, autoreset_mode=AutoresetMode.DISABLED, info_keys=keys,
                                          **args.env_kwargs(name)) for name in args.scenarios()]
         self.layouts = [v.obs_layout for v in self.venvs]
         self.dispatch = [Dispatch(args.action_mode, lay, args.residual_scale) for lay in self.layouts]
@@ -265,7 +264,6 @@ class Trainer:
         """(P, per) returns of the P parameter vectors ``theta`` on the episodes ``seeds`` of scenario ``part``
         (farm j runs policy j // per on seed j % per); the visited features go into the pending statistics."""
         from .multiagent import local_features
-        from .wrappers import robust_reward
 
         args, venv, layout = self.args, self.venvs[part], self.layouts[part]
         normalizer = self.stats.normalizer(args)
@@ -282,10 +280,20 @@ class Trainer:
             out = np.clip(out.numpy().reshape(p * self.per, n), -1.0, 1.0)
             action, state = self.dispatch[part].act(obs, state, start, out)
             start[:] = False
-            obs, reward, _, _, _ = venv.step(action)
-            returns += reward if args.reward_transform == "env" else robust_reward(reward, args.reward_scale_pct)
+            obs, reward, _, _, info = venv.step(action)
+            returns += self._shaped(reward, info)
         self.num_timesteps += p * self.per * venv.base_scenario.n_steps
         return returns.reshape(p, self.per)
+
+    def _shaped(self, reward: np.ndarray, info: dict[str, Any]) -> np.ndarray:
+        """The reward the search maximises: the env's, or its ``reward_transform`` (as the other trainers')."""
+        from .wrappers import SPREAD_INFO_KEY, robust_reward, spread_reweighted
+
+        if self.args.reward_transform == "robust":
+            return robust_reward(reward, self.args.reward_scale_pct)
+        if self.args.reward_transform == "teq_spread":
+            return spread_reweighted(reward, info[SPREAD_INFO_KEY])
+        return np.asarray(reward, dtype=np.float64)
 
     def iterate(self) -> dict[str, float]:
         """One ARS V2-t iteration; its summary (the mean raw return of the 2 N policies, the update's norm)."""

@@ -242,6 +242,12 @@ class RobustReward(VecEnvWrapper):
         pass
 
 
+def spread_reweighted(rewards: np.ndarray, spread: np.ndarray, factor: float = TEQ_SPREAD_FACTOR) -> np.ndarray:
+    """r + (factor - 1) r_spread: the env's reward with its thrust-spread term (``spread``, the info's
+    ``reward_thrust_spread``) scaled by ``factor``; float64."""
+    return np.asarray(rewards, dtype=np.float64) + (float(factor) - 1.0) * np.asarray(spread, dtype=np.float64)
+
+
 class SpreadReweight(VecEnvWrapper):
     """Train on r + (factor - 1) r_spread: the env's reward with its thrust-spread term scaled by
     ``factor`` (:data:`TEQ_SPREAD_FACTOR`), read from each env's info (``reward_thrust_spread``, the
@@ -262,8 +268,7 @@ class SpreadReweight(VecEnvWrapper):
         except KeyError:
             raise RuntimeError(f"reward_transform teq_spread: the env's infos lack {SPREAD_INFO_KEY!r} "
                                "(only the single-agent envs of agents.common.make_env give it)") from None
-        shaped = np.asarray(rewards, dtype=np.float64) + self.extra * spread
-        return obs, shaped.astype(np.float32), dones, infos
+        return obs, spread_reweighted(rewards, spread, self.extra + 1.0).astype(np.float32), dones, infos
 
     def state_dict(self) -> dict[str, Any]:
         """Stateless: a function of each step's reward terms."""

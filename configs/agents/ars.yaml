@@ -18,7 +18,7 @@ apc_env/WakedFarm-v1:
   residual_scale: 0.02
   obs_features: relative
   frame_stack: 1
-  reward_transform: env
+  reward_transform: teq_spread
   reward_scale_pct: 0.01
   norm_obs: true
   norm_reward: false
