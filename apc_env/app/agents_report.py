@@ -290,7 +290,8 @@ def run_test_leaderboard(configs: Sequence[Path], out: Path, seeds: Sequence[int
 
 def score_table(*results_csv: Path) -> dict[str, dict[str, float]]:
     """``{policy: {scenario: mean score over the episode seeds}}`` from leaderboards' results.csv (a policy
-    in several, the reference, must have the same runs in each)."""
+    in several, the reference, must have the same runs in each: scores within 1e-9 relative, the last bits
+    that numpy's vector routines leave different between CPUs; the first file's score is kept)."""
     acc: dict[str, dict[str, list[float]]] = {}
     seen: dict[tuple[str, str, str], float] = {}
     for path in results_csv:
@@ -298,7 +299,7 @@ def score_table(*results_csv: Path) -> dict[str, dict[str, float]]:
             for r in csv.DictReader(f):
                 key = (r["policy"], r["scenario"], r["seed"])
                 if key in seen:
-                    if seen[key] != float(r["score"]):
+                    if not math.isclose(seen[key], float(r["score"]), rel_tol=1e-9, abs_tol=1e-12):
                         raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {seen[key]}")
                     continue
                 seen[key] = float(r["score"])

@@ -1,14 +1,16 @@
 # Augmented random search (agents/ars.py; Mania et al. 2018, V2-t): one network shared by every turbine
-# corrects teq_ccl_ff's demand of its turbine by at most 0.02 P_rated, searched on whole-episode returns of
-# the env's default reward (the primary score's per-step form) over the training scenarios. Each iteration
-# runs 2 x n_directions perturbed networks on num_envs episodes each (the same seeds for all of them), split
-# over the scenarios. Timesteps count farm control steps (0.1 s each). Every field of agents.ars.Args is
-# required; see its docstrings.
+# corrects teq_ccl_ff's demand of its turbine by at most 0.02 P_rated, searched on whole-episode returns of the
+# env's default reward (the primary score's per-step form) over the training scenarios (train_waked weighs the
+# waked near-rated band). Each iteration runs 2 x n_directions perturbed networks on num_envs episodes each
+# (the same seeds for all of them), split over the scenarios: 3,328,000 farm steps. The budget, 5 iterations,
+# is where the validation score peaked in 66,560,000-step runs (models/README.md); the search drifts after.
+# Timesteps count farm control steps (0.1 s each). Every field of agents.ars.Args is required; see its
+# docstrings.
 version: 1
 algo: ars
 apc_env/WakedFarm-v1:
   seed: 1
-  total_timesteps: 66560000
+  total_timesteps: 16640000
   torch_threads: 1
   torch_deterministic: true
   scenario: [train_3x3_short, train_waked, train_field]
@@ -18,7 +20,7 @@ apc_env/WakedFarm-v1:
   residual_scale: 0.02
   obs_features: relative
   frame_stack: 1
-  reward_transform: teq_spread
+  reward_transform: env
   reward_scale_pct: 0.01
   norm_obs: true
   norm_reward: false
@@ -27,8 +29,8 @@ apc_env/WakedFarm-v1:
   eval_scenarios: [val_easy, val_ccl_saturates, val_tcl_saturates, val_field]
   eval_overrides: {}
   eval_seeds: [10000, 10001, 10002]
-  eval_every: 16640000
-  checkpoint_every: 16640000
+  eval_every: 6656000
+  checkpoint_every: 6656000
   keep_checkpoints: 1
   n_directions: 32
   top_directions: 16
