@@ -28,7 +28,8 @@ env per training scenario).
 The network acts per turbine on its local features (as :mod:`agents.ppo_ma`; any layout):
 a tanh MLP of ``net_arch`` (``[]``: linear), its output layer zero at the start, so the first
 policy is the baseline of the residual action mode. Timesteps count farm steps: an iteration
-runs ``2 n_directions`` x ``num_envs`` episodes (``num_envs`` split over the scenarios).
+runs ``2 n_directions`` x ``num_envs`` episodes (``num_envs`` split over the scenarios), and a
+run trains whole iterations up to ``total_timesteps`` (at least one).
 Checkpoints (every ``checkpoint_every`` steps, at iteration ends) hold the parameters, the
 statistics and the generators: a resumed run equals an uninterrupted one bitwise.
 """
@@ -47,6 +48,7 @@ from gymnasium import spaces
 from torch import nn
 
 from .common import EVAL_SEED_MIN, BaseArgs
+from .ppo_ma import eval_policy, make_policy  # the shared network acts for each turbine as ppo-ma's does
 
 __all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy"]
 """The script protocol of agents.algos."""
@@ -66,7 +68,8 @@ class Args(BaseArgs):
     step_size: float
     """the update's step (the paper's alpha)"""
     noise_std: float
-    """the exploration noise (the paper's nu), in units of the normalised parameters"""
+    """the exploration noise (the paper's nu): the perturbation's scale in parameter units (the network
+    acts on normalised features, so one scale fits every input)"""
     use_positions: bool
     """give each turbine its (row, column) position features (as ppo-ma); false zeroes them"""
 
@@ -161,24 +164,6 @@ class SharedNetwork(nn.Module):
 def build_network(args: Args, observation_space, action_space) -> SharedNetwork:
     """The shared network as the config describes it (its hidden layers drawn from torch's generator)."""
     return SharedNetwork(observation_space, args.net_arch)
-
-
-def make_policy(args: Args, network, layout, normalizer, positions=None, name: str = "agent"):
-    """The network acting for each turbine (ppo-ma's :func:`agents.ppo_ma.make_policy`)."""
-    from .ppo_ma import make_policy as shared_agent_policy
-
-    return shared_agent_policy(args, network, layout, normalizer, positions=positions, name=name)
-
-
-def eval_policy(args: Args):
-    """``(network, layout, normalizer, scenario) -> policy`` for the periodic evaluation."""
-    from .multiagent import turbine_positions
-
-    def build(network, layout, normalizer, scenario):
-        positions = turbine_positions(scenario) if args.use_positions else None
-        return make_policy(args, network, layout, normalizer, positions=positions)
-
-    return build
 
 
 # ---------------------------------------------------------------------------- training
