@@ -382,7 +382,10 @@ def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool =
                 evaluate()
                 last_eval = trainer.num_timesteps
                 next_eval = (trainer.num_timesteps // every + 1) * every
-            if stop.requested:
+            if stop.requested:  # signalled during the evaluation: keep what the iterations so far trained
+                if last_ckpt != trainer.num_timesteps:
+                    run.save_checkpoint(trainer, writer=trainer.save_checkpoint)
+                    last_ckpt = trainer.num_timesteps
                 break
             t0 = time.perf_counter()
             summary = trainer.iterate()
