@@ -48,14 +48,11 @@ from gymnasium import spaces
 from torch import nn
 
 from .common import EVAL_SEED_MIN, BaseArgs
+from .normalization import NORM_EPSILON, ObsNormalizer, merge_moments, observation_stats
 from .ppo_ma import eval_policy, make_policy  # the shared network acts for each turbine as ppo-ma's does
 
 __all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy"]
 """The script protocol of agents.algos."""
-
-NORM_EPSILON = 1e-8
-"""The normaliser's epsilon (SB3's VecNormalize default): clip((x - mean) / sqrt(var + eps), +-clip_obs)."""
-
 
 @dataclass
 class Args(BaseArgs):
@@ -189,22 +186,14 @@ class RunningStats:
         n = self._n
         mean = self._sum / n
         var = np.maximum(self._sumsq / n - mean**2, 0.0)
-        delta, total = mean - self.mean, self.count + n
-        m2 = self.var * self.count + var * n + delta**2 * self.count * n / total
-        self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, total
+        self.mean, self.var, self.count = merge_moments(self.mean, self.var, self.count, mean, var, n)
         self._sum[:], self._sumsq[:], self._n = 0.0, 0.0, 0
 
     def arrays(self, args: Args) -> dict[str, np.ndarray]:
         """As the arrays of a ``vecnormalize.npz`` (no reward statistics: returns are standardised per episode)."""
-        return {"obs_mean": self.mean.copy(), "obs_var": self.var.copy(), "obs_count": np.float64(self.count),
-                "ret_mean": np.float64(0.0), "ret_var": np.float64(1.0), "ret_count": np.float64(0.0),
-                "clip_obs": np.float64(args.clip_obs), "clip_reward": np.float64(10.0),
-                "epsilon": np.float64(NORM_EPSILON), "gamma": np.float64(1.0), "norm_obs": np.bool_(True),
-                "norm_reward": np.bool_(False)}
+        return observation_stats(self.mean, self.var, self.count, args.clip_obs, gamma=1.0)
 
     def normalizer(self, args: Args):
-        from .normalization import ObsNormalizer
-
         if not args.norm_obs:
             return None
         return ObsNormalizer(self.mean, self.var, args.clip_obs, NORM_EPSILON)

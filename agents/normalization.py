@@ -18,6 +18,9 @@ from stable_baselines3.common.vec_env import VecNormalize
 from .safefiles import read_arrays
 
 FILE_NAME = "vecnormalize.npz"
+NORM_EPSILON = 1e-8
+"""SB3's VecNormalize epsilon: clip((x - mean) / sqrt(var + eps), +-clip_obs). Trainers that keep their own
+statistics (agents.ars, agents.rllib_ppo_ma) normalise with it too."""
 
 _KEYS = (
     "obs_mean", "obs_var", "obs_count", "ret_mean", "ret_var", "ret_count",
@@ -45,6 +48,25 @@ def save_vecnormalize(vn: VecNormalize | dict[str, np.ndarray], path: str | Path
         norm_obs=np.bool_(vn.norm_obs),
         norm_reward=np.bool_(vn.norm_reward),
     )
+
+
+def merge_moments(mean: np.ndarray, var: np.ndarray, count: float, batch_mean: np.ndarray, batch_var: np.ndarray,
+                  n: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Chan's parallel update: the (mean, var, count) of the rows seen so far and a batch of ``n`` more."""
+    delta, total = batch_mean - mean, count + n
+    m2 = var * count + batch_var * n + delta**2 * count * n / total
+    return mean + delta * n / total, m2 / total, total
+
+
+def observation_stats(mean: np.ndarray, var: np.ndarray, count: float, clip_obs: float,
+                      gamma: float) -> dict[str, np.ndarray]:
+    """The arrays of a ``vecnormalize.npz`` for a trainer that normalises observations only (its own
+    running statistics, no return statistics: ``norm_reward`` false)."""
+    return {"obs_mean": np.asarray(mean, np.float64).copy(), "obs_var": np.asarray(var, np.float64).copy(),
+            "obs_count": np.float64(count), "ret_mean": np.float64(0.0), "ret_var": np.float64(1.0),
+            "ret_count": np.float64(0.0), "clip_obs": np.float64(clip_obs), "clip_reward": np.float64(10.0),
+            "epsilon": np.float64(NORM_EPSILON), "gamma": np.float64(gamma), "norm_obs": np.bool_(True),
+            "norm_reward": np.bool_(False)}
 
 
 def read_stats(path: str | Path) -> dict[str, np.ndarray]:

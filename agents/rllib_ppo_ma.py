@@ -46,6 +46,7 @@ from gymnasium import spaces
 from torch import nn
 
 from .common import BaseArgs
+from .normalization import NORM_EPSILON, merge_moments, observation_stats
 
 __all__ = ["Args", "Exported", "TurbineActors", "actor_tensors", "build_algo", "build_network", "check_train",
            "eval_policy", "export", "main", "make_policy", "observation_space", "trained_turbines"]
@@ -54,8 +55,6 @@ __all__ = ["Args", "Exported", "TurbineActors", "actor_tensors", "build_algo", "
 POLICIES = ("shared", "per_turbine")
 SHARED_MODULE = "shared"
 """The module id of the shared policy (a per-turbine policy's ids are the agents', ``turbine_i``)."""
-NORM_EPSILON = 1e-8
-"""The normaliser's epsilon (SB3's VecNormalize default): clip((x - mean) / sqrt(var + eps), +-clip_obs)."""
 
 
 @dataclass
@@ -316,10 +315,8 @@ def _pooled_normalizer(clip_obs: float):
             """Chan's parallel update of the mean and variance with a batch ``x`` (B, d)."""
             if self.mean is None:
                 self.mean, self.var = np.zeros(x.shape[1]), np.ones(x.shape[1])
-            n, mean, var = len(x), x.mean(axis=0), x.var(axis=0)
-            delta, total = mean - self.mean, self.count + n
-            m2 = self.var * self.count + var * n + delta**2 * self.count * n / total
-            self.mean, self.var, self.count = self.mean + delta * n / total, m2 / total, total
+            self.mean, self.var, self.count = merge_moments(self.mean, self.var, self.count, x.mean(axis=0),
+                                                            x.var(axis=0), len(x))
 
         def normalize(self, x: np.ndarray) -> np.ndarray:
             z = np.clip((x - self.mean) / np.sqrt(self.var + NORM_EPSILON), -clip_obs, clip_obs)
@@ -454,11 +451,7 @@ def export(algo: Any, args: Args, observation_space: Any) -> Exported:
 
 def _vecnormalize_arrays(state: dict[str, Any], args: Args) -> dict[str, np.ndarray]:
     """The pooled statistics as the arrays of a ``vecnormalize.npz`` (no reward statistics: never scaled)."""
-    return {"obs_mean": np.asarray(state["mean"], np.float64), "obs_var": np.asarray(state["var"], np.float64),
-            "obs_count": np.float64(state["count"]), "ret_mean": np.float64(0.0), "ret_var": np.float64(1.0),
-            "ret_count": np.float64(0.0), "clip_obs": np.float64(args.clip_obs), "clip_reward": np.float64(10.0),
-            "epsilon": np.float64(NORM_EPSILON), "gamma": np.float64(args.gamma), "norm_obs": np.bool_(True),
-            "norm_reward": np.bool_(False)}
+    return observation_stats(state["mean"], state["var"], state["count"], args.clip_obs, args.gamma)
 
 
 def _agent_steps(result: dict[str, Any]) -> int:
