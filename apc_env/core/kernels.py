@@ -21,6 +21,7 @@ import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import llvmlite.binding as llvm
 import numba
 import numpy as np
 from numba import njit, prange
@@ -38,6 +39,22 @@ if TYPE_CHECKING:
 
 
 _HERE = Path(__file__).parent
+
+
+def vectorizer_options() -> None:
+    """Let LLVM's loop vectoriser version the physics loops, which touch about 30 arrays.
+
+    numba cannot tell LLVM that the state rows do not overlap, so the vectoriser guards a
+    SIMD loop with a run-time overlap test of every pair of arrays, and gives up past its
+    default of 8 such tests. Raising that limit keeps the guard (overlapping arrays take
+    the scalar loop), so results do not change; it only lets :func:`_substep` and
+    :func:`_estimate` compile to SIMD. Process-wide, set before the first compile.
+    """
+    llvm.set_option("", "-runtime-memory-check-threshold=512")
+    llvm.set_option("", "-vectorize-memory-check-threshold=512")
+
+
+vectorizer_options()
 invalidate_stale_cache(__file__, sorted(_HERE.glob("*.py")) + sorted((_HERE / "wake").glob("*.py")), "apc_kernels")
 
 # block rows, as compile-time constants
@@ -77,85 +94,127 @@ def wake_constants(m: "FarmModel") -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- control step
-@njit(cache=True)
-def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
-    """One control step of farms ``b0 .. b1 - 1``.
+@njit(cache=True, inline="always")
+def _lookup_cp_ct(c, coeffs, tsr, pitch):  # pragma: no cover - compiled
+    cell, fu, fw = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch)
+    return cp_ct_at(coeffs, cell, fu, fw)
 
-    Each block row is taken once as a (B, N) view, and the breaker's override is a select
-    rather than a branch: 30 % faster than indexing the 3-D blocks per turbine, same bits.
+
+@njit(cache=True, error_model="numpy")
+def _substep(c, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, greedy, track):  # pragma: no cover
+    """One physics substep of turbines ``lo .. hi - 1`` of the flat (F, B N) blocks, ``src`` -> ``dst``;
+    the per-turbine inputs (``wind`` ...) are scratch rows indexed from ``lo``.
+
+    The table values ``cp`` come from the caller (a gather the vectoriser cannot version),
+    so this loop has no data-dependent loads and compiles to SIMD over turbines.
     """
-    radius, eta, gearbox, q_coef, filter_alpha, torque_step, dt_over_j = c[0], c[1], c[2], c[3], c[4], c[5], c[6]
-    n_substeps, k, control_dt, rated_power, margin = int(c[7]), int(c[8]), c[9], c[10], c[11]
+    filter_alpha, torque_step, dt_over_j, gearbox = c[4], c[5], c[6], c[2]
     curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
     law = PitchLaw(c[21], c[22], c[23], c[24], c[25], c[26], c[27], c[28])
+    q_coef, feathered = c[3], law.max_pitch_rad
+    rotor_in, gen_filt_in, torque_in, pitch_in, pitch_int_in = src[_RS], src[_GSF], src[_TQ], src[_PITCH], src[_PINT]
+    rotor_out, gen_filt_out, torque_out, pitch_out, pitch_int_out = dst[_RS], dst[_GSF], dst[_TQ], dst[_PITCH], dst[_PINT]
+    for s in range(np.uint64(hi - lo)):  # unsigned indices: no negative-index wrap, so affine to LLVM
+        t = np.uint64(lo) + s
+        v = wind[s]
+        rotor_speed = rotor_in[t]
+        pitch = pitch_in[t]
+        aero = (q_coef * v * v) * v * cp[s] / rotor_speed
+        gen_speed_filt = gen_filt_in[t] + filter_alpha * (gearbox * rotor_speed - gen_filt_in[t])
+        cmd, greedy[s], track[s] = torque_command_nm(curve, gen_speed_filt, pitch, power_over_eta[s])
+        torque = rate_limited(torque_in[t], cmd, torque_step)
+        new_pitch, new_int = pitch_step(law, pitch, pitch_int_in[t], gen_speed_filt)
+        # breaker open: no torque, feather at the rate limit, integrator held
+        feather = rate_limited(pitch, feathered, law.max_step_rad)
+        parked = out_of_service[s]
+        torque = 0.0 if parked else torque
+        pitch_int_out[t] = pitch_int_in[t] if parked else new_int
+        pitch_out[t] = feather if parked else new_pitch
+        gen_filt_out[t] = gen_speed_filt
+        torque_out[t] = torque
+        rotor_out[t] = rotor_speed + dt_over_j * (aero - gearbox * torque)
+
+
+@njit(cache=True, error_model="numpy")
+def _estimate(c, src, dst, flags, lo, hi, wind, cp_est, ct, out_of_service, greedy, track):  # pragma: no cover
+    """The estimator and the step's measurements of turbines ``lo .. hi - 1`` (as :func:`_substep`)."""
+    eta, gearbox, q_coef, margin = c[1], c[2], c[3], c[11]
+    curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
     est = EstimatorLaw(c[29], c[30], c[31], c[32], c[33], c[34], c[35], c[36], c[37])
-    tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch = c[38], c[39], c[40], c[41], c[42], c[43]
-    rotor_in, gen_filt_in, torque_in, pitch_in = old[_RS], old[_GSF], old[_TQ], old[_PITCH]
-    pitch_int_in, est_speed_in, est_int_in, wind_est_in = old[_PINT], old[_EW], old[_EI], old[_VEST]
-    rotor_out, gen_filt_out, torque_out, pitch_out = new[_RS], new[_GSF], new[_TQ], new[_PITCH]
-    pitch_int_out, est_speed_out, est_int_out, wind_est_out = new[_PINT], new[_EW], new[_EI], new[_VEST]
-    demand_out, power_out, thrust_out, ct_out = new[_DEM], new[_POW], new[_THR], new[_CT]
-    wind_out, avail_out, sat_out, in_service_out = new[_WIND], new[_AVAIL], flags[_SAT], flags[_INS]
+    rotor, torque, pitch = dst[_RS], dst[_TQ], dst[_PITCH]
+    est_speed_in, est_int_in, wind_est_in = src[_EW], src[_EI], src[_VEST]
+    est_speed_out, est_int_out, wind_est_out = dst[_EW], dst[_EI], dst[_VEST]
+    power_out, thrust_out, ct_out, wind_out, avail_out = dst[_POW], dst[_THR], dst[_CT], dst[_WIND], dst[_AVAIL]
+    sat_out, in_service_out = flags[_SAT], flags[_INS]
+    for s in range(np.uint64(hi - lo)):  # unsigned indices, as in _substep
+        t = np.uint64(lo) + s
+        v = wind[s]
+        est_w, est_i, v_hat = estimator_update(est, cp_est[s], est_speed_in[t], est_int_in[t], wind_est_in[t],
+                                               rotor[t], torque[t])
+        est_speed_out[t] = est_w
+        est_int_out[t] = est_i
+        wind_est_out[t] = v_hat
+        power_out[t] = torque[t] * (gearbox * rotor[t]) * eta
+        thrust_out[t] = (q_coef * v * v) * ct[s]
+        ct_out[t] = ct[s]
+        wind_out[t] = v
+        parked = out_of_service[s]
+        avail_out[t] = 0.0 if parked else available_power_w(est, v_hat)
+        sat_out[t] = saturated(curve, greedy[s], track[s], pitch[t], margin) & (not parked)
+        in_service_out[t] = not parked
+
+
+_BLOCK_TURBINES = 512  # turbines per pass of the control kernel: its scratch rows stay in L1/L2
+
+
+@njit(cache=True, error_model="numpy")
+def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
+    """One control step of farms ``b0 .. b1 - 1``, a block of farms at a time.
+
+    Each block takes four passes over its turbines: the wind and the table gather, the
+    physics substep(s), the estimator's gather, the estimator and the measurements. The
+    gathers are scalar loops; the two physics passes read only contiguous rows and
+    compile to SIMD (see :func:`vectorizer_options`). Each turbine still sees the same
+    operations in the same order as the numpy reference, so the bits are unchanged.
+    """
+    radius, eta, n_substeps, k, control_dt, rated_power = c[0], c[1], int(c[7]), int(c[8]), c[9], c[10]
+    nt = old.shape[2]
+    per_block = max(1, _BLOCK_TURBINES // nt)
+    size = min(per_block, b1 - b0) * nt
+    wind, cp, ct, cp_est = np.empty(size), np.empty(size), np.empty(size), np.empty(size)
+    p_over_eta, greedy, track = np.empty(size), np.empty(size), np.empty(size)
+    parked = np.empty(size, dtype=np.bool_)
     wind_tick, wind_rate = wake[_WTICK], wake[_WRATE]
-    feathered = law.max_pitch_rad
+    src = old.reshape((old.shape[0], old.shape[1] * nt))
+    dst = new.reshape((new.shape[0], new.shape[1] * nt))
+    flg = flags.reshape((flags.shape[0], flags.shape[1] * nt))
+    dem, rotor, pitch, wind_est = dst[_DEM], dst[_RS], dst[_PITCH], src[_VEST]
+    for f0 in range(b0, b1, per_block):
+        f1 = min(f0 + per_block, b1)
+        lo, hi = f0 * nt, f1 * nt
+        for b in range(f0, f1):
+            phase = float(steps[b] % k)
+            limit = time_s[b] + TRIP_TOL_S
+            for i in range(nt):
+                t = b * nt + i
+                s = t - lo
+                v = wind_tick[b, i] + wind_rate[b, i] * phase
+                wind[s] = v
+                power_demand = np.minimum(np.maximum(demand[b, i], 0.0), rated_power)
+                dem[t] = power_demand
+                p_over_eta[s] = power_demand / eta
+                parked[s] = trip[b, i] <= limit
+                cp[s], ct[s] = _lookup_cp_ct(c, coeffs, src[_RS, t] * (radius / v), src[_PITCH, t])
+        _substep(c, src, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
+        for _ in range(n_substeps - 1):
+            for t in range(lo, hi):
+                cp[t - lo], ct[t - lo] = _lookup_cp_ct(c, coeffs, rotor[t] * (radius / wind[t - lo]), pitch[t])
+            _substep(c, dst, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
+        for t in range(lo, hi):
+            rotor[t] = np.maximum(rotor[t], 1e-2)
+            cp_est[t - lo] = _lookup_cp_ct(c, coeffs, rotor[t] * (radius / wind_est[t]), pitch[t])[0]
+        _estimate(c, src, dst, flg, lo, hi, wind, cp_est, ct, parked, greedy, track)
     for b in range(b0, b1):
-        phase = float(steps[b] % k)
-        now = time_s[b]
-        for i in range(old.shape[2]):
-            v = wind_tick[b, i] + wind_rate[b, i] * phase
-            q = q_coef * v * v
-            qv = q * v
-            r_over_v = radius / v
-            power_demand = np.minimum(np.maximum(demand[b, i], 0.0), rated_power)
-            p_over_eta = power_demand / eta
-            rotor_speed = rotor_in[b, i]
-            gen_speed_filt = gen_filt_in[b, i]
-            torque = torque_in[b, i]
-            pitch = pitch_in[b, i]
-            pitch_int = pitch_int_in[b, i]
-            out_of_service = trip[b, i] <= now + TRIP_TOL_S
-            ct = 0.0
-            greedy = 0.0
-            track = 0.0
-            for _ in range(n_substeps):
-                tsr = rotor_speed * r_over_v
-                cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, tsr, pitch)
-                cp, ct = cp_ct_at(coeffs, cell, fu, fw)
-                aero = qv * cp / rotor_speed
-                gen_speed_filt = gen_speed_filt + filter_alpha * (gearbox * rotor_speed - gen_speed_filt)
-                cmd, greedy, track = torque_command_nm(curve, gen_speed_filt, pitch, p_over_eta)
-                torque = rate_limited(torque, cmd, torque_step)
-                new_pitch, new_int = pitch_step(law, pitch, pitch_int, gen_speed_filt)
-                # breaker open: no torque, feather at the rate limit, integrator held
-                feather = rate_limited(pitch, feathered, law.max_step_rad)
-                torque = 0.0 if out_of_service else torque
-                pitch_int = pitch_int if out_of_service else new_int
-                pitch = feather if out_of_service else new_pitch
-                rotor_speed = rotor_speed + dt_over_j * (aero - gearbox * torque)
-            rotor_speed = np.maximum(rotor_speed, 1e-2)
-            wind_est = wind_est_in[b, i]
-            tsr_est = rotor_speed * (radius / wind_est)
-            cell, fu, fw = table_cell(tsr0, inv_dtsr, pitch0, inv_dpitch, n_tsr, n_pitch, tsr_est, pitch)
-            cp_est = cp_at(coeffs, cell, fu, fw)
-            est_w, est_i, v_hat = estimator_update(est, cp_est, est_speed_in[b, i], est_int_in[b, i], wind_est,
-                                                   rotor_speed, torque)
-            rotor_out[b, i] = rotor_speed
-            gen_filt_out[b, i] = gen_speed_filt
-            torque_out[b, i] = torque
-            pitch_out[b, i] = pitch
-            pitch_int_out[b, i] = pitch_int
-            est_speed_out[b, i] = est_w
-            est_int_out[b, i] = est_i
-            wind_est_out[b, i] = v_hat
-            demand_out[b, i] = power_demand
-            power_out[b, i] = torque * (gearbox * rotor_speed) * eta
-            thrust_out[b, i] = q * ct
-            ct_out[b, i] = ct
-            wind_out[b, i] = v
-            avail = available_power_w(est, v_hat)
-            avail_out[b, i] = 0.0 if out_of_service else avail
-            sat_out[b, i] = saturated(curve, greedy, track, pitch, margin) & (not out_of_service)
-            in_service_out[b, i] = not out_of_service
         steps[b] += 1
         time_s[b] += control_dt
 
