@@ -94,10 +94,47 @@ def wake_constants(m: "FarmModel") -> np.ndarray:
 
 
 # ---------------------------------------------------------------------- control step
-@njit(cache=True, inline="always")
-def _lookup_cp_ct(c, coeffs, tsr, pitch):  # pragma: no cover - compiled
-    cell, fu, fw = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch)
-    return cp_ct_at(coeffs, cell, fu, fw)
+@njit(cache=True, error_model="numpy")
+def _positions(c, rotor, wind, wind_offset, pitch, lo, hi, cell, fu, fw):  # pragma: no cover - compiled
+    """Table cells of turbines ``lo .. hi - 1`` at tip-speed ratio ``rotor[t] R / wind[t - wind_offset]``
+    and ``pitch[t]``, into scratch rows indexed from ``lo``: index arithmetic only, SIMD."""
+    radius = c[0]
+    for s in range(np.uint64(hi - lo)):  # unsigned indices: no negative-index wrap, so affine to LLVM
+        t = np.uint64(lo) + s
+        tsr = rotor[t] * (radius / wind[t - np.uint64(wind_offset)])
+        cell[s], fu[s], fw[s] = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch[t])
+
+
+@njit(cache=True)
+def _gather(coeffs, n, cell, fu, fw, cp, ct):  # pragma: no cover - compiled
+    """Cp and Ct of ``n`` table cells: the data-dependent loads, a scalar loop of its own."""
+    for s in range(n):
+        cp[s], ct[s] = cp_ct_at(coeffs, cell[s], fu[s], fw[s])
+
+
+@njit(cache=True)
+def _gather_cp(coeffs, n, cell, fu, fw, cp):  # pragma: no cover - compiled
+    for s in range(n):
+        cp[s] = cp_at(coeffs, cell[s], fu[s], fw[s])
+
+
+@njit(cache=True, error_model="numpy")
+def _prepare(c, wind_tick, wind_rate, phase, demand, dem_out, lo, hi, wind, power_over_eta):  # pragma: no cover
+    """The rotor wind between wake ticks and the clipped demands of turbines ``lo .. hi - 1``, SIMD."""
+    eta, rated_power = c[1], c[10]
+    for s in range(np.uint64(hi - lo)):
+        t = np.uint64(lo) + s
+        wind[s] = wind_tick[t] + wind_rate[t] * phase[s]
+        power_demand = np.minimum(np.maximum(demand[s], 0.0), rated_power)
+        dem_out[t] = power_demand
+        power_over_eta[s] = power_demand / eta
+
+
+@njit(cache=True, error_model="numpy")
+def _clamp_rotor(rotor, lo, hi):  # pragma: no cover - compiled
+    for s in range(np.uint64(hi - lo)):
+        t = np.uint64(lo) + s
+        rotor[t] = np.maximum(rotor[t], 1e-2)
 
 
 @njit(cache=True, error_model="numpy")
@@ -126,7 +163,7 @@ def _substep(c, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, gree
         new_pitch, new_int = pitch_step(law, pitch, pitch_int_in[t], gen_speed_filt)
         # breaker open: no torque, feather at the rate limit, integrator held
         feather = rate_limited(pitch, feathered, law.max_step_rad)
-        parked = out_of_service[s]
+        parked = out_of_service[s] != 0.0
         torque = 0.0 if parked else torque
         pitch_int_out[t] = pitch_int_in[t] if parked else new_int
         pitch_out[t] = feather if parked else new_pitch
@@ -158,7 +195,7 @@ def _estimate(c, src, dst, flags, lo, hi, wind, cp_est, ct, out_of_service, gree
         thrust_out[t] = (q_coef * v * v) * ct[s]
         ct_out[t] = ct[s]
         wind_out[t] = v
-        parked = out_of_service[s]
+        parked = out_of_service[s] != 0.0
         avail_out[t] = 0.0 if parked else available_power_w(est, v_hat)
         sat_out[t] = saturated(curve, greedy[s], track[s], pitch[t], margin) & (not parked)
         in_service_out[t] = not parked
@@ -171,49 +208,50 @@ _BLOCK_TURBINES = 512  # turbines per pass of the control kernel: its scratch ro
 def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
     """One control step of farms ``b0 .. b1 - 1``, a block of farms at a time.
 
-    Each block takes four passes over its turbines: the wind and the table gather, the
-    physics substep(s), the estimator's gather, the estimator and the measurements. The
-    gathers are scalar loops; the two physics passes read only contiguous rows and
-    compile to SIMD (see :func:`vectorizer_options`). Each turbine still sees the same
-    operations in the same order as the numpy reference, so the bits are unchanged.
+    Each block makes passes over its turbines: the wind and demands, the table cells, the
+    table gather, the physics substep(s), then the estimator's cells, gather, and update
+    with the measurements. Only the gathers (data-dependent loads) are scalar loops; every
+    other pass reads contiguous rows and compiles to SIMD (see :func:`vectorizer_options`).
+    Each turbine still sees the same operations in the same order as the numpy reference,
+    so the bits are unchanged.
     """
-    radius, eta, n_substeps, k, control_dt, rated_power = c[0], c[1], int(c[7]), int(c[8]), c[9], c[10]
+    n_substeps, k, control_dt = int(c[7]), int(c[8]), c[9]
     nt = old.shape[2]
     per_block = max(1, _BLOCK_TURBINES // nt)
     size = min(per_block, b1 - b0) * nt
-    wind, cp, ct, cp_est = np.empty(size), np.empty(size), np.empty(size), np.empty(size)
-    p_over_eta, greedy, track = np.empty(size), np.empty(size), np.empty(size)
-    parked = np.empty(size, dtype=np.bool_)
-    wind_tick, wind_rate = wake[_WTICK], wake[_WRATE]
+    scratch = np.empty((12, size))  # one allocation: at one farm each costs as much as a pass
+    wind, cp, ct, cell, fu, fw = scratch[0], scratch[1], scratch[2], scratch[3], scratch[4], scratch[5]
+    p_over_eta, greedy, track, phase, dem_in, parked = scratch[6], scratch[7], scratch[8], scratch[9], scratch[10], scratch[11]
     src = old.reshape((old.shape[0], old.shape[1] * nt))
     dst = new.reshape((new.shape[0], new.shape[1] * nt))
     flg = flags.reshape((flags.shape[0], flags.shape[1] * nt))
-    dem, rotor, pitch, wind_est = dst[_DEM], dst[_RS], dst[_PITCH], src[_VEST]
+    flat_wake = wake.reshape((wake.shape[0], wake.shape[1] * nt))
+    wind_tick, wind_rate = flat_wake[_WTICK], flat_wake[_WRATE]
+    rotor, pitch = dst[_RS], dst[_PITCH]
     for f0 in range(b0, b1, per_block):
         f1 = min(f0 + per_block, b1)
         lo, hi = f0 * nt, f1 * nt
-        for b in range(f0, f1):
-            phase = float(steps[b] % k)
+        n = hi - lo
+        for b in range(f0, f1):  # the per-farm clock, and the demands (any layout) as a row
+            farm_phase = float(steps[b] % k)
             limit = time_s[b] + TRIP_TOL_S
             for i in range(nt):
-                t = b * nt + i
-                s = t - lo
-                v = wind_tick[b, i] + wind_rate[b, i] * phase
-                wind[s] = v
-                power_demand = np.minimum(np.maximum(demand[b, i], 0.0), rated_power)
-                dem[t] = power_demand
-                p_over_eta[s] = power_demand / eta
-                parked[s] = trip[b, i] <= limit
-                cp[s], ct[s] = _lookup_cp_ct(c, coeffs, src[_RS, t] * (radius / v), src[_PITCH, t])
+                s = (b - f0) * nt + i
+                phase[s] = farm_phase
+                parked[s] = 1.0 if trip[b, i] <= limit else 0.0
+                dem_in[s] = demand[b, i]
+        _prepare(c, wind_tick, wind_rate, phase, dem_in, dst[_DEM], lo, hi, wind, p_over_eta)
+        _positions(c, src[_RS], wind, lo, src[_PITCH], lo, hi, cell, fu, fw)
+        _gather(coeffs, n, cell, fu, fw, cp, ct)
         _substep(c, src, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
         for _ in range(n_substeps - 1):
-            for t in range(lo, hi):
-                cp[t - lo], ct[t - lo] = _lookup_cp_ct(c, coeffs, rotor[t] * (radius / wind[t - lo]), pitch[t])
+            _positions(c, rotor, wind, lo, pitch, lo, hi, cell, fu, fw)
+            _gather(coeffs, n, cell, fu, fw, cp, ct)
             _substep(c, dst, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
-        for t in range(lo, hi):
-            rotor[t] = np.maximum(rotor[t], 1e-2)
-            cp_est[t - lo] = _lookup_cp_ct(c, coeffs, rotor[t] * (radius / wind_est[t]), pitch[t])[0]
-        _estimate(c, src, dst, flg, lo, hi, wind, cp_est, ct, parked, greedy, track)
+        _clamp_rotor(rotor, lo, hi)
+        _positions(c, rotor, src[_VEST], 0, pitch, lo, hi, cell, fu, fw)
+        _gather_cp(coeffs, n, cell, fu, fw, phase)  # phase's row is free now: the estimator's Cp
+        _estimate(c, src, dst, flg, lo, hi, wind, phase, ct, parked, greedy, track)
     for b in range(b0, b1):
         steps[b] += 1
         time_s[b] += control_dt
@@ -264,10 +302,9 @@ def _direction_at(times, dirs, t):  # pragma: no cover - compiled; inflow.direct
 
 
 @njit(cache=True)
-def _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, dynamic, arrival, u_adv):  # pragma: no cover
-    """Streamwise and crosswind offset of rotor i from rotor j along the wake's axis."""
-    if not dynamic:
-        return stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
+def _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, arrival, u_adv):  # pragma: no cover
+    """Streamwise and crosswind offset of rotor i from rotor j along the wake's axis at ``arrival``,
+    for a farm whose direction changes (a fixed direction uses the initial frame, inline)."""
     rx = xy[b, i, 0] - xy[b, j, 0]
     ry = xy[b, i, 1] - xy[b, j, 1]
     phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
@@ -315,7 +352,10 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
             for j in range(nt):
                 if j == i:
                     continue
-                dx, dy = _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, dynamic, arrival, u_adv)
+                if dynamic:
+                    dx, dy = _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, arrival, u_adv)
+                else:  # inline: a call with this many array arguments costs more than the pair test
+                    dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
                 if not dx > 1.0:  # i is not downstream of j
                     continue
                 if model_id == 0:

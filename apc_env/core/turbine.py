@@ -173,27 +173,33 @@ def aero_torque_thrust(
 
 @generic
 def table_cell(tsr0: float, inv_dtsr: float, pitch0: float, inv_dpitch: float, n_tsr: float, n_pitch: float,
-               tsr: float, pitch_rad: float) -> tuple[int, float, float]:
-    """Cell index and fractions of one (tsr, pitch) query: the scalar form of :meth:`AeroTable.lookup`.
+               tsr: float, pitch_rad: float) -> tuple[float, float, float]:
+    """Cell index (a whole float) and fractions of one (tsr, pitch) query: the scalar form of
+    :meth:`AeroTable.lookup`.
 
-    The same clipping and the same arithmetic, so that a kernel's lookup equals numpy's bitwise.
+    The same clipping and the same arithmetic, so that a kernel's lookup equals numpy's
+    bitwise: for the clipped u >= 0, ``floor`` is ``modf``'s whole part, and the index is
+    formed in floats and converted once, as numpy does. Float-only, so a loop of these
+    compiles to SIMD.
     """
     u = min(max((tsr - tsr0) * inv_dtsr, 0.0), n_tsr - 1.000001)
     w = min(max((pitch_rad - pitch0) * inv_dpitch, 0.0), n_pitch - 1.000001)
-    i = int(u)
-    j = int(w)
-    return i * (int(n_pitch) - 1) + j, u - i, w - j
+    i = np.floor(u)
+    j = np.floor(w)
+    return i * (n_pitch - 1.0) + j, u - i, w - j
 
 
 @generic
-def cp_ct_at(coeffs: np.ndarray, cell: int, fu: float, fw: float) -> tuple[float, float]:
-    """Power and thrust coefficients of one table cell at fractions (fu, fw)."""
-    cp = coeffs[cell, 0] + fu * (coeffs[cell, 1] + fw * coeffs[cell, 3]) + fw * coeffs[cell, 2]
-    ct = coeffs[cell, 4] + fu * (coeffs[cell, 5] + fw * coeffs[cell, 7]) + fw * coeffs[cell, 6]
+def cp_ct_at(coeffs: np.ndarray, cell: float, fu: float, fw: float) -> tuple[float, float]:
+    """Power and thrust coefficients of one table cell (:func:`table_cell`) at fractions (fu, fw)."""
+    k = int(cell)
+    cp = coeffs[k, 0] + fu * (coeffs[k, 1] + fw * coeffs[k, 3]) + fw * coeffs[k, 2]
+    ct = coeffs[k, 4] + fu * (coeffs[k, 5] + fw * coeffs[k, 7]) + fw * coeffs[k, 6]
     return cp, ct
 
 
 @generic
-def cp_at(coeffs: np.ndarray, cell: int, fu: float, fw: float) -> float:
+def cp_at(coeffs: np.ndarray, cell: float, fu: float, fw: float) -> float:
     """Power coefficient only (the estimator's lookup)."""
-    return coeffs[cell, 0] + fu * (coeffs[cell, 1] + fw * coeffs[cell, 3]) + fw * coeffs[cell, 2]
+    k = int(cell)
+    return coeffs[k, 0] + fu * (coeffs[k, 1] + fw * coeffs[k, 3]) + fw * coeffs[k, 2]
