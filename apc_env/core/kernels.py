@@ -32,7 +32,7 @@ from .numba_cache import invalidate_stale_cache
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, table_cell
 from .wake import gauss, jensen
-from .wake.turbulence import CrespoConstants, added_turbulence, wake_turbulence_sigma_m_s
+from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
 
 if TYPE_CHECKING:
     from .farm import FarmModel
@@ -344,6 +344,8 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
         u_adv = advection * u
         ambient_ti = ti0[b]
         threshold = overlap_threshold / u
+        x0_min, growth = gauss.cutoff_terms(gc, ambient_ti, diameter)  # per farm, not per pair
+        ambient_factor = ambient_ti**cr.ti_initial
         arrival = time_s[b] + k * control_dt
         for i in range(nt):
             sumsq[:] = 0.0
@@ -359,7 +361,7 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                 if not dx > 1.0:  # i is not downstream of j
                     continue
                 if model_id == 0:
-                    cutoff = gauss.lateral_cutoff_m(gc, dx, ambient_ti, diameter)
+                    cutoff = gauss.cutoff_from_terms(gc, dx, x0_min, growth, diameter)
                 else:
                     cutoff = jensen.lateral_cutoff_m(jc, dx, ambient_ti, diameter)
                 if not np.abs(dy) < cutoff:
@@ -386,7 +388,7 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                     if deficit > threshold:
                         overlapped += 1
                     sumsq[p] += deficit * deficit
-                ti_add = (overlapped * (1.0 / npts)) * added_turbulence(cr, ct_up, ambient_ti, dx, diameter)
+                ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
                 ti_max = np.maximum(ti_max, ti_add)
                 waked = True
             factor = 1.0

@@ -61,6 +61,22 @@ def point_deficit(amplitude, shape, r2_m2):
 
 
 @generic
+def cutoff_terms(g: GaussConstants, ambient_ti, diameter_m: float):
+    """The per-farm part of :func:`lateral_cutoff_m`: (earliest far-wake onset x0_min, growth rate
+    of the widest wake). The compiled wake tick computes it once per farm, not per pair."""
+    ti_max = np.sqrt(ambient_ti * ambient_ti + g.cutoff_added_turbulence * g.cutoff_added_turbulence)
+    x0_min = diameter_m / (1.4142135623730951 * (4.0 * g.alpha * ti_max + 2.0 * g.beta))
+    return x0_min, g.ka * ti_max + g.kb
+
+
+@generic
+def cutoff_from_terms(g: GaussConstants, dx_m, x0_min, growth, diameter_m: float):
+    """:func:`lateral_cutoff_m` from its per-farm terms (:func:`cutoff_terms`)."""
+    sigma_max = growth * np.maximum(dx_m - x0_min, 0.0) + 0.354 * diameter_m
+    return 0.5 * diameter_m + g.lateral_cutoff_sigmas * sigma_max
+
+
+@generic
 def lateral_cutoff_m(g: GaussConstants, dx_m, ambient_ti, diameter_m: float):
     """Lateral distance beyond which a pair's deficit is negligible, so the pair is dropped.
 
@@ -69,7 +85,5 @@ def lateral_cutoff_m(g: GaussConstants, dx_m, ambient_ti, diameter_m: float):
     onset (Ct -> 1) and the widest initial width (0.354 D at Ct -> 1). Beyond R plus
     ``lateral_cutoff_sigmas`` of that width the deficit is below exp(-8) of its peak.
     """
-    ti_max = np.sqrt(ambient_ti * ambient_ti + g.cutoff_added_turbulence * g.cutoff_added_turbulence)
-    x0_min = diameter_m / (1.4142135623730951 * (4.0 * g.alpha * ti_max + 2.0 * g.beta))
-    sigma_max = (g.ka * ti_max + g.kb) * np.maximum(dx_m - x0_min, 0.0) + 0.354 * diameter_m
-    return 0.5 * diameter_m + g.lateral_cutoff_sigmas * sigma_max
+    x0_min, growth = cutoff_terms(g, ambient_ti, diameter_m)
+    return cutoff_from_terms(g, dx_m, x0_min, growth, diameter_m)

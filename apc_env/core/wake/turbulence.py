@@ -28,8 +28,15 @@ def constants(p) -> CrespoConstants:
 @generic
 def added_turbulence(c: CrespoConstants, ct, ambient_ti, dx_m, diameter_m: float):
     """Crespo-Hernandez wake-added turbulence intensity at dx behind a rotor of thrust Ct."""
+    return added_turbulence_scaled(c, ct, ambient_ti**c.ti_initial, dx_m, diameter_m)
+
+
+@generic
+def added_turbulence_scaled(c: CrespoConstants, ct, ambient_factor, dx_m, diameter_m: float):
+    """:func:`added_turbulence` given ``TI0 ** ti_initial``, which the compiled wake tick raises
+    once per farm rather than per pair (the same product, so the same bits)."""
     a = 0.5 * (1.0 - np.sqrt(1.0 - np.minimum(np.maximum(ct, 0.0), 0.9999)))
-    return c.ti_constant * a**c.ti_ai * ambient_ti**c.ti_initial * (np.maximum(dx_m, 1.0) / diameter_m) ** c.ti_downstream
+    return c.ti_constant * a**c.ti_ai * ambient_factor * (np.maximum(dx_m, 1.0) / diameter_m) ** c.ti_downstream
 
 
 @generic
