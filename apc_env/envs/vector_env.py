@@ -245,8 +245,11 @@ class WakedFarmVectorEnv(VectorEnv):
         info: dict[str, Any] = {}
         if not self.info_keys:
             return info
-        values = b.info_arrays(copy=True)
-        values.update((key, value.copy()) for key, value in b.reward_terms.items() if key in self.info_keys)
+        # No copies: the core writes each step's blocks anew and never into a block someone
+        # still holds (FarmState.new_blocks), and the farm arrays and reward terms are new
+        # arrays every step, so these views keep their values after later steps.
+        values = b.info_arrays()
+        values.update((key, value) for key, value in b.reward_terms.items() if key in self.info_keys)
         for key in self.info_keys:
             info[key] = values[key]
             info["_" + key] = mask.copy()
