@@ -16,6 +16,7 @@ import tempfile
 import time
 from typing import Any, Callable
 
+import numba
 import numpy as np
 
 from ..core import FarmConditions, FarmModel, SimParams, grid_layout
@@ -145,10 +146,10 @@ def single_env(steps: int) -> float:
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
 
 
-def vector_env(num_envs: int, steps: int) -> float:
+def vector_env(num_envs: int, steps: int, sim: SimParams | None = None) -> float:
     from ..envs import WakedFarmVectorEnv
 
-    env = WakedFarmVectorEnv(num_envs, scenario="paper_13")
+    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if sim is None else {"sim": sim}))
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
     env.step(actions[0])  # warm: the first step loads the compiled kernels
@@ -218,15 +219,32 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     n1, big, nb, ncp, nr, nv = (200, 64, 5, 2000, 3, 20) if quick else (20_000, 1024, 300, 50_000, 20, 300)
     mem_sizes = (64,) if quick else (1024, 16_384)
     rows: list[dict[str, Any]] = []
+    print(f"numba threads: {numba.get_num_threads()}, from {SimParams().parallel_min_farms} farms on (the default)")
     print("| measure | median | / CartPole | target | met |\n|---|---|---|---|---|")
     yard: dict[str, float] = {}
 
-    def add(what: str, value: float, unit: str, target: float | None = None, lower: bool = False,
-            versus: str | None = None, ratio_target: float | None = None) -> None:
-        """One row; ``target`` an absolute figure, ``ratio_target`` a share of the ``versus`` yardstick."""
+    yard_fns = {"raw": lambda: cartpole(ncp // 2), "vec": lambda: cartpole_vector(big, nv)}
+
+    def add(what: str, measure: Callable[[], float] | float, unit: str, target: float | None = None,
+            lower: bool = False, versus: str | None = None, ratio_target: float | None = None) -> None:
+        """One row; ``target`` an absolute figure, ``ratio_target`` a share of the ``versus`` yardstick.
+
+        A row with a yardstick measures it again beside each repeat and reports the median of
+        the repeat-by-repeat ratios: on a shared machine whose speed drifts within minutes, a
+        ratio of two medians taken a minute apart measures the drift as much as the code.
+        """
         if quick:  # a smoke run's figures are not measurements
             target = ratio_target = None
-        ratio_value = None if versus is None else value / yard[versus]
+        if callable(measure):
+            values, ratios = [], []
+            for _ in range(reps):
+                values.append(measure())
+                if versus is not None:
+                    ratios.append(values[-1] / yard_fns[versus]())
+            value = float(np.median(values))
+            ratio_value = float(np.median(ratios)) if ratios else None
+        else:
+            value, ratio_value = measure, None
         if ratio_target is not None:
             met = "yes" if ratio_value >= ratio_target else "NO"
             tgt = f">= {ratio_target:.3g} x CartPole"
@@ -241,38 +259,40 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     add("CartPole-v1, raw steps (yardstick)", yard["raw"], "steps/s")
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
-    add("core, 1 farm", _median(lambda: core(1, n1), reps), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms", _median(lambda: core(big, nb), reps), "farm steps/s", versus="vec", ratio_target=0.25)
-    add(f"core, {big} farms, numba threads (prange)", _median(lambda: core(big, nb, SimParams(parallel_min_farms=1)), reps),
-        "farm steps/s", versus="vec")
-    add("core, 1 farm, 2 physics substeps", _median(lambda: core(1, n1, SimParams(n_substeps=2)), reps),
+    add("core, 1 farm", lambda: core(1, n1), "farm steps/s", 100_000, versus="raw")
+    add(f"core, {big} farms", 
+        lambda: core(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
+    add(f"core, {big} farms, one thread", lambda: core(big, nb, SimParams(parallel_min_farms=0)), "farm steps/s",
+        versus="vec")
+    add("core, 1 farm, 2 physics substeps", lambda: core(1, n1, SimParams(n_substeps=2)), "farm steps/s", versus="raw")
+    add("core, 1 farm, direction turn and a turbine out", lambda: core(1, n1, cond=farm_conditions(1, **_events(1))),
         "farm steps/s", versus="raw")
-    add("core, 1 farm, direction turn and a turbine out", _median(lambda: core(1, n1, cond=farm_conditions(1, **_events(1))), reps),
-        "farm steps/s", versus="raw")
-    add("core, 1 farm, Jensen wake", _median(lambda: core(1, n1, SimParams(wake=_jensen())), reps), "farm steps/s", versus="raw")
-    add("core, 1 farm 5 x 5 at 5 D", _median(lambda: core(1, n1 // 4, cond=farm_conditions(1, 5, 5)), reps), "farm steps/s", versus="raw")
+    add("core, 1 farm, Jensen wake", lambda: core(1, n1, SimParams(wake=_jensen())), "farm steps/s", versus="raw")
+    add("core, 1 farm 5 x 5 at 5 D", lambda: core(1, n1 // 4, cond=farm_conditions(1, 5, 5)), "farm steps/s", versus="raw")
     add("core, 1 farm of 80 (10 x 8 at 7 D, Horns Rev 1 size)",
-        _median(lambda: core(1, max(n1 // 40, 50), cond=farm_conditions(1, 10, 8, 7.0, 10.0)), reps), "farm steps/s", versus="raw")
-    add(f"core, {big // 16} farms of 80", _median(lambda: core(big // 16, max(nb // 10, 5), cond=farm_conditions(big // 16, 10, 8, 7.0, 10.0), episode_s=200.0), reps),
+        lambda: core(1, max(n1 // 40, 50), cond=farm_conditions(1, 10, 8, 7.0, 10.0)), "farm steps/s", versus="raw")
+    add(f"core, {big // 16} farms of 80",
+        lambda: core(big // 16, max(nb // 10, 5), cond=farm_conditions(big // 16, 10, 8, 7.0, 10.0), episode_s=200.0),
         "farm steps/s", versus="vec")
-    add("core, 1 farm, numpy reference", _median(lambda: core(1, max(n1 // 10, 100), SimParams(backend="numpy")), reps),
+    add("core, 1 farm, numpy reference", lambda: core(1, max(n1 // 10, 100), SimParams(backend="numpy")),
         "farm steps/s", versus="raw")
-    add(f"core, {big} farms, numpy reference", _median(lambda: core(big, max(nb // 5, 5), SimParams(backend="numpy")), reps),
+    add(f"core, {big} farms, numpy reference", lambda: core(big, max(nb // 5, 5), SimParams(backend="numpy")),
         "farm steps/s", versus="vec")
     for n in mem_sizes:
         add(f"core state per farm at {n:,} farms (3 x 3, 1000 s)", core_state_kb_per_farm(n), "kB", 64, lower=True)
-    add("core reset to steady state, 1 farm", core_reset_ms(reps), "ms", 50, lower=True)
+    add("core reset to steady state, 1 farm", lambda: core_reset_ms(1), "ms", 50, lower=True)
     if not quick:
         add("first wake tick from a fresh process, empty numba cache (compile)", first_step_s(cold=True), "s")
         add("first wake tick from a fresh process, numba cache on disk", _median(lambda: first_step_s(cold=False), 3), "s")
-    add("single env via gymnasium.make", _median(lambda: single_env(n1 // 4), reps), "steps/s", versus="raw",
-        ratio_target=1 / 6)
-    add(f"vector env, {big} farms", _median(lambda: vector_env(big, nb), reps), "farm steps/s", versus="vec",
-        ratio_target=0.25)
-    add("PettingZoo parallel env", _median(lambda: parallel(n1 // 4), reps), "steps/s", 10_000, versus="raw")
-    add("env reset, paper_13", _median(lambda: env_reset_ms("paper_13", nr), reps), "ms", 20, lower=True)
-    add("env reset, train_3x3 (draw + fluctuations)", _median(lambda: env_reset_ms("train_3x3", nr), reps), "ms", 20, lower=True)
-    add("render rgb_array, 960 x 400 (step + frame)", _median(lambda: render_fps(5 if quick else 100), reps), "frames/s", 30)
+    add("single env via gymnasium.make", lambda: single_env(n1 // 4), "steps/s", versus="raw", ratio_target=1 / 6)
+    add(f"vector env, {big} farms",
+        lambda: vector_env(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
+    add(f"vector env, {big} farms, one thread", lambda: vector_env(big, nb, SimParams(parallel_min_farms=0)),
+        "farm steps/s", versus="vec")
+    add("PettingZoo parallel env", lambda: parallel(n1 // 4), "steps/s", 10_000, versus="raw")
+    add("env reset, paper_13", lambda: env_reset_ms("paper_13", nr), "ms", 20, lower=True)
+    add("env reset, train_3x3 (draw + fluctuations)", lambda: env_reset_ms("train_3x3", nr), "ms", 20, lower=True)
+    add("render rgb_array, 960 x 400 (step + frame)", lambda: render_fps(5 if quick else 100), "frames/s", 30)
     if quick:
         print("(quick run: a smoke test, the figures are not representative)")
     return rows

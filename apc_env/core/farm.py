@@ -46,10 +46,12 @@ class SimParams:
 
     ``backend``: ``"numba"`` (compiled kernels, the default) or ``"numpy"`` (the readable
     reference the kernels are tested against). ``parallel_min_farms``: the compiled kernels
-    run over farms in numba's parallel threads from this batch size on; 0 (the default)
-    never. On this project's shared 2-core machines the threads lose (a barrier every
-    control step waits for a descheduled thread; see the README's speed table), so they are
-    opt-in, for a dedicated multi-core machine.
+    (and the env's compiled adapters) run over farms in numba's threads from this batch
+    size on; 0 never. The default, 512 farms, is where the threads pay on a quiet 2-core
+    machine; smaller batches (training envs, evaluation, each leaderboard worker) stay
+    serial, where a barrier per step costs more than it saves. A forked child or a second
+    Python thread always runs the serial kernels (numba's threads are not fork-safe). On a
+    machine shared with other busy processes, set 0 (or ``NUMBA_NUM_THREADS=1``).
     """
 
     turbine: TurbineParams = field(default_factory=TurbineParams)
@@ -61,7 +63,7 @@ class SimParams:
     n_substeps: int = 1
     wake_dt_s: float = 1.0
     backend: str = "numba"
-    parallel_min_farms: int = 0
+    parallel_min_farms: int = 512
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.control_dt_s) and self.control_dt_s > 0):
@@ -302,6 +304,11 @@ class FarmModel:
             self._kernels.wake_tick(state, mask)
         else:
             step_numpy.wake_tick(self, state, mask)
+
+    def parallel_kernels(self, n_farms: int) -> bool:
+        """Do compiled kernels over ``n_farms`` farms run in numba's threads in this process and thread?
+        (``SimParams.parallel_min_farms``; the env's compiled adapters follow the core.)"""
+        return self.compiled_control and self._kernels.parallel(n_farms)
 
     def static_geometry(self, state: FarmState) -> WakeGeometry:
         """The wake pairs of farms with a fixed wind direction (numpy path)."""

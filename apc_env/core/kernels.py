@@ -472,14 +472,15 @@ class KernelSet:
         self.points = np.ascontiguousarray(m.points, dtype=float)
         self.parallel_min_farms = m.sim.parallel_min_farms
 
-    def _parallel(self, n_farms: int) -> bool:
+    def parallel(self, n_farms: int) -> bool:
+        """Do kernels over ``n_farms`` farms run in numba's threads here (``SimParams.parallel_min_farms``)?"""
         return 0 < self.parallel_min_farms <= n_farms and threads_allowed()
 
     def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
         -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0."""
         ctl, flags = state.new_blocks()
-        kernel = _control_parallel if self._parallel(ctl.shape[1]) else _control_serial
+        kernel = _control_parallel if self.parallel(ctl.shape[1]) else _control_serial
         status = kernel(state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
                         self.control, self.coeffs)
         if status >= 0:
@@ -499,7 +500,7 @@ class KernelSet:
             fluct, lane, offset = _EMPTY_FLUCT, _EMPTY_LANE, _EMPTY_F2
         else:
             fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
-        kernel = _wake_parallel if self._parallel(farms.size) else _wake_serial
+        kernel = _wake_parallel if self.parallel(farms.size) else _wake_serial
         kernel(farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, dynamic,
                xi, fluct, lane, offset, state.time_s, self.wake, self.points)

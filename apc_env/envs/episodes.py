@@ -297,7 +297,8 @@ class EpisodeBatch:
         terms = np.empty((fused_kernels.N_REWARD_TERMS, num))
         prev_thrust, prev_pitch = np.empty(self._action_shape), np.empty(self._action_shape)
         ref_table = self.reference
-        fused_kernels.after_step(
+        threaded = self.model.parallel_kernels(num)
+        (fused_kernels.after_step_parallel if threaded else fused_kernels.after_step)(
             state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
             ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust, prev_pitch,
             power, ref, reward, terms)
@@ -350,7 +351,8 @@ class EpisodeBatch:
         s, ref_table = self.state, self.reference
         meas = np.stack(self.scada.measurements()) if self.scada.active else self._no_meas
         out = np.empty((self.num, self.layout.size), np.float32)
-        fused_kernels.observation(
+        kernel = fused_kernels.observation_parallel if self.model.parallel_kernels(self.num) else fused_kernels.observation
+        kernel(
             s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
             self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
             ref_table.params, len(self.layout.farm_features), out)

@@ -15,7 +15,7 @@ time); at many farms they make a dozen passes over (B, N) temporaries.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
@@ -138,16 +138,13 @@ def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, 
     return initial_w[b] if rel < -1e-9 else value
 
 
-@njit(cache=True)
-def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-               next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
-    """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
+_CHUNK_FARMS = 64  # farms per thread task of the parallel variants
 
-    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table
-    dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
-    the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
-    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
-    """
+
+@njit(cache=True)
+def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                      prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
+    """:func:`after_step` for farms ``b0 .. b1 - 1``."""
     p_row, f_row, th_row = rows[0], rows[1], rows[2]
     dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
     err_pct_per_w, gate_coef, gate_limit = consts[0], consts[1], consts[2]
@@ -157,7 +154,7 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
     work = np.empty(n)
     # a farm's rows are copied into these, not sliced: a view per farm costs more than its sums
     thrust, pitch = np.empty(n), np.empty(n)
-    for b in range(ctl.shape[1]):
+    for b in range(b0, b1):
         steps[b] += 1
         for i in range(n):
             work[i] = ctl[p_row, b, i]
@@ -193,20 +190,16 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
 
 
 @njit(cache=True)
-def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, farm_power_w,
-                table_w, start_s, initial_w, ref_params, n_farm, out):
-    """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
-
-    ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
-    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_farm`` 8 (v0) or 9 (v1).
-    """
+def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                       farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
+    """:func:`observation` for farms ``b0 .. b1 - 1``."""
     dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
     n = ctl.shape[2]
     n_feat = sources.shape[0]
     per_step = 1.0 / n_steps
     refs = np.empty(lags.size)
     farm = np.empty(9)
-    for b in range(ctl.shape[1]):
+    for b in range(b0, b1):
         for k in range(n_feat):
             src, row = sources[k, 0], sources[k, 1]
             base = k * n
@@ -232,3 +225,54 @@ def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, 
         off = n_feat * n
         for j in range(n_farm):
             out[b, off + j] = np.float32(farm[j] * inv_scale[off + j])
+
+
+# ---------------------------------------------------------------------- entry points
+@njit(cache=True)
+def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+               next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
+    """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
+
+    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table
+    dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
+    the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
+    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
+    """
+    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
+                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+
+
+@njit(cache=True, parallel=True)
+def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
+    """:func:`after_step` over farms in numba's threads (farms are independent: the same bits)."""
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        b0 = n * _CHUNK_FARMS
+        _after_step_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, rows, steps, table_w, start_s, initial_w,
+                          ref_params, consts, prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w,
+                          farm_reference_w, reward, terms)
+
+
+@njit(cache=True)
+def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, farm_power_w,
+                table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
+    """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
+
+    ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
+    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_farm`` 8 (v0) or 9 (v1).
+    """
+    _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
+                       n_steps, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+
+
+@njit(cache=True, parallel=True)
+def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                         farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
+    """:func:`observation` over farms in numba's threads."""
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        b0 = n * _CHUNK_FARMS
+        _observation_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
+                           signal_start_step, lags, n_steps, farm_power_w, table_w, start_s, initial_w, ref_params,
+                           n_farm, out)
