@@ -448,8 +448,13 @@ _THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
 
 
 def threads_allowed() -> bool:
-    """May this call run a parallel kernel? Main thread, and the process that owns numba's threads."""
-    if numba.get_num_threads() < 2 or threading.current_thread() is not threading.main_thread():
+    """May this call run a parallel kernel? Main thread, and the process that owns numba's threads.
+
+    Reads numba's configured thread count (``NUMBA_NUM_THREADS``), not ``get_num_threads()``,
+    which costs microseconds a call and is asked several times a step; a parallel kernel
+    run under ``numba.set_num_threads(1)`` still gives the same result.
+    """
+    if numba.config.NUMBA_NUM_THREADS < 2 or threading.current_thread() is not threading.main_thread():
         return False
     if not _THREAD_OWNER:
         _THREAD_OWNER.append(os.getpid())

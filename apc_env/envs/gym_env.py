@@ -213,10 +213,15 @@ class WakedFarmEnv(gym.Env):
         return b.observation()[0], b.info_single()
 
     def step(self, action: Any):
-        b = self._batch
-        if b.state is None:
+        if self._batch.state is None:
             raise RuntimeError("step() before reset(): call reset() first")
-        b.step(check_action(action, (self._n,)).reshape(1, self._n))
+        return self.step_checked(check_action(action, (self._n,)))
+
+    def step_checked(self, action: np.ndarray):
+        """:meth:`step` with an action already checked (float64 (N,)): the PettingZoo env checks
+        its agents' actions itself and steps through here, so each action is checked once."""
+        b = self._batch
+        b.step(action.reshape(1, self._n))
         if self._history is not None:
             self._record()
         return (

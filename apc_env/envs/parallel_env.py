@@ -131,11 +131,11 @@ class WakedFarmParallelEnv(ParallelEnv):
             raise RuntimeError("step() with no live agents: the episode has ended (or not started); call reset()")
         if not isinstance(actions, Mapping):
             raise ValueError(f"actions: expected a dict {{agent: action}} over env.agents, got {type(actions).__name__}")
-        if actions.keys() != set(self.agents):
+        if len(actions) != len(self.agents) or actions.keys() != set(self.agents):
             missing = sorted(set(self.agents) - actions.keys())
             extra = sorted(actions.keys() - set(self.agents))
             raise ValueError(f"actions: need exactly one per live agent; missing {missing}, unknown {extra}")
-        obs, reward, terminated, truncated, info = self.env.step(self._action_vector(actions))
+        obs, reward, terminated, truncated, info = self.env.step_checked(self._action_vector(actions))
         if self.local_thrust_weight:
             rewards_arr = reward - local_thrust_penalty(info["thrust_n"], self.local_thrust_weight)
             rewards = dict(zip(self.possible_agents, rewards_arr.tolist()))
