@@ -71,6 +71,28 @@ def test_fused_adapters_equal_numpy_bitwise_next_step_autoreset_and_masks():
     _run("train_3x3_short", 4, 70, episode_s=3.0, eval_start_s=1.0, signal_start_s=1.0)
 
 
+@pytest.mark.parametrize("scenario", ["paper_13", "test_field_scada"])
+def test_threaded_kernels_equal_numpy_bitwise(scenario):
+    """numba's threads over farms (core, adapters, and the one-pass adapters when there is no
+    SCADA) give the serial bits: 70 farms are three chunks of the core and two of the adapters."""
+    from apc_env.core import SimParams
+    from apc_env.core.kernels import threads_allowed
+
+    if not threads_allowed():
+        pytest.skip("numba's threads are not available in this process")
+    sim = SimParams(parallel_min_farms=1)
+    fused, _ = _pair(scenario, 70, sim=sim, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+    assert fused.model.parallel_kernels(70)
+    reference = WakedFarmVectorEnv(70, scenario, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0,
+                                   sim=SimParams(parallel_min_farms=0))
+    reference._batch.fused = False
+    rng = np.random.default_rng(2)
+    _same(fused.reset(seed=3), reference.reset(seed=3), f"{scenario} reset")
+    for t in range(25):
+        action = rng.uniform(-1.0, 1.0, fused.action_space.shape)
+        _same(fused.step(action), reference.step(action), f"{scenario} step {t}")
+
+
 def test_v0_keeps_its_numpy_reward():
     _run("paper_13", 2, 30, version=0, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
 

@@ -297,17 +297,24 @@ class EpisodeBatch:
         terms = np.empty((fused_kernels.N_REWARD_TERMS, num))
         prev_thrust, prev_pitch = np.empty(self._action_shape), np.empty(self._action_shape)
         ref_table = self.reference
+        step_args = (state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
+                     ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
+                     prev_pitch, power, ref, reward, terms)
         threaded = self.model.parallel_kernels(num)
-        (fused_kernels.after_step_parallel if threaded else fused_kernels.after_step)(
-            state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
-            ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust, prev_pitch,
-            power, ref, reward, terms)
+        obs = None
+        if threaded and not self.scada.active:  # both kernels in one threaded pass
+            obs = np.empty((num, self.layout.size), np.float32)
+            fused_kernels.after_step_observe_parallel(
+                *step_args, state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
+                self._lags, self.n_steps, len(self.layout.farm_features), obs)
+        else:
+            (fused_kernels.after_step_parallel if threaded else fused_kernels.after_step)(*step_args)
         self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
         self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
         self.reward_terms = dict(zip(self.reward_keys, terms))
         if self.scada.active:  # else the observation reads the state itself
             self.scada.push(self._turbine_measurements())
-        self._obs_cache = self._observation_fused()
+        self._obs_cache = self._observation_fused() if obs is None else obs
 
     def _reward_v0(self, error_w: np.ndarray, thrust_n: np.ndarray) -> None:
         """v0's reward: -(e / (N P_rated))^2 - thrust_weight * std(F_T) / 1e6 N."""

@@ -276,3 +276,20 @@ def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_sta
         _observation_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
                            signal_start_step, lags, n_steps, farm_power_w, table_w, start_s, initial_w, ref_params,
                            n_farm, out)
+
+
+@njit(cache=True, parallel=True)
+def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                                prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
+                                flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, n_farm,
+                                out):  # pragma: no cover
+    """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass (one barrier, not
+    two); only when the observation reads the state itself (no SCADA between the two)."""
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        b0 = n * _CHUNK_FARMS
+        b1 = min(b0 + _CHUNK_FARMS, ctl.shape[1])
+        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
