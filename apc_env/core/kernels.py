@@ -1,17 +1,20 @@
 """Compiled kernels (numba), one per clock: the control step and the wake tick.
 
-Each loops over farms and turbines with scalars only (no temporaries), calling the
-compiled twins of the generic laws (:mod:`.controller`, :mod:`.estimator`, :mod:`.wake`,
-see :mod:`.ufuncs`) and the scalar table lookup of :mod:`.turbine`; so the physics is
-written once and the numpy path (:mod:`.step_numpy`) is its readable reference and test
-oracle. ``cache=True`` keeps the compiled code on disk; no ``fastmath`` (it would reorder
-floating-point sums and break the agreement with numpy). Farms are independent, so a
-farm's result does not depend on the batch or on the thread that computes it.
+Both call the compiled twins of the generic laws (:mod:`.controller`, :mod:`.estimator`,
+:mod:`.wake`, see :mod:`.ufuncs`) and the scalar table lookup of :mod:`.turbine`; so the
+physics is written once and the numpy path (:mod:`.step_numpy`) is its readable reference
+and test oracle. The control step works on blocks of turbines laid flat, in passes over
+contiguous rows that LLVM compiles to SIMD, with one scratch allocation per call (see
+:func:`_control_farms`); the wake tick loops over farms and rotor pairs with scalars.
+``cache=True`` keeps the compiled code on disk; no ``fastmath`` (it would reorder
+floating-point sums and break the agreement with numpy), so SIMD changes no bit. Farms are
+independent, so a farm's result does not depend on the batch or on the thread that computes it.
 
-Threads: the parallel variants (``prange`` over farms) are used from
-``SimParams.parallel_min_farms`` farms on (off by default), only from the main thread of
-the process that first started numba's threads. numba's default ``workqueue`` layer is neither thread- nor
-fork-safe, so a forked child, or a second thread, runs the serial kernels instead.
+Threads: the parallel variants (``prange`` over chunks of farms) are used from
+``SimParams.parallel_min_farms`` farms on (512 by default), only from the main thread of
+the process that first started numba's threads. numba's default ``workqueue`` layer is
+neither thread- nor fork-safe, so a forked child, or a second thread, runs the serial
+kernels instead.
 """
 
 from __future__ import annotations
@@ -250,8 +253,9 @@ def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c
             _substep(c, dst, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
         _clamp_rotor(rotor, lo, hi)
         _positions(c, rotor, src[_VEST], 0, pitch, lo, hi, cell, fu, fw)
-        _gather_cp(coeffs, n, cell, fu, fw, phase)  # phase's row is free now: the estimator's Cp
-        _estimate(c, src, dst, flg, lo, hi, wind, phase, ct, parked, greedy, track)
+        cp_est = phase  # the phase row is free once the wind is computed: it takes the estimator's Cp
+        _gather_cp(coeffs, n, cell, fu, fw, cp_est)
+        _estimate(c, src, dst, flg, lo, hi, wind, cp_est, ct, parked, greedy, track)
     for b in range(b0, b1):
         steps[b] += 1
         time_s[b] += control_dt
@@ -484,6 +488,9 @@ class KernelSet:
     def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
         -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0."""
+        for name in ("ctl", "flags", "wake"):  # the kernel lays the blocks flat: C order (always ours)
+            if not getattr(state, name).flags.c_contiguous:
+                setattr(state, name, np.ascontiguousarray(getattr(state, name)))
         ctl, flags = state.new_blocks()
         kernel = _control_parallel if self.parallel(ctl.shape[1]) else _control_serial
         status = kernel(state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
