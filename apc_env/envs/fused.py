@@ -199,18 +199,25 @@ def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, sign
     per_step = 1.0 / n_steps
     refs = np.empty(lags.size)
     farm = np.empty(9)
+    for k in range(n_feat):  # feature by feature: each inner loop reads one contiguous row per farm
+        src, row = sources[k, 0], sources[k, 1]
+        base = k * n
+        if src == SRC_CTL:
+            block = ctl[row]
+            for b in range(b0, b1):
+                for i in range(n):
+                    out[b, base + i] = np.float32(block[b, i] * inv_scale[base + i])
+        elif src == SRC_FLAGS:
+            bits = flags[row]
+            for b in range(b0, b1):
+                for i in range(n):
+                    out[b, base + i] = np.float32((1.0 if bits[b, i] else 0.0) * inv_scale[base + i])
+        else:
+            measured = meas[row]
+            for b in range(b0, b1):
+                for i in range(n):
+                    out[b, base + i] = np.float32(measured[b, i] * inv_scale[base + i])
     for b in range(b0, b1):
-        for k in range(n_feat):
-            src, row = sources[k, 0], sources[k, 1]
-            base = k * n
-            for i in range(n):
-                if src == SRC_CTL:
-                    v = ctl[row, b, i]
-                elif src == SRC_FLAGS:
-                    v = 1.0 if flags[row, b, i] else 0.0
-                else:
-                    v = meas[row, b, i]
-                out[b, base + i] = np.float32(v * inv_scale[base + i])
         for j in range(lags.size):
             s = steps[b] - lags[j]
             s = 0 if s < 0 else (n_steps if s > n_steps else s)
