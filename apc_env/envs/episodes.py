@@ -388,17 +388,16 @@ class EpisodeBatch:
         """(B, N) in-service flags of the turbines: a real farm controller is told at once."""
         return self.state.in_service
 
-    def info_arrays(self, copy: bool = False) -> dict[str, np.ndarray]:
+    def info_arrays(self) -> dict[str, np.ndarray]:
         """``info`` as batched arrays without the reward terms: per-turbine (B, N), farm (B,).
-        ``copy`` detaches them (the per-turbine ones as rows of one new block: one copy, not eleven)."""
+
+        Views of the state's blocks, not copies: each control step writes new blocks and never
+        into one that is still held (:meth:`FarmState.new_blocks`), and the farm arrays are new
+        every step, so the arrays keep their values after later steps."""
         s = self.state
-        if copy:
-            info = _turbine_info(s.ctl[_INFO_CTL_ROWS], s.flags.copy(), _INFO_ROWS_COPIED)
-            farm = np.copy
-        else:
-            info, farm = _turbine_info(s.ctl, s.flags, _INFO_ROWS_LIVE), _same
-        info["farm_power_w"] = farm(self.farm_power_w)
-        info["farm_reference_w"] = farm(self.farm_reference_now_w)
+        info = _turbine_info(s.ctl, s.flags, _INFO_ROWS_LIVE)
+        info["farm_power_w"] = self.farm_power_w
+        info["farm_reference_w"] = self.farm_reference_now_w
         info["time_s"] = self.time_grid_s[self.steps]
         return {key: info[key] for key in INFO_KEYS}
 
@@ -420,9 +419,6 @@ _INFO_ROWS_LIVE: dict[str, int] = {
     "available_power_w": CTL["available_power_w"],
 }
 """The ``ctl`` row behind each per-turbine float ``info`` entry (rotor speed and pitch before their unit change)."""
-_INFO_CTL_ROWS = np.array(list(_INFO_ROWS_LIVE.values()))
-_INFO_ROWS_COPIED = {key: k for k, key in enumerate(_INFO_ROWS_LIVE)}
-"""The same entries' rows in ``ctl[_INFO_CTL_ROWS]``, the one-block copy."""
 
 
 def _turbine_info(ctl: np.ndarray, flags: np.ndarray, rows: dict[str, int]) -> dict[str, np.ndarray]:
@@ -435,10 +431,6 @@ def _turbine_info(ctl: np.ndarray, flags: np.ndarray, rows: dict[str, int]) -> d
     return info
 _max = np.maximum.reduce
 _add = np.add.reduce  # the ufunc reduction without ndarray.sum's Python wrapper
-
-
-def _same(a: np.ndarray) -> np.ndarray:
-    return a
 
 
 TURBINE_INFO_FOR_OBS: tuple[str, ...] = (
