@@ -324,16 +324,23 @@ def test_info_keys_select_the_info_and_change_nothing_else():
         WakedFarmVectorEnv(1, "paper_13", info_keys="power_w")
 
 
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
 @pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_info_and_obs_are_not_overwritten_by_later_steps(mode):
-    """The info holds views of the core's blocks, not copies; later steps, resets and autoresets
-    (some sub-envs ending mid-run) must leave every array already handed out unchanged."""
-    env = WakedFarmVectorEnv(3, "train_3x3_short", autoreset_mode=mode, episode_s=0.8, eval_start_s=0.0)
+def test_info_and_obs_are_not_overwritten_by_later_steps(mode, backend):
+    """The info holds views of the core's blocks, not copies; later steps, a partial reset and
+    autoresets (some sub-envs ending mid-run) must leave every array already handed out unchanged."""
+    from apc_env.core import SimParams
+
+    env = WakedFarmVectorEnv(3, "train_3x3_short", autoreset_mode=mode, episode_s=0.8, eval_start_s=0.0,
+                             sim=SimParams(backend=backend))
     rng = np.random.default_rng(3)
     env.reset(seed=1)
-    env.step(actions(rng, 3))
-    env.reset(seed=5, options={"reset_mask": np.array([True, False, False])})  # farm 0 two steps behind
     kept = []
+    for _ in range(2):
+        obs, reward, _, _, info = env.step(actions(rng, 3))
+        arrays = {k: v for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype != object}
+        kept.append((obs, reward, arrays, {k: np.copy(v) for k, v in arrays.items()}, obs.copy(), reward.copy()))
+    env.reset(seed=5, options={"reset_mask": np.array([True, False, False])})  # farm 0 two steps behind
     for _ in range(12):
         obs, reward, _, _, info = env.step(actions(rng, 3))
         arrays = {k: v for k, v in info.items() if isinstance(v, np.ndarray) and v.dtype != object}

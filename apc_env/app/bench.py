@@ -260,8 +260,7 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
     add("core, 1 farm", lambda: core(1, n1), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms", 
-        lambda: core(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
+    add(f"core, {big} farms", lambda: core(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
     add(f"core, {big} farms, one thread", lambda: core(big, nb, SimParams(parallel_min_farms=0)), "farm steps/s",
         versus="vec")
     add("core, 1 farm, 2 physics substeps", lambda: core(1, n1, SimParams(n_substeps=2)), "farm steps/s", versus="raw")
@@ -285,8 +284,7 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         add("first wake tick from a fresh process, empty numba cache (compile)", first_step_s(cold=True), "s")
         add("first wake tick from a fresh process, numba cache on disk", _median(lambda: first_step_s(cold=False), 3), "s")
     add("single env via gymnasium.make", lambda: single_env(n1 // 4), "steps/s", versus="raw", ratio_target=1 / 6)
-    add(f"vector env, {big} farms",
-        lambda: vector_env(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
+    add(f"vector env, {big} farms", lambda: vector_env(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
     add(f"vector env, {big} farms, one thread", lambda: vector_env(big, nb, SimParams(parallel_min_farms=0)),
         "farm steps/s", versus="vec")
     add("PettingZoo parallel env", lambda: parallel(n1 // 4), "steps/s", 10_000, versus="raw")

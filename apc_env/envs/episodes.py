@@ -246,9 +246,9 @@ class EpisodeBatch:
         else:
             self.state = self.model.reset_subset(self.state, mask, cond, demand, rngs=children, duration_s=self.episode_s)
         self.steps[idx] = 0
-        for v in self.reward_terms.values():
-            v[idx] = 0.0
-        self.reward[idx] = 0.0
+        # new arrays, not writes into the old ones: the last step's info and reward hold those
+        self.reward_terms = {key: _zeroed(v, idx) for key, v in self.reward_terms.items()}
+        self.reward = _zeroed(self.reward, idx)
         self._prev_thrust_n = self.state.thrust_n.copy()
         self._prev_pitch_rad = self.state.pitch_rad.copy()
         self.farm_power_w = self.state.power_w.sum(axis=1)
@@ -429,6 +429,13 @@ def _turbine_info(ctl: np.ndarray, flags: np.ndarray, rows: dict[str, int]) -> d
     info["pitch_deg"] = info["pitch_deg"] * _RAD_TO_DEG
     info["saturated"], info["in_service"] = flags[FLAG["saturated"]], flags[FLAG["in_service"]]
     return info
+def _zeroed(values: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """A copy of ``values`` with the rows ``idx`` set to zero."""
+    out = values.copy()
+    out[idx] = 0.0
+    return out
+
+
 _max = np.maximum.reduce
 _add = np.add.reduce  # the ufunc reduction without ndarray.sum's Python wrapper
 
