@@ -488,9 +488,6 @@ class KernelSet:
     def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
         -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0."""
-        for name in ("ctl", "flags", "wake"):  # the kernel lays the blocks flat: C order (always ours)
-            if not getattr(state, name).flags.c_contiguous:
-                setattr(state, name, np.ascontiguousarray(getattr(state, name)))
         ctl, flags = state.new_blocks()
         kernel = _control_parallel if self.parallel(ctl.shape[1]) else _control_serial
         status = kernel(state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,

@@ -87,6 +87,12 @@ class FarmState:
     spare: np.ndarray | None = field(default=None, repr=False)  # a ctl block to reuse
     spare_flags: np.ndarray | None = field(default=None, repr=False)
 
+    def __post_init__(self) -> None:
+        # the compiled control step lays the blocks flat, so they are C-ordered from the start
+        # (a no-op for the blocks reset and merging allocate; a state loaded from elsewhere may not be)
+        for name in ("ctl", "flags", "wake"):
+            setattr(self, name, np.ascontiguousarray(getattr(self, name)))
+
     @property
     def hist_ct(self) -> np.ndarray:
         return self.hist[0]
