@@ -131,7 +131,7 @@ class WakedFarmParallelEnv(ParallelEnv):
             raise RuntimeError("step() with no live agents: the episode has ended (or not started); call reset()")
         if not isinstance(actions, Mapping):
             raise ValueError(f"actions: expected a dict {{agent: action}} over env.agents, got {type(actions).__name__}")
-        if len(actions) != len(self.agents) or actions.keys() != set(self.agents):
+        if actions.keys() != set(self.agents):
             missing = sorted(set(self.agents) - actions.keys())
             extra = sorted(actions.keys() - set(self.agents))
             raise ValueError(f"actions: need exactly one per live agent; missing {missing}, unknown {extra}")
