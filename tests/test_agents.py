@@ -211,12 +211,17 @@ def test_local_observations_match_the_parallel_env(overrides):
         obs, *_ = env.step({a: rng.uniform(-1, 1, 1).astype(np.float32) for a in env.agents})
 
 
-def test_tracking_features_agree_between_single_and_local():
+def _observation_after_random_steps(seed: int, steps: int = 60):
+    """(layout, observation) of the short scenario after ``steps`` random actions from ``seed``."""
     env = gym.make(ENV_ID, scenario=_short())
-    layout = env.unwrapped.obs_layout
-    obs, _ = env.reset(seed=1)
-    for _ in range(60):
+    obs, _ = env.reset(seed=seed)
+    for _ in range(steps):
         obs, *_ = env.step(env.action_space.sample())
+    return env.unwrapped.obs_layout, obs
+
+
+def test_tracking_features_agree_between_single_and_local():
+    layout, obs = _observation_after_random_steps(1)
     glob = augment_global(obs[None], layout, "tracking")[0, layout.size:]
     assert glob.shape == (9 + 4,)
     meas = layout.decode(obs)
@@ -232,11 +237,7 @@ def test_relative_features_are_deviations_from_the_farm_mean():
     from agents.features import RELATIVE_KEYS, global_size, local_feature_size
     from agents.multiagent import local_features
 
-    env = gym.make(ENV_ID, scenario=_short())
-    layout = env.unwrapped.obs_layout
-    obs, _ = env.reset(seed=2)
-    for _ in range(60):
-        obs, *_ = env.step(env.action_space.sample())
+    layout, obs = _observation_after_random_steps(2)
     local = local_features(obs[None], layout, "relative")[0]
     assert local.shape == (9, local_feature_size(layout, "relative"))
     tracking = local_features(obs[None], layout, "tracking")[0]
