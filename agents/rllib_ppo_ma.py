@@ -46,7 +46,7 @@ from gymnasium import spaces
 from torch import nn
 
 from .common import BaseArgs
-from .normalization import NORM_EPSILON, merge_moments, observation_stats
+from .normalization import NORM_EPSILON, ObsNormalizer, merge_moments, observation_stats
 
 __all__ = ["Args", "Exported", "TurbineActors", "actor_tensors", "build_algo", "build_network", "check_train",
            "eval_policy", "export", "main", "make_policy", "observation_space", "trained_turbines"]
@@ -319,8 +319,7 @@ def _pooled_normalizer(clip_obs: float):
                                                             x.var(axis=0), len(x))
 
         def normalize(self, x: np.ndarray) -> np.ndarray:
-            z = np.clip((x - self.mean) / np.sqrt(self.var + NORM_EPSILON), -clip_obs, clip_obs)
-            return z.astype(np.float32)
+            return ObsNormalizer(self.mean, self.var, clip_obs, NORM_EPSILON)(x)
 
         def __call__(self, *, rl_module, batch, episodes, explore=None, shared_data=None, **kwargs):
             # farm by farm, turbine by turbine: RLlib's agent order follows a set's (PYTHONHASHSEED), and the
@@ -429,7 +428,6 @@ def export(algo: Any, args: Args, observation_space: Any) -> Exported:
     """The actors of ``algo``'s modules loaded into :func:`build_network`'s network, by name
     (:func:`actor_tensors`), and the pooled statistics (mean 0 and variance 1 before any sample)."""
     from .modelfile import load_tensors_into
-    from .normalization import ObsNormalizer
 
     ids = _module_ids(args)
     network = build_network(args, observation_space, spaces.Box(-1.0, 1.0, (len(ids),), dtype=np.float32))
