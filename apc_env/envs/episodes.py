@@ -171,14 +171,10 @@ class EpisodeBatch:
         }
         self._reward_consts = np.array([consts[k] for k in fused_kernels.REWARD_CONSTANTS])
         self._step_rows = np.array([CTL["power_w"], CTL["thrust_n"], CTL["pitch_rad"]], dtype=np.int64)
-        sources = []
-        for k, key in enumerate(TURBINE_INFO_FOR_OBS):
-            if self.scada.active:
-                sources.append((fused_kernels.SRC_MEAS, k))
-            elif key in FLAG:
-                sources.append((fused_kernels.SRC_FLAGS, FLAG[key]))
-            else:
-                sources.append((fused_kernels.SRC_CTL, CTL[key]))
+        exact = [(fused_kernels.SRC_FLAGS, FLAG[key]) if key in FLAG else (fused_kernels.SRC_CTL, CTL[key])
+                 for key in TURBINE_INFO_FOR_OBS]
+        self._scada_sources = np.array(exact, dtype=np.int64)  # what SCADA samples
+        sources = [(fused_kernels.SRC_MEAS, k) for k in range(len(exact))] if self.scada.active else list(exact)
         if self.version >= 1:
             sources.append((fused_kernels.SRC_FLAGS, FLAG["in_service"]))
         if self.layout.privileged:
@@ -313,7 +309,7 @@ class EpisodeBatch:
         self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
         self.reward_terms = dict(zip(self.reward_keys, terms))
         if self.scada.active:  # else the observation reads the state itself
-            self.scada.push(self._turbine_measurements())
+            self.scada.push_compiled(state.ctl, state.flags, self._scada_sources)
         self._obs_cache = self._observation_fused() if obs is None else obs
 
     def _reward_v0(self, error_w: np.ndarray, thrust_n: np.ndarray) -> None:
@@ -356,7 +352,7 @@ class EpisodeBatch:
     def _observation_fused(self) -> np.ndarray:
         """:meth:`observation` in one compiled pass (:func:`.fused.observation`)."""
         s, ref_table = self.state, self.reference
-        meas = np.stack(self.scada.measurements()) if self.scada.active else self._no_meas
+        meas = self.scada.shown() if self.scada.active else self._no_meas
         out = np.empty((self.num, self.layout.size), np.float32)
         kernel = fused_kernels.observation_parallel if self.model.parallel_kernels(self.num) else fused_kernels.observation
         kernel(
@@ -544,6 +540,10 @@ class Scada:
         # order, as a draw per sample: one generator call per farm per block instead of per step)
         self._eps = np.empty((num, self.NOISE_BLOCK, self._noisy_rows.size, n_turbines)) if self.noise > 0 else None
         self._used = np.full(num, self.NOISE_BLOCK)
+        # the compiled sample's view of the same: each feature's row of the noise buffer (-1: exact)
+        self._noise_row = np.full(n_features, -1, dtype=np.int64)
+        if self.noise > 0:
+            self._noise_row[self._noisy_rows] = np.arange(self._noisy_rows.size)
 
     @classmethod
     def nbytes_per_farm(cls, measurement: Any, n_turbines: int, dt_s: float) -> int:
@@ -582,12 +582,30 @@ class Scada:
         self._head = (self._head + 1) % self._ring.shape[0]
         self._ring[self._head] = self._noisy_sample(exact, np.arange(self.num))
 
+    def push_compiled(self, ctl: np.ndarray, flags: np.ndarray, sources: np.ndarray) -> None:
+        """:meth:`push` of an active SCADA in one compiled pass (:func:`.fused.scada_sample`), from the
+        state's blocks (``sources``: each measurement's block and row), to the bit of the numpy path."""
+        self._head = (self._head + 1) % self._ring.shape[0]
+        eps = _NO_NOISE
+        if self.noise > 0:
+            eps = self._eps
+            if _max(self._used) >= self.NOISE_BLOCK:
+                for b in np.flatnonzero(self._used >= self.NOISE_BLOCK):
+                    self._rngs[b].standard_normal(out=self._eps[b])
+                    self._used[b] = 0
+        fused_kernels.scada_sample(ctl, flags, sources, self._noise_row, self.noise, eps, self._used,
+                                   self._ring[self._head])
+
     def measurements(self) -> list[np.ndarray]:
         """The per-turbine measurements the observation shows now."""
         if not self.active:
             return list(self._latest)
+        return list(self.shown())
+
+    def shown(self) -> np.ndarray:
+        """(F, B, N): the ring's sample the observation shows now (active SCADA only; a view)."""
         oldest = (self._head + 1) % self._ring.shape[0] if self.delay else self._head
-        return list(self._ring[oldest])
+        return self._ring[oldest]
 
     def _noisy_sample(self, exact: list[np.ndarray], farms: np.ndarray) -> np.ndarray:
         """(F, b, N) measurements of ``farms``, each noisy one times (1 + noise eps), eps drawn farm by farm
@@ -604,6 +622,9 @@ class Scada:
             eps = self._eps[farms, used]  # (F, rows, N): each farm's next sample
             x[self._noisy_rows] *= 1.0 + self.noise * eps.transpose(1, 0, 2)
         return x
+
+
+_NO_NOISE = np.zeros((1, 1, 1, 1))
 
 
 def farm_conditions(drawn: list[Scenario], turbine_xy_m: np.ndarray) -> FarmConditions:

@@ -234,6 +234,32 @@ def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, sign
             out[b, off + j] = np.float32(farm[j] * inv_scale[off + j])
 
 
+@njit(cache=True)
+def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pragma: no cover
+    """One SCADA sample of every farm into ``out`` (K, B, N) (:meth:`~.episodes.Scada.push_compiled`).
+
+    ``sources`` (K, 2): each measurement's block (``SRC_CTL`` or ``SRC_FLAGS``) and row;
+    ``noise_rows`` (K,): its row of the noise buffer ``eps`` (B, block, R, N), or -1 for an
+    exact one. A noisy value is x (1 + noise eps) with eps the farm's next sample
+    (``used[b]``, which advances), as the numpy path multiplies.
+    """
+    n_turbines = ctl.shape[2]
+    for b in range(ctl.shape[1]):
+        u = used[b]
+        for k in range(sources.shape[0]):
+            block, row, r = sources[k, 0], sources[k, 1], noise_rows[k]
+            for i in range(n_turbines):
+                if block == SRC_FLAGS:
+                    x = 1.0 if flags[row, b, i] else 0.0
+                else:
+                    x = ctl[row, b, i]
+                if r >= 0:
+                    x = x * (1.0 + noise * eps[b, u, r, i])
+                out[k, b, i] = x
+        if noise > 0.0:
+            used[b] = u + 1
+
+
 # ---------------------------------------------------------------------- entry points
 @njit(cache=True)
 def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
