@@ -126,6 +126,8 @@ class SB3VecEnv(VecEnv):
     # ------------------------------------------------------------------ helpers
     def _split(self, info: dict[str, Any]) -> list[dict[str, Any]]:
         """A vector info (dict of arrays with ``_key`` masks) as one dict per env."""
+        if self.info_keys == ():  # training's usual case: nothing to copy
+            return [{} for _ in range(self.num_envs)]
         keys = [k for k in info if not k.startswith("_") and k not in ("final_obs", "final_info")]
         if self.info_keys is not None:
             keys = [k for k in keys if k in self.info_keys]

@@ -113,3 +113,51 @@ def test_observations_are_new_arrays():
     kept = first.copy()
     fused.step(np.ones(fused.action_space.shape))
     assert np.array_equal(first, kept) and first is not obs
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32, np.int64, np.int8])
+def test_compiled_actions_to_demand_equal_numpy_bitwise(dtype):
+    """The one compiled pass over the actions (finiteness, clipping, demand) gives
+    :func:`~apc_env.envs.observation.action_to_demand`'s bits, out-of-range and integer actions too."""
+    from apc_env.envs.fused import actions_to_demand
+    from apc_env.envs.observation import action_to_demand, check_action
+
+    rng = np.random.default_rng(1)
+    rated_w = 5e6
+    raw = rng.uniform(-3.0, 3.0, (5, 9)) if np.dtype(dtype).kind == "f" else rng.integers(-3, 4, (5, 9))
+    action = raw.astype(dtype)
+    expected = action_to_demand(check_action(action, (5, 9)), rated_w)
+    out = np.empty((5, 9))
+    compiled_input = action if action.dtype.kind == "f" else action.astype(np.float64)
+    assert actions_to_demand(compiled_input, 0.5 * rated_w, out)
+    assert np.array_equal(out, expected)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_action_is_named_and_nothing_steps(bad):
+    fused, _ = _pair("paper_13", 3)
+    fused.reset(seed=0)
+    before = fused._batch.steps.copy()
+    power = fused._batch.state.power_w.copy()
+    action = np.zeros(fused.action_space.shape, np.float32)
+    action[2, 4] = bad
+    with pytest.raises(ValueError, match="^actions contains NaN or inf$"):
+        fused.step(action)
+    assert np.array_equal(fused._batch.steps, before)
+    assert np.array_equal(fused._batch.state.power_w, power)
+
+
+def test_returned_truncated_and_reward_are_not_overwritten_by_later_steps():
+    """NEXT_STEP autoreset: the truncated flags and rewards handed out at an episode's end keep
+    their values while the env resets and steps on."""
+    env = WakedFarmVectorEnv(2, "paper_13", episode_s=0.5, eval_start_s=0.1, signal_start_s=0.1)
+    env.reset(seed=0)
+    zeros = np.zeros(env.action_space.shape)
+    while True:
+        _, reward, _, truncated, _ = env.step(zeros)
+        if truncated.all():
+            break
+    kept_truncated, kept_reward = truncated.copy(), reward.copy()
+    for _ in range(3):
+        env.step(zeros)
+    assert np.array_equal(truncated, kept_truncated) and np.array_equal(reward, kept_reward)

@@ -23,7 +23,7 @@ from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
 
 from . import fused as fused_kernels
-from .observation import REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action
+from .observation import REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form
 
 __all__ = [
     "FARM_INFO_KEYS", "INFO_KEYS", "REWARD_INFO_KEYS", "REWARD_INFO_KEYS_V0", "TURBINE_INFO_KEYS", "EpisodeBatch",
@@ -182,6 +182,7 @@ class EpisodeBatch:
         self._obs_sources = np.array(sources, dtype=np.int64)
         self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
         self._no_meas = np.zeros((1, 1, 1))
+        self._half_rated_w = 0.5 * self.rated_power_w  # as action_to_demand computes it
 
     # ------------------------------------------------------------------ saved state
     EPISODE_STATE: tuple[str, ...] = (
@@ -258,10 +259,27 @@ class EpisodeBatch:
 
     def step(self, action: np.ndarray) -> None:
         """Advance every farm one control step with checked actions (B, N) in [-1, 1] (clipped)."""
+        self._step_demand(action_to_demand(action, self.rated_power_w))
+
+    def step_actions(self, action: Any, name: str = "action") -> None:
+        """:meth:`check_actions` then :meth:`step`; with the compiled adapters the finiteness test and
+        the conversion to demands are one compiled pass (:func:`.fused.actions_to_demand`, the same bits)."""
+        if not self.fused:
+            self.step(self.check_actions(action, name))
+            return
+        a = check_action_form(action, self._action_shape, name)
+        if a.dtype != np.float64 and a.dtype != np.float32:
+            a = a.astype(np.float64)
+        demand = np.empty(self._action_shape)
+        if not fused_kernels.actions_to_demand(a, self._half_rated_w, demand):
+            raise ValueError(f"{name} contains NaN or inf")
+        self._step_demand(demand)
+
+    def _step_demand(self, demand: np.ndarray) -> None:
+        """Advance every farm one control step with power demands (B, N) (W)."""
         if _max(self.steps) >= self.n_steps:
             ended = np.flatnonzero(self.steps >= self.n_steps).tolist()
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
-        demand = action_to_demand(action, self.rated_power_w)
         state = self.model.step(self.state, demand)
         self._obs_cache = None
         if self.fused and self.version >= 1:
@@ -289,18 +307,19 @@ class EpisodeBatch:
         """:meth:`step`'s bookkeeping after the core in the compiled kernels (v1), into new arrays
         as the numpy path makes them; the observation is computed too and kept for :meth:`observation`."""
         num = self.num
-        power, ref, reward = np.empty(num), np.empty(num), np.empty(num)
-        terms = np.empty((fused_kernels.N_REWARD_TERMS, num))
-        prev_thrust, prev_pitch = np.empty(self._action_shape), np.empty(self._action_shape)
+        # two new blocks, their rows the step's arrays: no one writes into them later
+        farm = np.empty((3 + fused_kernels.N_REWARD_TERMS, num))
+        power, ref, reward, terms = farm[0], farm[1], farm[2], farm[3:]
+        prev_thrust, prev_pitch = np.empty((2, *self._action_shape))
         ref_table = self.reference
         step_args = (state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
                      ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
                      prev_pitch, power, ref, reward, terms)
         threaded = self.model.parallel_kernels(num)
         obs = None
-        if threaded and not self.scada.active:  # both kernels in one threaded pass
+        if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
-            fused_kernels.after_step_observe_parallel(
+            (fused_kernels.after_step_observe_parallel if threaded else fused_kernels.after_step_observe)(
                 *step_args, state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
                 self._lags, self.n_steps, len(self.layout.farm_features), obs)
         else:

@@ -235,6 +235,19 @@ def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, sign
 
 
 @njit(cache=True)
+def actions_to_demand(action, half_rated_w, out):  # pragma: no cover
+    """The power demands (W) of actions (B, N) into ``out``, as :func:`~.observation.action_to_demand`
+    computes them: (min(max(a, -1), 1) + 1) * (P_rated / 2). False, at the first NaN or inf."""
+    for b in range(action.shape[0]):
+        for i in range(action.shape[1]):
+            x = np.float64(action[b, i])
+            if not np.isfinite(x):
+                return False
+            out[b, i] = (min(max(x, -1.0), 1.0) + 1.0) * half_rated_w
+    return True
+
+
+@njit(cache=True)
 def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pragma: no cover
     """One SCADA sample of every farm into ``out`` (K, B, N) (:meth:`~.episodes.Scada.push_compiled`).
 
@@ -309,6 +322,18 @@ def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_sta
         _observation_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
                            signal_start_step, lags, n_steps, farm_power_w, table_w, start_s, initial_w, ref_params,
                            n_farm, out)
+
+
+@njit(cache=True)
+def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+                       next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, sources,
+                       inv_scale, signal_start_step, lags, n_steps, n_farm, out):  # pragma: no cover
+    """:func:`after_step` then :func:`observation` in one call (one dispatch, not two); only when the
+    observation reads the state itself (no SCADA between the two)."""
+    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
+                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+    _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
+                       n_steps, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)

@@ -139,14 +139,20 @@ def check_action(action: Any, shape: tuple[int, ...], name: str = "action") -> n
     ValueError, naming ``name``, for anything but real numbers (bool, complex, strings, objects),
     a wrong shape, NaN or inf. Finite values outside [-1, 1] pass (:func:`action_to_demand` clips).
     """
+    a = check_action_form(action, shape, name).astype(np.float64, copy=False)
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return a
+
+
+def check_action_form(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """``action`` as an array of real numbers of ``shape`` (:func:`check_action` without the
+    finiteness test, for a caller that tests it in its own pass over the values)."""
     a = np.asarray(action)
     if a.dtype.kind not in "iuf":
         raise ValueError(f"{name}: expected real numbers in [-1, 1], got dtype {a.dtype}")
     if a.shape != tuple(shape):
         raise ValueError(f"{name}: expected shape {tuple(shape)}, got {a.shape}")
-    a = a.astype(np.float64, copy=False)
-    if not np.isfinite(a).all():
-        raise ValueError(f"{name} contains NaN or inf")
     return a
 
 

@@ -145,34 +145,38 @@ class WakedFarmVectorEnv(VectorEnv):
         b = self._batch
         if b.state is None:
             raise RuntimeError("step() before reset(): call reset() first")
-        a = b.check_actions(actions, "actions")
         mode_next = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        if self.autoreset_mode == AutoresetMode.DISABLED and b.truncated.any():
-            ended = np.flatnonzero(b.truncated).tolist()
-            raise RuntimeError(
-                f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
-                "reset them first with reset(options={'reset_mask': mask})"
-            )
-        resetting = self._autoreset if mode_next else np.zeros(self.num_envs, bool)
-        if resetting.all():
-            b.reset(self._rngs)
-        else:
-            if resetting.any():
+        resetting = None
+        if mode_next and self._autoreset.any():
+            resetting = self._autoreset
+            a = b.check_actions(actions, "actions")
+            if resetting.all():
+                b.reset(self._rngs)
+            else:
                 a = a.copy()
                 a[resetting] = 0.0  # ignored: these farms are replaced below
                 b.steps[resetting] = 0  # their episode is over; the step is discarded
-            b.step(a)
-            if resetting.any():
+                b.step(a)
                 b.reset(self._rngs, resetting)
-        truncated = b.truncated.copy()
+        else:
+            if self.autoreset_mode == AutoresetMode.DISABLED and b.truncated.any():
+                b.check_actions(actions, "actions")  # a bad action is named first
+                ended = np.flatnonzero(b.truncated).tolist()
+                raise RuntimeError(
+                    f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
+                    "reset them first with reset(options={'reset_mask': mask})"
+                )
+            b.step_actions(actions, "actions")
+        truncated = b.truncated  # a new array
         if self._history is not None:
             self._record()
         obs = b.observation()
-        info = self._info(np.ones(self.num_envs, bool))
-        reward = np.where(resetting, 0.0, b.reward)
+        info = self._info(None)
+        # the batch never writes into its reward array (each step and reset makes a new one)
+        reward = b.reward if resetting is None else np.where(resetting, 0.0, b.reward)
         terminated = np.zeros(self.num_envs, dtype=bool)
         if mode_next:
-            self._autoreset = truncated
+            self._autoreset = truncated.copy()  # reset() writes into it; the user holds truncated
         elif self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
             final_obs = np.full(self.num_envs, None, dtype=object)
             for i in np.flatnonzero(truncated):
@@ -238,13 +242,15 @@ class WakedFarmVectorEnv(VectorEnv):
             raise ValueError(f"seed: a list of seeds must have num_envs = {self.num_envs} entries, got {len(seeds)}")
         return seeds
 
-    def _info(self, mask: np.ndarray) -> dict[str, Any]:
-        """The vector info, present (``_key`` True) for the sub-envs in ``mask``; the same keys at
-        reset and step."""
+    def _info(self, mask: np.ndarray | None) -> dict[str, Any]:
+        """The vector info, present (``_key`` True) for the sub-envs in ``mask`` (None: all); the same
+        keys at reset and step."""
         b = self._batch
         info: dict[str, Any] = {}
         if not self.info_keys:
             return info
+        if mask is None:
+            mask = np.ones(self.num_envs, bool)
         # No copies: the core writes each step's blocks anew and never into a block someone
         # still holds (FarmState.new_blocks), and the farm arrays and reward terms are new
         # arrays every step, so these views keep their values after later steps.
