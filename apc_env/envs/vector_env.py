@@ -73,6 +73,7 @@ class WakedFarmVectorEnv(VectorEnv):
         self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged)
         self.num_envs = self._batch.num
         self.info_keys = self._check_info_keys(info_keys)
+        self._info_mask_keys = tuple("_" + key for key in self.info_keys)
         self.autoreset_mode = mode
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         n = base.n_turbines
@@ -249,16 +250,18 @@ class WakedFarmVectorEnv(VectorEnv):
         info: dict[str, Any] = {}
         if not self.info_keys:
             return info
-        if mask is None:
-            mask = np.ones(self.num_envs, bool)
         # No copies: the core writes each step's blocks anew and never into a block someone
         # still holds (FarmState.new_blocks), and the farm arrays and reward terms are new
-        # arrays every step, so these views keep their values after later steps.
-        values = b.info_arrays()
-        values.update((key, value) for key, value in b.reward_terms.items() if key in self.info_keys)
-        for key in self.info_keys:
-            info[key] = values[key]
-            info["_" + key] = mask.copy()
+        # arrays every step, so these views keep their values after later steps. The masks
+        # are the rows of one new block (one allocation, no row shared between keys).
+        keys = self.info_keys
+        masks = np.ones((len(keys), self.num_envs), bool)
+        if mask is not None:
+            masks[:] = mask
+        values, terms = b.info_arrays(), b.reward_terms
+        for key, mask_key, row in zip(keys, self._info_mask_keys, masks):
+            info[key] = values[key] if key in values else terms[key]
+            info[mask_key] = row
         return info
 
     def _check_info_keys(self, keys: Sequence[str] | None) -> tuple[str, ...]:
