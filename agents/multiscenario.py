@@ -28,9 +28,10 @@ class ScenarioMix(VecEnv):
         self.bounds = np.cumsum([0] + [p.num_envs for p in self.parts])
         super().__init__(int(self.bounds[-1]), first.observation_space, first.action_space)
         self._actions: np.ndarray | None = None
+        self._part_slices = [slice(int(a), int(b)) for a, b in zip(self.bounds[:-1], self.bounds[1:])]
 
     def _slices(self):
-        return [slice(int(a), int(b)) for a, b in zip(self.bounds[:-1], self.bounds[1:])]
+        return self._part_slices
 
     def reset(self):
         out = []
