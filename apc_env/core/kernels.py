@@ -306,16 +306,19 @@ def _direction_at(times, dirs, t):  # pragma: no cover - compiled; inflow.direct
 
 
 @njit(cache=True)
-def _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, arrival, u_adv):  # pragma: no cover
+def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  # pragma: no cover
     """Streamwise and crosswind offset of rotor i from rotor j along the wake's axis at ``arrival``,
-    for a farm whose direction changes (a fixed direction uses the initial frame, inline)."""
+    for a farm whose direction changes (a fixed direction uses the initial frame, inline).
+    ``ux_now, uy_now``: the flow direction at ``arrival`` (the same for every pair of the farm).
+    A rotor not downstream along it has no travel time, so its wake was emitted at ``arrival``
+    and the direction is the one already known (the same bits as looking it up again)."""
     rx = xy[b, i, 0] - xy[b, j, 0]
     ry = xy[b, i, 1] - xy[b, j, 1]
-    phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
-    ux, uy = -np.sin(phi), -np.cos(phi)
-    emitted = arrival - np.maximum(rx * ux + ry * uy, 0.0) / u_adv
-    phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], emitted))
-    ux, uy = -np.sin(phi), -np.cos(phi)
+    ux, uy = ux_now, uy_now
+    travel_m = np.maximum(rx * ux + ry * uy, 0.0)
+    if travel_m != 0.0:
+        phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival - travel_m / u_adv))
+        ux, uy = -np.sin(phi), -np.cos(phi)
     return rx * ux + ry * uy, -rx * uy + ry * ux
 
 
@@ -351,6 +354,10 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
         x0_min, growth = gauss.cutoff_terms(gc, ambient_ti, diameter)  # per farm, not per pair
         ambient_factor = ambient_ti**cr.ti_initial
         arrival = time_s[b] + k * control_dt
+        ux_now = uy_now = 0.0
+        if dynamic:
+            phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
+            ux_now, uy_now = -np.sin(phi), -np.cos(phi)
         for i in range(nt):
             sumsq[:] = 0.0
             ti_max = 0.0
@@ -359,7 +366,7 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                 if j == i:
                     continue
                 if dynamic:
-                    dx, dy = _pair_offsets(b, j, i, stream, cross, xy, dir_t, dir_d, arrival, u_adv)
+                    dx, dy = _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv)
                 else:  # inline: a call with this many array arguments costs more than the pair test
                     dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
                 if not dx > 1.0:  # i is not downstream of j
