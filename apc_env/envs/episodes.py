@@ -609,9 +609,7 @@ class Scada:
         if self.noise > 0:
             eps = self._eps
             if _max(self._used) >= self.NOISE_BLOCK:
-                for b in np.flatnonzero(self._used >= self.NOISE_BLOCK):
-                    self._rngs[b].standard_normal(out=self._eps[b])
-                    self._used[b] = 0
+                self._refill(np.flatnonzero(self._used >= self.NOISE_BLOCK))
         fused_kernels.scada_sample(ctl, flags, sources, self._noise_row, self.noise, eps, self._used,
                                    self._ring[self._head])
 
@@ -632,15 +630,19 @@ class Scada:
         every = farms.size == self.num
         x = np.stack([np.asarray(e, dtype=float) if every else np.asarray(e, dtype=float)[farms] for e in exact])
         if self.noise > 0:
+            self._refill(farms)
             used = self._used[farms]
-            drained = used >= self.NOISE_BLOCK
-            for b in farms[drained]:  # fills farm b's next NOISE_BLOCK samples in one draw
-                self._rngs[b].standard_normal(out=self._eps[b])
-            used = np.where(drained, 0, used)
             self._used[farms] = used + 1
             eps = self._eps[farms, used]  # (F, rows, N): each farm's next sample
             x[self._noisy_rows] *= 1.0 + self.noise * eps.transpose(1, 0, 2)
         return x
+
+    def _refill(self, farms: np.ndarray) -> None:
+        """Each of ``farms`` (ascending) whose noise block is used up draws its next NOISE_BLOCK
+        samples' noise in one call of its own generator, and starts the block anew."""
+        for b in farms[self._used[farms] >= self.NOISE_BLOCK]:
+            self._rngs[b].standard_normal(out=self._eps[b])
+            self._used[b] = 0
 
 
 _NO_NOISE = np.zeros((1, 1, 1, 1))
