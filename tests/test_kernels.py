@@ -83,6 +83,29 @@ def test_open_loop_jensen_agrees():
     assert_agree(ref, got)
 
 
+def test_open_loop_disk_rotor_grid_agrees():
+    """The equal-area disk sampling (12 points in rings, no two at the same r^2 by symmetry)."""
+    cond = FarmConditions(grid_layout(3, 3, 5.0)[None], [12.5], [268.0], [0.08], [0.02])
+    demands = np.random.default_rng(4).uniform(2e6, 5e6, (400, 1, 9))
+    ref, got = run_both(cond, demands, sim_kw={"wake": WakeParams(rotor_grid="disk")})
+    assert_agree(ref, got)
+
+
+@pytest.mark.parametrize("grid", ["floris", "disk"])
+def test_point_classes_partition_points_at_equal_squared_distance(grid):
+    """The compiled tick's classes: a partition of the points, each of one lateral offset and one
+    squared vertical offset to the bit; the floris grid's +-R/2 rows share theirs (6 classes of 9)."""
+    from apc_env.core.wake.geometry import point_classes, rotor_points
+
+    points = rotor_points(WakeParams(rotor_grid=grid), 63.0)
+    members, starts = point_classes(points)
+    assert sorted(members.tolist()) == list(range(len(points))) and starts[0] == 0 and starts[-1] == len(points)
+    keys = [{(points[m, 0], points[m, 1] ** 2) for m in members[a:b]} for a, b in zip(starts[:-1], starts[1:])]
+    assert all(len(k) == 1 for k in keys) and len(set().union(*keys)) == len(keys)
+    if grid == "floris":
+        assert len(keys) == 6
+
+
 def test_closed_loop_baselines_agree():
     """CCL+TCL on paper_12.75 (two seeds, full episode): every metric within 1e-6 relative."""
     from apc_env.evaluation import evaluate

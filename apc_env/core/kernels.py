@@ -35,6 +35,7 @@ from .numba_cache import invalidate_stale_cache
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, table_cell
 from .wake import gauss, jensen
+from .wake.geometry import point_classes
 from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
 
 if TYPE_CHECKING:
@@ -324,7 +325,7 @@ def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  #
 
 @njit(cache=True)
 def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover - compiled
+                xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover - compiled
     """One wake tick of the farms ``farms[lo:hi]``; the block rows are taken once as views."""
     k, control_dt, wake_dt, advection, overlap_threshold = int(c[0]), c[1], c[2], c[3], c[4]
     diameter, gain, sample_dt = c[5], c[6], c[7]
@@ -338,6 +339,7 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
     ti_now, ti_next, w_sigma = wake[_TINOW], wake[_TINEXT], wake[_SIGMA]
     nt = ctl.shape[2]
     npts = points.shape[0]
+    n_classes = starts.size - 1
     sumsq = np.zeros(npts)
     for n in range(lo, hi):
         b = farms[n]
@@ -389,16 +391,19 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                 else:
                     amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
                 overlapped = 0
-                for p in range(npts):
-                    lateral = dy + points[p, 0]
-                    r2 = lateral * lateral + points[p, 1] * points[p, 1]
+                for cls in range(n_classes):  # one deficit per class of points at equal r^2
+                    rep = members[starts[cls]]
+                    lateral = dy + points[rep, 0]
+                    r2 = lateral * lateral + points[rep, 1] * points[rep, 1]
                     if model_id == 0:
                         deficit = gauss.point_deficit(amplitude, profile, r2)
                     else:
                         deficit = jensen.point_deficit(amplitude, profile, r2)
-                    if deficit > threshold:
-                        overlapped += 1
-                    sumsq[p] += deficit * deficit
+                    square = deficit * deficit
+                    for m in range(starts[cls], starts[cls + 1]):
+                        if deficit > threshold:
+                            overlapped += 1
+                        sumsq[members[m]] += square
                 ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
                 ti_max = np.maximum(ti_max, ti_add)
                 waked = True
@@ -439,19 +444,20 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
 
 @njit(cache=True)
 def _wake_serial(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                 xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover
+                 xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
     _wake_farms(farms, 0, farms.size, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
+                xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts)
 
 
 @njit(cache=True, parallel=True)
 def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
-                   xi, fluct, fluct_lane, fluct_offset, time_s, c, points):  # pragma: no cover
+                   xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
     n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
         lo = n * _CHUNK_FARMS
         _wake_farms(farms, lo, min(lo + _CHUNK_FARMS, farms.size), hist, head, ctl, wake, stream, cross, xy, speed,
-                    ti0, dir_t, dir_d, dynamic, xi, fluct, fluct_lane, fluct_offset, time_s, c, points)
+                    ti0, dir_t, dir_d, dynamic, xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members,
+                    starts)
 
 
 # ---------------------------------------------------------------------- dispatch
@@ -486,6 +492,7 @@ class KernelSet:
         self.wake = wake_constants(m)
         self.coeffs = np.ascontiguousarray(m.table.coeffs)
         self.points = np.ascontiguousarray(m.points, dtype=float)
+        self.point_members, self.point_starts = point_classes(self.points)
         self.parallel_min_farms = m.sim.parallel_min_farms
 
     def parallel(self, n_farms: int) -> bool:
@@ -519,4 +526,4 @@ class KernelSet:
         kernel = _wake_parallel if self.parallel(farms.size) else _wake_serial
         kernel(farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, dynamic,
-               xi, fluct, lane, offset, state.time_s, self.wake, self.points)
+               xi, fluct, lane, offset, state.time_s, self.wake, self.points, self.point_members, self.point_starts)

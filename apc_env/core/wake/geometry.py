@@ -40,6 +40,23 @@ def rotor_points(p, radius_m: float) -> np.ndarray:
     return np.stack([(r * np.cos(angles)).ravel(), (r * np.sin(angles)).ravel()], axis=-1)
 
 
+def point_classes(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The rotor points grouped by the deficit they see, as (members, starts): class c is
+    ``members[starts[c]:starts[c + 1]]``, its first member the one the deficit is computed at.
+
+    A wake's axis moves only sideways (no yaw, no veer), so two points with the same lateral
+    offset and vertical offsets of equal square (the floris grid's +-R/2 rows) are at the same
+    squared distance r^2 from every wake centre, to the bit: the compiled wake tick evaluates
+    each pair's exp once per class (6 of the floris grid's 9 points) and gives every member the
+    same value, so the sums are those of point-by-point evaluation."""
+    keys: dict[tuple[float, float], list[int]] = {}
+    for p, (lateral, vertical) in enumerate(np.asarray(points, dtype=float)):
+        keys.setdefault((float(lateral), float(vertical * vertical)), []).append(p)
+    members = np.array([p for group in keys.values() for p in group], dtype=np.int64)
+    starts = np.cumsum([0] + [len(group) for group in keys.values()]).astype(np.int64)
+    return members, starts
+
+
 def lag_ticks(dx_m, u_adv_m_s, wake_dt_s: float):
     """Advection delay of a pair in wake ticks, minus the one-tick look-ahead (>= 0)."""
     return np.maximum(dx_m / u_adv_m_s / wake_dt_s - 1.0, 0.0)
