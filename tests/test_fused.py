@@ -161,3 +161,22 @@ def test_returned_truncated_and_reward_are_not_overwritten_by_later_steps():
     for _ in range(3):
         env.step(zeros)
     assert np.array_equal(truncated, kept_truncated) and np.array_equal(reward, kept_reward)
+
+
+def test_farms_beyond_the_compiled_sums_use_the_numpy_adapters():
+    """A farm of more than MAX_FARM_TURBINES turbines steps through the numpy adapters (the
+    compiled ones inline one leaf of numpy's pairwise sum); asking for the compiled ones says so."""
+    from apc_env.envs.episodes import EpisodeBatch
+    from apc_env.envs.fused import MAX_FARM_TURBINES
+    from apc_env.scenario import load_scenario
+
+    spec = load_scenario("paper_13").to_dict()
+    spec.update(layout={"rows": 12, "cols": 12, "spacing_d": 5.0}, episode_s=2.0, eval_start_s=0.5)
+    spec["reference"]["signal_start_s"] = 1.0
+    env = WakedFarmVectorEnv(2, load_scenario(spec))
+    assert env._batch.n_turbines > MAX_FARM_TURBINES and not env._batch.fused
+    env.reset(seed=0)
+    _, reward, _, _, _ = env.step(np.zeros(env.action_space.shape))
+    assert np.isfinite(reward).all()
+    with pytest.raises(ValueError, match="fused: the compiled adapters take farms of at most 128 turbines, got 144"):
+        EpisodeBatch(env._batch.base, env.model.sim, 1, fused=True)

@@ -152,7 +152,11 @@ class EpisodeBatch:
         self.farm_reference_now_w = np.zeros(self.num)
         self._lags = np.array((0, *REFERENCE_LAGS, -1), dtype=np.int64)  # -1: the next step
         self._action_shape = (self.num, n)
-        self.fused = self.model.compiled_control if fused is None else bool(fused)
+        fits = n <= fused_kernels.MAX_FARM_TURBINES
+        if fused and not fits:
+            raise ValueError(f"fused: the compiled adapters take farms of at most "
+                             f"{fused_kernels.MAX_FARM_TURBINES} turbines, got {n}; pass fused=False")
+        self.fused = (self.model.compiled_control and fits) if fused is None else bool(fused)
         self._obs_cache: np.ndarray | None = None
         if self.fused:
             self._fused_setup()

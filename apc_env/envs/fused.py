@@ -26,7 +26,13 @@ REWARD_CONSTANTS = ("err_pct_per_w", "gate_coef", "gate_limit_pct", "spread_coef
 N_REWARD_TERMS = 5
 
 
-@njit(cache=True)
+MAX_FARM_TURBINES = 128
+"""The largest farm the compiled adapters take (numpy sums a row of at most 128 values in one
+leaf of its pairwise tree, which :func:`farm_sum` inlines); a bigger farm's batch uses the
+numpy adapters."""
+
+
+@njit(cache=True, inline="always")
 def _leaf_sum(a: np.ndarray, lo: int, n: int) -> float:
     """numpy's pairwise sum of ``a[lo:lo + n]`` for n <= 128: a plain loop below 8 items, else
     eight accumulators combined as a tree, then the remainder."""
@@ -106,6 +112,16 @@ def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
 
 
 @njit(cache=True, inline="always")
+def farm_sum(a: np.ndarray, n: int) -> float:
+    """``np.add.reduce`` of a farm's row ``a[:n]``, n <= :data:`MAX_FARM_TURBINES`: the identity 0.0
+    plus the one leaf, all inlined into the caller. No call and no branch to the general
+    :func:`pairwise_sum` in the caller's body: with one there (as in :func:`row_sum`), the
+    reward kernel's five sums per farm cost 2.6 x as much (92 against 35 us over 1024 farms,
+    alternated in one process)."""
+    return 0.0 + _leaf_sum(a, 0, n)
+
+
+@njit(cache=True, inline="always")
 def row_sum(a: np.ndarray) -> float:
     """``np.add.reduce`` of a 1-D row: the identity 0.0 plus the pairwise sum.
 
@@ -160,20 +176,20 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
             work[i] = ctl[p_row, b, i]
             thrust[i] = ctl[f_row, b, i]
             pitch[i] = ctl[th_row, b, i]
-        power = row_sum(work)
+        power = farm_sum(work, n)
         ref = set_point_w(table_w, start_s, initial_w, b, steps[b], dt_s, inv_table_dt, size, hold)
         err_pct = abs(ref - power) * err_pct_per_w
-        mean = row_sum(thrust) / n
+        mean = farm_sum(thrust, n) / n
         for i in range(n):
             d = thrust[i] - mean
             work[i] = d * d
-        spread_kn = np.sqrt(row_sum(work) / n) * 1e-3
+        spread_kn = np.sqrt(farm_sum(work, n) / n) * 1e-3
         for i in range(n):
             work[i] = abs(thrust[i] - prev_thrust[b, i])
-        rate_kn_s = row_sum(work) / n * kn_per_n_per_s
+        rate_kn_s = farm_sum(work, n) / n * kn_per_n_per_s
         for i in range(n):
             work[i] = abs(pitch[i] * deg_per_rad - prev_pitch[b, i] * deg_per_rad)
-        pitch_rate = row_sum(work) / n * per_s
+        pitch_rate = farm_sum(work, n) / n * per_s
         over = err_pct - gate_limit
         t_track = -err_pct
         t_gate = gate_coef * (over if over >= 0.0 else 0.0)
