@@ -103,7 +103,8 @@ class EpisodeBatch:
     tracking error plus ``thrust_weight`` times the thrust spread. ``privileged`` adds the
     privileged features to the observation (v1 only).
 
-    ``fused`` (default: with the compiled core) computes the reward, the set points and the
+    ``fused`` (default: with the compiled core, for farms of at most
+    :data:`.fused.MAX_FARM_TURBINES` turbines) computes the reward, the set points and the
     observation after each step in the compiled kernels of :mod:`.fused`, bitwise equal to
     the numpy methods here, which stay as their reference (``fused=False``).
     """
