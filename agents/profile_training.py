@@ -6,6 +6,7 @@ prints env steps per second and the share of wall time inside: the farm physics
 (``FarmModel.step``), the whole vector-env step (physics + episode bookkeeping + SB3
 bridge, as ``StepTimer`` measures in every run's timing.json), the policy forward passes
 during rollouts, and PPO's gradient updates. Evaluation and checkpoints are switched off.
+:func:`env_share` is the same run without the profiler, as ``apc-bench bench`` reports it.
 """
 
 from __future__ import annotations
@@ -27,12 +28,33 @@ def _cumtime(stats: pstats.Stats, file_part: str, func: str) -> float:
     return total
 
 
-def profile(config: str = "ppo", steps: int = 200_000) -> dict[str, float]:
-    from . import ppo
+def _short_run_args(config: str, steps: int):
+    """The config's PPO args for ``steps`` timesteps with no periodic evaluation or checkpoint and
+    the final evaluation cut to one scenario and seed (evaluations are outside the timed share)."""
     from .train import resolve_args
 
     args = resolve_args("ppo", config, total_steps=steps)
-    args = dataclasses.replace(args, eval_every=10**12, checkpoint_every=10**12)
+    return dataclasses.replace(args, eval_every=10**12, checkpoint_every=10**12,
+                               eval_scenarios=args.eval_scenarios[:1], eval_seeds=args.eval_seeds[:1])
+
+
+def env_share(config: str = "ppo", steps: int = 65_536) -> float:
+    """The share of training wall time inside the env's reset and step (``timing.json``'s
+    ``sim_share``) of the config's PPO trained for ``steps`` timesteps, no profiler: what
+    ``apc-bench bench`` reports. Evaluation and checkpoint time are outside the training time."""
+    import json
+
+    from . import ppo
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ppo.main(_short_run_args(config, steps), Path(tmp) / "run", progress=False)
+        return float(json.loads((Path(tmp) / "run" / "timing.json").read_text())["sim_share"])
+
+
+def profile(config: str = "ppo", steps: int = 200_000) -> dict[str, float]:
+    from . import ppo
+
+    args = _short_run_args(config, steps)
     with tempfile.TemporaryDirectory() as tmp:
         prof = cProfile.Profile()
         t0 = time.perf_counter()

@@ -291,9 +291,26 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     add("env reset, paper_13", lambda: env_reset_ms("paper_13", nr), "ms", 20, lower=True)
     add("env reset, train_3x3 (draw + fluctuations)", lambda: env_reset_ms("train_3x3", nr), "ms", 20, lower=True)
     add("render rgb_array, 960 x 400 (step + frame)", lambda: render_fps(5 if quick else 100), "frames/s", 30)
+    share = ppo_env_share(4096 if quick else 65_536, 1 if quick else 3)
+    if share is None:
+        print("(PPO training share: needs the [train] extra)")
+    else:
+        add(f"PPO training, shipped config, {4096 if quick else 65_536:,} steps: time inside the env",
+            share, "%", 5, lower=True)
     if quick:
         print("(quick run: a smoke test, the figures are not representative)")
     return rows
+
+
+def ppo_env_share(steps: int, repeats: int) -> float | None:
+    """The median over ``repeats`` trainings of the shipped PPO config's share of training time
+    inside the env (%; :func:`agents.profile_training.env_share`), None without the [train] extra."""
+    try:
+        from agents.profile_training import env_share
+        import stable_baselines3  # noqa: F401
+    except ImportError:
+        return None
+    return 100.0 * _median(lambda: env_share("ppo", steps), repeats)
 
 
 def _jensen():
