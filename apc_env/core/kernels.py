@@ -399,10 +399,10 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                         deficit = gauss.point_deficit(amplitude, profile, r2)
                     else:
                         deficit = jensen.point_deficit(amplitude, profile, r2)
+                    if deficit > threshold:
+                        overlapped += starts[cls + 1] - starts[cls]
                     square = deficit * deficit
                     for m in range(starts[cls], starts[cls + 1]):
-                        if deficit > threshold:
-                            overlapped += 1
                         sumsq[members[m]] += square
                 ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
                 ti_max = np.maximum(ti_max, ti_add)
