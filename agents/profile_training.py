@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import cProfile
 import dataclasses
+import json
 import pstats
 import tempfile
 import time
@@ -42,8 +43,6 @@ def env_share(config: str = "ppo", steps: int = 65_536) -> float:
     """The share of training wall time inside the env's reset and step (``timing.json``'s
     ``sim_share``) of the config's PPO trained for ``steps`` timesteps, no profiler: what
     ``apc-bench bench`` reports. Evaluation and checkpoint time are outside the training time."""
-    import json
-
     from . import ppo
 
     with tempfile.TemporaryDirectory() as tmp:

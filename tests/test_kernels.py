@@ -84,7 +84,7 @@ def test_open_loop_jensen_agrees():
 
 
 def test_open_loop_disk_rotor_grid_agrees():
-    """The equal-area disk sampling (12 points in rings, no two at the same r^2 by symmetry)."""
+    """The equal-area disk sampling (12 points in rings: 11 classes of equal r^2, most of one point)."""
     cond = FarmConditions(grid_layout(3, 3, 5.0)[None], [12.5], [268.0], [0.08], [0.02])
     demands = np.random.default_rng(4).uniform(2e6, 5e6, (400, 1, 9))
     ref, got = run_both(cond, demands, sim_kw={"wake": WakeParams(rotor_grid="disk")})
