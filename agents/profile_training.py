@@ -6,19 +6,31 @@ prints env steps per second and the share of wall time inside: the farm physics
 (``FarmModel.step``), the whole vector-env step (physics + episode bookkeeping + SB3
 bridge, as ``StepTimer`` measures in every run's timing.json), the policy forward passes
 during rollouts, and PPO's gradient updates. Evaluation and checkpoints are switched off.
-:func:`env_share` is the same run without the profiler, as ``apc-bench bench`` reports it.
+:func:`env_share` is the same run without the profiler, as ``apc-bench bench`` reports it;
+``--split`` (:func:`env_split`) adds, still without the profiler, the part of the env's time
+spent inside its compiled kernels (numba's call overhead included): what the env would cost
+with no Python around them.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import cProfile
 import dataclasses
 import json
 import pstats
 import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
+
+_KERNELS = {
+    "apc_env.core.kernels": ("_control_serial", "_control_parallel", "_wake_serial", "_wake_parallel"),
+    "apc_env.envs.fused": ("actions_to_demand", "after_step", "after_step_parallel", "after_step_observe",
+                           "after_step_observe_parallel", "observation", "observation_parallel", "scada_sample"),
+}
+"""The compiled entry points an env step calls, by module (each looked up there at call time)."""
 
 
 def _cumtime(stats: pstats.Stats, file_part: str, func: str) -> float:
@@ -48,6 +60,74 @@ def env_share(config: str = "ppo", steps: int = 65_536) -> float:
     with tempfile.TemporaryDirectory() as tmp:
         ppo.main(_short_run_args(config, steps), Path(tmp) / "run", progress=False)
         return float(json.loads((Path(tmp) / "run" / "timing.json").read_text())["sim_share"])
+
+
+@contextlib.contextmanager
+def _kernel_clock() -> Iterator[dict[str, float]]:
+    """Time spent in :data:`_KERNELS` while inside the training env's reset and step (``StepTimer``),
+    in ``clock["kernels_s"]``; everything is put back on exit. Costs two clock reads a kernel call."""
+    import importlib
+
+    from .wrappers import StepTimer
+
+    clock = {"kernels_s": 0.0, "inside": 0.0}
+    saved: list[tuple[object, str, object]] = []
+
+    def timed(fn):
+        def call(*args):
+            t0 = time.perf_counter()
+            out = fn(*args)
+            if clock["inside"]:
+                clock["kernels_s"] += time.perf_counter() - t0
+            return out
+        return call
+
+    def inside(fn):
+        def call(*args):
+            clock["inside"] = 1.0
+            try:
+                return fn(*args)
+            finally:
+                clock["inside"] = 0.0
+        return call
+
+    targets = [(importlib.import_module(m), name, timed) for m, names in _KERNELS.items() for name in names]
+    targets += [(StepTimer, name, inside) for name in ("reset", "step_wait")]
+    try:
+        for owner, name, wrap in targets:
+            original = owner.__dict__[name] if isinstance(owner, type) else getattr(owner, name)
+            saved.append((owner, name, original))
+            setattr(owner, name, wrap(original))
+        yield clock
+    finally:
+        for owner, name, original in reversed(saved):
+            setattr(owner, name, original)
+
+
+def env_split(config: str = "ppo", steps: int = 65_536) -> dict[str, float]:
+    """:func:`env_share` (``"env"``) and the share of training wall time inside the env's compiled
+    kernels (``"kernels"``), from one training run without the profiler.
+
+    The training env is built and stepped once before, so that numba's one-time start-up and
+    the kernels' loads from its disk cache (about a second in a fresh process) fall outside
+    both shares, as in a long training run.
+    """
+    import numpy as np
+
+    from . import ppo
+    from .common import make_env
+
+    args = _short_run_args(config, steps)
+    warm, _ = make_env(args)
+    warm.reset()
+    for _ in range(args.n_steps // 16 + 11):  # past a wake tick and a SCADA noise refill
+        warm.step(np.zeros((warm.num_envs, *warm.action_space.shape), np.float32))
+    warm.close()
+    with tempfile.TemporaryDirectory() as tmp, _kernel_clock() as clock:
+        ppo.main(args, Path(tmp) / "run", progress=False)
+        timing = json.loads((Path(tmp) / "run" / "timing.json").read_text())
+    train_wall = timing["sim_seconds"] / max(timing["sim_share"], 1e-12)
+    return {"env": float(timing["sim_share"]), "kernels": clock["kernels_s"] / train_wall}
 
 
 def profile(config: str = "ppo", steps: int = 200_000) -> dict[str, float]:
@@ -81,8 +161,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m agents.profile_training", description=__doc__.splitlines()[0])
     parser.add_argument("--config", default="ppo")
     parser.add_argument("--steps", type=int, default=200_000)
+    parser.add_argument("--split", action="store_true",
+                        help="no profiler: the env's share and its compiled kernels' share of training time")
     ns = parser.parse_args()
-    for key, value in profile(ns.config, ns.steps).items():
+    result = env_split(ns.config, ns.steps) if ns.split else profile(ns.config, ns.steps)
+    for key, value in result.items():
         print(f"{key:24s} {value:10.3f}")
 
 

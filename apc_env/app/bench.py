@@ -296,21 +296,24 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         print("(PPO training share: needs the [train] extra)")
     else:
         add(f"PPO training, shipped config, {4096 if quick else 65_536:,} steps: time inside the env",
-            share, "%", 5, lower=True)
+            share["env"], "%", 5, lower=True)
+        add("PPO training, the same runs: time inside the env's compiled kernels", share["kernels"], "%")
     if quick:
         print("(quick run: a smoke test, the figures are not representative)")
     return rows
 
 
-def ppo_env_share(steps: int, repeats: int) -> float | None:
-    """The median over ``repeats`` trainings of the shipped PPO config's share of training time
-    inside the env (%; :func:`agents.profile_training.env_share`), None without the [train] extra."""
+def ppo_env_share(steps: int, repeats: int) -> dict[str, float] | None:
+    """The medians over ``repeats`` trainings of the shipped PPO config's shares of training time
+    inside the env and inside its compiled kernels (%; :func:`agents.profile_training.env_split`),
+    None without the [train] extra."""
     try:
-        from agents.profile_training import env_share
+        from agents.profile_training import env_split
         import stable_baselines3  # noqa: F401
     except ImportError:
         return None
-    return 100.0 * _median(lambda: env_share("ppo", steps), repeats)
+    runs = [env_split("ppo", steps) for _ in range(max(1, repeats))]
+    return {key: 100.0 * float(statistics.median(r[key] for r in runs)) for key in ("env", "kernels")}
 
 
 def _jensen():
