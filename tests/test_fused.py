@@ -73,8 +73,8 @@ def test_fused_adapters_equal_numpy_bitwise_next_step_autoreset_and_masks():
 
 @pytest.mark.parametrize("scenario", ["paper_13", "test_field_scada"])
 def test_threaded_kernels_equal_numpy_bitwise(scenario):
-    """numba's threads over farms (the control step with the reward, and the observation, fused or,
-    with SCADA, apart) give the serial bits: 70 farms are three chunks of 32."""
+    """numba's threads over farms (core, adapters, and the one-pass adapters when there is no
+    SCADA) give the serial bits: 70 farms are three chunks of the core and two of the adapters."""
     from apc_env.core import SimParams
     from apc_env.core.kernels import threads_allowed
 

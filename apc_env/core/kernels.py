@@ -302,8 +302,7 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
 # demands with ``demand_finite`` (returning -1, nothing stepped, if one is NaN or inf), runs
 # ``control_farms`` exactly once over every farm (in chunks of ``CHUNK_FARMS`` in numba's
 # threads, for its parallel variant), may follow each chunk with per-farm work of its own that
-# reads, of the core's state, only that chunk's new blocks, and returns ``tick_status``. The
-# wake tick runs after it (it changes the wake block and the history, which that work must not read).
+# reads the new blocks only, and returns ``tick_status``. The wake tick runs after it.
 control_farms = _control_farms
 demand_finite = _finite
 tick_status = _tick_status
