@@ -27,9 +27,8 @@ from pathlib import Path
 
 _KERNELS = {
     "apc_env.core.kernels": ("_control_serial", "_control_parallel", "_wake_serial", "_wake_parallel"),
-    "apc_env.envs.fused": ("actions_to_demand", "control_after_step", "control_after_step_parallel",
-                           "control_after_observe", "control_after_observe_parallel", "observation",
-                           "observation_parallel", "scada_sample"),
+    "apc_env.envs.fused": ("actions_to_demand", "after_step", "after_step_parallel", "after_step_observe",
+                           "after_step_observe_parallel", "observation", "observation_parallel", "scada_sample"),
 }
 """The compiled entry points an env step calls, by module (each looked up there at call time)."""
 

@@ -21,7 +21,6 @@ advances it in place (see :mod:`.state` for which arrays are new each step).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,9 +36,6 @@ from .wake import turbulence as crespo
 from .wake.geometry import WakeGeometry, history_length, lag_ticks, rotor_points
 from .wake.superposition import rotor_wind
 from .wake.turbulence import wake_turbulence_sigma_m_s
-
-if TYPE_CHECKING:
-    from .kernels import ControlDriver
 
 BACKENDS = ("numba", "numpy")
 
@@ -273,12 +269,10 @@ class FarmModel:
             self._kernels = kernels.KernelSet(self)
 
     # ------------------------------------------------------------------ stepping
-    def step(self, state: FarmState, power_demand_w: np.ndarray, driver: ControlDriver | None = None) -> FarmState:
+    def step(self, state: FarmState, power_demand_w: np.ndarray) -> FarmState:
         """Advance every farm by one control step with the given (B, N) power demands (W).
 
-        Demands are clipped to [0, rated power]: a turbine cannot be asked for more. A
-        ``driver`` (compiled control only) runs the caller's per-farm work after each farm's
-        control step in the same compiled call, before the wake tick (see ``kernels.ControlDriver``).
+        Demands are clipped to [0, rated power]: a turbine cannot be asked for more.
         """
         demand = power_demand_w
         if type(demand) is not np.ndarray or demand.dtype != np.float64:
@@ -287,13 +281,11 @@ class FarmModel:
             raise ValueError(f"power_demand_w: expected shape {state.ctl.shape[1:]}, got {demand.shape}")
         k = self.steps_per_tick
         if self.compiled_control:
-            status = self._kernels.control_step(state, demand, driver)  # checks the demands before it steps
+            status = self._kernels.control_step(state, demand)  # checks the demands before it steps
             if status < 0:
                 raise ValueError("power_demand_w: contains NaN or inf")
             first_due = status == 1
         else:
-            if driver is not None:
-                raise ValueError("driver: needs the compiled control step (SimParams.backend = 'numba')")
             if not np.isfinite(np.add.reduce(demand, axis=None)):  # any NaN or inf makes the sum non-finite
                 raise ValueError("power_demand_w: contains NaN or inf")
             step_numpy.control_step(self, state, np.minimum(np.maximum(demand, 0.0), self.sim.turbine.rated_power_w))

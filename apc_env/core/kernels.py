@@ -22,7 +22,7 @@ from __future__ import annotations
 import os
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING
 
 import llvmlite.binding as llvm
 import numba
@@ -270,19 +270,13 @@ def _finite(demand):  # pragma: no cover - compiled
     return np.isfinite(total)
 
 
-@njit(cache=True, inline="always")
-def _tick_status(steps, c):  # pragma: no cover - compiled
-    """1 if farm 0's wake tick is due after the control step, else 0."""
-    return 1 if steps[0] % int(c[8]) == 0 else 0
-
-
 @njit(cache=True)
 def _control_serial(old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
     """Status: -1 (a demand is NaN or inf; nothing stepped), 1 (farm 0's wake tick is due), 0."""
     if not _finite(demand):
         return -1
     _control_farms(0, old.shape[1], old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
-    return _tick_status(steps, c)
+    return 1 if steps[0] % int(c[8]) == 0 else 0
 
 
 @njit(cache=True, parallel=True)
@@ -294,19 +288,7 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
         b0 = n * _CHUNK_FARMS
         _control_farms(b0, min(b0 + _CHUNK_FARMS, old.shape[1]), old, new, flags, demand, wake, steps, time_s, trip,
                        c, coeffs)
-    return _tick_status(steps, c)
-
-
-# The pieces a *driver* of the control step is built from (``ControlDriver``): a compiled
-# function that takes the arguments of ``_control_serial`` followed by its own, checks the
-# demands with ``demand_finite`` (returning -1, nothing stepped, if one is NaN or inf), runs
-# ``control_farms`` exactly once over every farm (in chunks of ``CHUNK_FARMS`` in numba's
-# threads, for its parallel variant), may follow each chunk with per-farm work of its own that
-# reads the new blocks only, and returns ``tick_status``. The wake tick runs after it.
-control_farms = _control_farms
-demand_finite = _finite
-tick_status = _tick_status
-CHUNK_FARMS = _CHUNK_FARMS
+    return 1 if steps[0] % int(c[8]) == 0 else 0
 
 
 # ---------------------------------------------------------------------- wake tick
@@ -502,15 +484,6 @@ _EMPTY_LANE = np.zeros((1, 1), dtype=np.int64)
 _EMPTY_F2 = np.zeros((1, 1))
 
 
-class ControlDriver(NamedTuple):
-    """A control step fused with per-farm work of the caller's (see ``control_farms`` above):
-    ``serial`` and ``parallel`` compiled variants and the arguments they take after the core's."""
-
-    serial: Any
-    parallel: Any
-    args: tuple
-
-
 class KernelSet:
     """The kernels bound to one :class:`~apc_env.core.FarmModel`'s constants."""
 
@@ -526,18 +499,13 @@ class KernelSet:
         """Do kernels over ``n_farms`` farms run in numba's threads here (``SimParams.parallel_min_farms``)?"""
         return 0 < self.parallel_min_farms <= n_farms and threads_allowed()
 
-    def control_step(self, state: FarmState, demand: np.ndarray, driver: ControlDriver | None = None) -> int:
+    def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
-        -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0.
-        With a ``driver``, its kernel runs the step and its own per-farm work in the same call."""
+        -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0."""
         ctl, flags = state.new_blocks()
-        threaded = self.parallel(ctl.shape[1])
-        if driver is None:
-            kernel, extra = (_control_parallel if threaded else _control_serial), ()
-        else:
-            kernel, extra = (driver.parallel if threaded else driver.serial), driver.args
+        kernel = _control_parallel if self.parallel(ctl.shape[1]) else _control_serial
         status = kernel(state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
-                        self.control, self.coeffs, *extra)
+                        self.control, self.coeffs)
         if status >= 0:
             state.commit_blocks(ctl, flags)
         return status

@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
-from apc_env.core.kernels import ControlDriver
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
@@ -158,9 +157,6 @@ class EpisodeBatch:
         if fused and not fits:
             raise ValueError(f"fused: the compiled adapters take farms of at most "
                              f"{fused_kernels.MAX_FARM_TURBINES} turbines, got {n}; pass fused=False")
-        if fused and not self.model.compiled_control:
-            raise ValueError("fused: the compiled adapters run inside the compiled control step; "
-                             "use SimParams(backend='numba') or pass fused=False")
         self.fused = (self.model.compiled_control and fits) if fused is None else bool(fused)
         self._obs_cache: np.ndarray | None = None
         if self.fused:
@@ -289,11 +285,11 @@ class EpisodeBatch:
         if _max(self.steps) >= self.n_steps:
             ended = np.flatnonzero(self.steps >= self.n_steps).tolist()
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
-        if self.fused and self.version >= 1:
-            self._step_fused(demand)
-            return
         state = self.model.step(self.state, demand)
         self._obs_cache = None
+        if self.fused and self.version >= 1:
+            self._after_step_fused(state)
+            return
         self.steps += 1
         power = _add(state.power_w, axis=1)
         ref = self._reference_at(self.steps)
@@ -312,34 +308,31 @@ class EpisodeBatch:
         self.farm_reference_now_w = ref
         self.scada.push(self._turbine_measurements())
 
-    def _step_fused(self, demand: np.ndarray) -> None:
-        """:meth:`step` (v1) with the compiled adapters: the reward, set points and (without SCADA)
-        the observation of each farm are computed in the core's control-step call, right after
-        that farm's step (a ``kernels.ControlDriver``), into new arrays as the numpy path makes
-        them; the observation is kept for :meth:`observation`."""
+    def _after_step_fused(self, state: FarmState) -> None:
+        """:meth:`step`'s bookkeeping after the core in the compiled kernels (v1), into new arrays
+        as the numpy path makes them; the observation is computed too and kept for :meth:`observation`."""
         num = self.num
         # two new blocks, their rows the step's arrays: no one writes into them later
         farm = np.empty((3 + fused_kernels.N_REWARD_TERMS, num))
         power, ref, reward, terms = farm[0], farm[1], farm[2], farm[3:]
         prev_thrust, prev_pitch = np.empty((2, *self._action_shape))
         ref_table = self.reference
-        after_args = (self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
-                      ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
-                      prev_pitch, power, ref, reward, terms)
+        step_args = (state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
+                     ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
+                     prev_pitch, power, ref, reward, terms)
+        threaded = self.model.parallel_kernels(num)
         obs = None
-        if not self.scada.active:  # the observation reads the new blocks too
+        if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
-            driver = ControlDriver(fused_kernels.control_after_observe, fused_kernels.control_after_observe_parallel,
-                                   (*after_args, self._no_meas, self._obs_sources, self._obs_inv_scale,
-                                    self.signal_start_step, self._lags, self.n_steps, len(self.layout.farm_features), obs))
+            (fused_kernels.after_step_observe_parallel if threaded else fused_kernels.after_step_observe)(
+                *step_args, state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
+                self._lags, self.n_steps, len(self.layout.farm_features), obs)
         else:
-            driver = ControlDriver(fused_kernels.control_after_step, fused_kernels.control_after_step_parallel, after_args)
-        state = self.model.step(self.state, demand, driver)
-        self._obs_cache = None
+            (fused_kernels.after_step_parallel if threaded else fused_kernels.after_step)(*step_args)
         self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
         self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
         self.reward_terms = dict(zip(self.reward_keys, terms))
-        if self.scada.active:  # else the observation was made with the step
+        if self.scada.active:  # else the observation reads the state itself
             self.scada.push_compiled(state.ctl, state.flags, self._scada_sources)
         self._obs_cache = self._observation_fused() if obs is None else obs
 

@@ -9,26 +9,13 @@ sums over turbines (:func:`pairwise_sum`), divisions where numpy divides, and th
 constants computed once in Python, as the numpy path computes them. No ``fastmath``.
 
 Why: at one farm the numpy adapters cost about 30 numpy calls a step (twice the core's
-time); at many farms they make a dozen passes over (B, N) temporaries. The step's reward and
-observation run inside the core's control-step call (the ``control_after_*`` drivers, see
-``apc_env.core.kernels.ControlDriver``): one dispatch, and each chunk of farms read while
-the control step has just written it.
+time); at many farms they make a dozen passes over (B, N) temporaries.
 """
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 from numba import njit, prange
-
-from apc_env.core import kernels as core_kernels
-from apc_env.core.kernels import CHUNK_FARMS, control_farms, demand_finite, tick_status
-from apc_env.core.numba_cache import invalidate_stale_cache
-
-_CORE = Path(core_kernels.__file__).parent
-# the drivers below compile the core's control step into this file's cached code
-invalidate_stale_cache(__file__, [Path(__file__), *_CORE.glob("*.py"), *(_CORE / "wake").glob("*.py")], "env_fused")
 
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
@@ -167,6 +154,9 @@ def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, 
     return initial_w[b] if rel < -1e-9 else value
 
 
+_CHUNK_FARMS = 64  # farms per thread task of the parallel variants
+
+
 @njit(cache=True)
 def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                       prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
@@ -301,6 +291,32 @@ def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pra
 
 # ---------------------------------------------------------------------- entry points
 @njit(cache=True)
+def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+               next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
+    """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
+
+    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table
+    dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
+    the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
+    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
+    """
+    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
+                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+
+
+@njit(cache=True, parallel=True)
+def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
+    """:func:`after_step` over farms in numba's threads (farms are independent: the same bits)."""
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        b0 = n * _CHUNK_FARMS
+        _after_step_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, rows, steps, table_w, start_s, initial_w,
+                          ref_params, consts, prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w,
+                          farm_reference_w, reward, terms)
+
+
+@njit(cache=True)
 def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, farm_power_w,
                 table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
     """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
@@ -316,88 +332,38 @@ def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, 
 def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                          farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
     """:func:`observation` over farms in numba's threads."""
-    n_chunks = (ctl.shape[1] + CHUNK_FARMS - 1) // CHUNK_FARMS
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
-        b0 = n * CHUNK_FARMS
-        _observation_farms(b0, min(b0 + CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
+        b0 = n * _CHUNK_FARMS
+        _observation_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
                            signal_start_step, lags, n_steps, farm_power_w, table_w, start_s, initial_w, ref_params,
                            n_farm, out)
 
 
-# ---------------------------------------------------------------------- control-step drivers
-# ``kernels.ControlDriver`` kernels: the core's control step of a chunk of farms, then this
-# module's reward (and observation) of the same farms while their new blocks are in cache; one
-# compiled call and, threaded, one barrier per step. The wake tick follows, which neither reads.
 @njit(cache=True)
-def control_after_step(old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs, rows, steps, table_w,
-                       start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch, next_thrust, next_pitch,
-                       farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
-    """The control step (the core's arguments first), then everything :meth:`EpisodeBatch.step` computes
-    after it (v1) but the observation: with SCADA, which samples between the two.
-
-    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table dt,
-    size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances the episode ``steps``,
-    writes the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
-    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
-    """
-    if not demand_finite(demand):
-        return -1
-    control_farms(0, old.shape[1], old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs)
-    _after_step_farms(0, new.shape[1], new, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                      prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-    return tick_status(core_steps, c)
+def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
+                       next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, sources,
+                       inv_scale, signal_start_step, lags, n_steps, n_farm, out):  # pragma: no cover
+    """:func:`after_step` then :func:`observation` in one call (one dispatch, not two); only when the
+    observation reads the state itself (no SCADA between the two)."""
+    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
+                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+    _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
+                       n_steps, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)
-def control_after_step_parallel(old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs, rows, steps,
-                                table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch, next_thrust,
-                                next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
-    """:func:`control_after_step`, chunk by chunk of farms in numba's threads."""
-    if not demand_finite(demand):
-        return -1
-    n_chunks = (old.shape[1] + CHUNK_FARMS - 1) // CHUNK_FARMS
+def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                                prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
+                                flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, n_farm,
+                                out):  # pragma: no cover
+    """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass (one barrier, not
+    two); only when the observation reads the state itself (no SCADA between the two)."""
+    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
-        b0 = n * CHUNK_FARMS
-        b1 = min(b0 + CHUNK_FARMS, old.shape[1])
-        control_farms(b0, b1, old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs)
-        _after_step_farms(b0, b1, new, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+        b0 = n * _CHUNK_FARMS
+        b1 = min(b0 + _CHUNK_FARMS, ctl.shape[1])
+        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-    return tick_status(core_steps, c)
-
-
-@njit(cache=True)
-def control_after_observe(old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs, rows, steps, table_w,
-                          start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch, next_thrust, next_pitch,
-                          farm_power_w, farm_reference_w, reward, terms, meas, sources, inv_scale, signal_start_step,
-                          lags, n_steps, n_farm, out):  # pragma: no cover
-    """:func:`control_after_step`, then the observation into ``out`` (:func:`observation`'s arguments):
-    without SCADA, where the observation reads the new blocks themselves."""
-    if not demand_finite(demand):
-        return -1
-    control_farms(0, old.shape[1], old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs)
-    _after_step_farms(0, new.shape[1], new, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                      prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-    _observation_farms(0, new.shape[1], new, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                       farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
-    return tick_status(core_steps, c)
-
-
-@njit(cache=True, parallel=True)
-def control_after_observe_parallel(old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs, rows, steps,
-                                   table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-                                   next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, meas,
-                                   sources, inv_scale, signal_start_step, lags, n_steps, n_farm,
-                                   out):  # pragma: no cover
-    """:func:`control_after_observe`, chunk by chunk of farms in numba's threads."""
-    if not demand_finite(demand):
-        return -1
-    n_chunks = (old.shape[1] + CHUNK_FARMS - 1) // CHUNK_FARMS
-    for n in prange(n_chunks):
-        b0 = n * CHUNK_FARMS
-        b1 = min(b0 + CHUNK_FARMS, old.shape[1])
-        control_farms(b0, b1, old, new, flags, demand, wake, core_steps, time_s, trip, c, coeffs)
-        _after_step_farms(b0, b1, new, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-        _observation_farms(b0, b1, new, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                            farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
-    return tick_status(core_steps, c)
