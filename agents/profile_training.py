@@ -25,12 +25,16 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+import numpy as np
+
 _KERNELS = {
     "apc_env.core.kernels": ("_control_serial", "_control_parallel", "_wake_serial", "_wake_parallel"),
     "apc_env.envs.fused": ("actions_to_demand", "after_step", "after_step_parallel", "after_step_observe",
                            "after_step_observe_parallel", "observation", "observation_parallel", "scada_sample"),
 }
 """The compiled entry points an env step calls, by module (each looked up there at call time)."""
+_WARM_STEPS = 25
+"""Steps of the warm-up before a timed run: past two wake ticks, so every kernel a step calls is loaded."""
 
 
 def _cumtime(stats: pstats.Stats, file_part: str, func: str) -> float:
@@ -112,15 +116,13 @@ def env_split(config: str = "ppo", steps: int = 65_536) -> dict[str, float]:
     the kernels' loads from its disk cache (about a second in a fresh process) fall outside
     both shares, as in a long training run.
     """
-    import numpy as np
-
     from . import ppo
     from .common import make_env
 
     args = _short_run_args(config, steps)
     warm, _ = make_env(args)
     warm.reset()
-    for _ in range(args.n_steps // 16 + 11):  # past a wake tick and a SCADA noise refill
+    for _ in range(_WARM_STEPS):
         warm.step(np.zeros((warm.num_envs, *warm.action_space.shape), np.float32))
     warm.close()
     with tempfile.TemporaryDirectory() as tmp, _kernel_clock() as clock:
@@ -159,8 +161,8 @@ def profile(config: str = "ppo", steps: int = 200_000) -> dict[str, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(prog="python -m agents.profile_training", description=__doc__.splitlines()[0])
-    parser.add_argument("--config", default="ppo")
-    parser.add_argument("--steps", type=int, default=200_000)
+    parser.add_argument("--config", default="ppo", help="a PPO config: a shipped name or a YAML file (default: ppo)")
+    parser.add_argument("--steps", type=int, default=200_000, help="timesteps to train (default: 200,000)")
     parser.add_argument("--split", action="store_true",
                         help="no profiler: the env's share and its compiled kernels' share of training time")
     ns = parser.parse_args()
