@@ -340,7 +340,18 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
     nt = ctl.shape[2]
     npts = points.shape[0]
     n_classes = starts.size - 1
-    sumsq = np.zeros(npts)
+    # a class's points see the same deficit from every pair, so their sums of squares are the
+    # same additions: one sum per class, then the points' cubes added in point order (same bits)
+    sumsq = np.zeros(n_classes)
+    cube = np.empty(n_classes)
+    cls_x, cls_z2, cls_size = np.empty(n_classes), np.empty(n_classes), np.empty(n_classes, np.int64)
+    point_class = np.empty(npts, np.int64)
+    for cls in range(n_classes):
+        rep = members[starts[cls]]
+        cls_x[cls], cls_z2[cls] = points[rep, 0], points[rep, 1] * points[rep, 1]
+        cls_size[cls] = starts[cls + 1] - starts[cls]
+        for m in range(starts[cls], starts[cls + 1]):
+            point_class[members[m]] = cls
     for n in range(lo, hi):
         b = farms[n]
         h = (head[b] + 1) % length
@@ -361,7 +372,8 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
             phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
             ux_now, uy_now = -np.sin(phi), -np.cos(phi)
         for i in range(nt):
-            sumsq[:] = 0.0
+            for cls in range(n_classes):
+                sumsq[cls] = 0.0
             ti_max = 0.0
             waked = False
             for j in range(nt):
@@ -392,27 +404,26 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
                     amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
                 overlapped = 0
                 for cls in range(n_classes):  # one deficit per class of points at equal r^2
-                    rep = members[starts[cls]]
-                    lateral = dy + points[rep, 0]
-                    r2 = lateral * lateral + points[rep, 1] * points[rep, 1]
+                    lateral = dy + cls_x[cls]
+                    r2 = lateral * lateral + cls_z2[cls]
                     if model_id == 0:
                         deficit = gauss.point_deficit(amplitude, profile, r2)
                     else:
                         deficit = jensen.point_deficit(amplitude, profile, r2)
                     if deficit > threshold:
-                        overlapped += starts[cls + 1] - starts[cls]
-                    square = deficit * deficit
-                    for m in range(starts[cls], starts[cls + 1]):
-                        sumsq[members[m]] += square
+                        overlapped += cls_size[cls]
+                    sumsq[cls] += deficit * deficit
                 ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
                 ti_max = np.maximum(ti_max, ti_add)
                 waked = True
             factor = 1.0
             if waked:
                 mean_cube = 0.0
+                for cls in range(n_classes):
+                    u_rel = np.maximum(1.0 - np.sqrt(sumsq[cls]), 0.0)
+                    cube[cls] = u_rel * u_rel * u_rel
                 for p in range(npts):
-                    u_rel = np.maximum(1.0 - np.sqrt(sumsq[p]), 0.0)
-                    mean_cube += u_rel * u_rel * u_rel
+                    mean_cube += cube[point_class[p]]
                 factor = np.cbrt(mean_cube / npts)
             f_prev[b, i] = f_next[b, i]
             f_next[b, i] = factor
