@@ -70,7 +70,13 @@ _FPREV, _FNEXT, _WTICK, _WRATE = WAKE["wind_factor_prev"], WAKE["wind_factor_nex
 _TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"]
 
 _N_CONTROL = 44
-_CHUNK_FARMS = 32  # farms per thread task of the parallel kernels
+_CHUNK_FARMS = 32  # farms per thread task of the parallel wake tick (farms differ in cost: small tasks balance)
+_CONTROL_TASKS_PER_THREAD = 4
+"""The parallel control step's tasks: a few large slabs of farms per thread of numba's configured
+count (``NUMBA_NUM_THREADS``), not chunks of 32 farms; each allocates its scratch rows and
+writes a slab of the new blocks. At 1024 to 16,384 farms the step took 3-19 % less time
+(alternated in one process), the same bits. Passed as an argument: a kernel that asks numba
+for its thread count cannot be cached."""
 _N_WAKE = 20
 
 
@@ -280,14 +286,18 @@ def _control_serial(old, new, flags, demand, wake, steps, time_s, trip, c, coeff
 
 
 @njit(cache=True, parallel=True)
-def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
+def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coeffs, n_tasks):  # pragma: no cover
+    """:func:`_control_serial` in ``n_tasks`` slabs of farms over numba's threads."""
     if not _finite(demand):
         return -1
-    n_chunks = (old.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    bsz = old.shape[1]
+    n_chunks = max(1, min(bsz, n_tasks))
+    size = (bsz + n_chunks - 1) // n_chunks
     for n in prange(n_chunks):
-        b0 = n * _CHUNK_FARMS
-        _control_farms(b0, min(b0 + _CHUNK_FARMS, old.shape[1]), old, new, flags, demand, wake, steps, time_s, trip,
-                       c, coeffs)
+        b0 = n * size
+        b1 = min(b0 + size, bsz)
+        if b0 < b1:
+            _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
     return 1 if steps[0] % int(c[8]) == 0 else 0
 
 
@@ -514,9 +524,12 @@ class KernelSet:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
         -1 if a demand is NaN or inf (nothing stepped), 1 if farm 0's wake tick is due, else 0."""
         ctl, flags = state.new_blocks()
-        kernel = _control_parallel if self.parallel(ctl.shape[1]) else _control_serial
-        status = kernel(state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
-                        self.control, self.coeffs)
+        args = (state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
+                self.control, self.coeffs)
+        if self.parallel(ctl.shape[1]):
+            status = _control_parallel(*args, _CONTROL_TASKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS)
+        else:
+            status = _control_serial(*args)
         if status >= 0:
             state.commit_blocks(ctl, flags)
         return status
