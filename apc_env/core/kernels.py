@@ -71,12 +71,18 @@ _TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"
 
 _N_CONTROL = 44
 _CHUNK_FARMS = 32  # farms per thread task of the parallel wake tick (farms differ in cost: small tasks balance)
-_CONTROL_TASKS_PER_THREAD = 4
-"""The parallel control step's tasks: a few large slabs of farms per thread of numba's configured
-count (``NUMBA_NUM_THREADS``), not chunks of 32 farms; each allocates its scratch rows and
-writes a slab of the new blocks. At 1024 to 16,384 farms the step took 3-19 % less time
-(alternated in one process), the same bits. Passed as an argument: a kernel that asks numba
-for its thread count cannot be cached."""
+_TASKS_PER_THREAD = 4
+"""The parallel control step (and the env's parallel adapters) run in :func:`parallel_tasks`
+slabs of farms: a few large ones per thread, not chunks of 32 farms; each allocates its scratch
+rows and writes a slab of the new blocks. At 1024 to 16,384 farms the control step took 3-19 %
+less time (alternated in one process), the adapters 3-9 %, the same bits."""
+
+
+def parallel_tasks() -> int:
+    """Slabs of farms a parallel control step or adapter splits its batch into: four per thread of
+    numba's configured count. Passed to the kernels as an argument: a kernel that asks numba for
+    its thread count cannot be cached."""
+    return _TASKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS
 _N_WAKE = 20
 
 
@@ -527,7 +533,7 @@ class KernelSet:
         args = (state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
                 self.control, self.coeffs)
         if self.parallel(ctl.shape[1]):
-            status = _control_parallel(*args, _CONTROL_TASKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS)
+            status = _control_parallel(*args, parallel_tasks())
         else:
             status = _control_serial(*args)
         if status >= 0:

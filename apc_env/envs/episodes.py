@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
+from apc_env.core.kernels import parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
@@ -324,11 +325,16 @@ class EpisodeBatch:
         obs = None
         if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
-            (fused_kernels.after_step_observe_parallel if threaded else fused_kernels.after_step_observe)(
-                *step_args, state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
-                self._lags, self.n_steps, len(self.layout.farm_features), obs)
+            obs_args = (state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
+                        self._lags, self.n_steps, len(self.layout.farm_features), obs)
+            if threaded:
+                fused_kernels.after_step_observe_parallel(*step_args, *obs_args, parallel_tasks())
+            else:
+                fused_kernels.after_step_observe(*step_args, *obs_args)
+        elif threaded:
+            fused_kernels.after_step_parallel(*step_args, parallel_tasks())
         else:
-            (fused_kernels.after_step_parallel if threaded else fused_kernels.after_step)(*step_args)
+            fused_kernels.after_step(*step_args)
         self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
         self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
         self.reward_terms = dict(zip(self.reward_keys, terms))
@@ -378,11 +384,13 @@ class EpisodeBatch:
         s, ref_table = self.state, self.reference
         meas = self.scada.shown() if self.scada.active else self._no_meas
         out = np.empty((self.num, self.layout.size), np.float32)
-        kernel = fused_kernels.observation_parallel if self.model.parallel_kernels(self.num) else fused_kernels.observation
-        kernel(
-            s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
-            self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
-            ref_table.params, len(self.layout.farm_features), out)
+        args = (s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
+                self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
+                ref_table.params, len(self.layout.farm_features), out)
+        if self.model.parallel_kernels(self.num):
+            fused_kernels.observation_parallel(*args, parallel_tasks())
+        else:
+            fused_kernels.observation(*args)
         return out
 
     def _observation_numpy(self) -> np.ndarray:

@@ -154,7 +154,12 @@ def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, 
     return initial_w[b] if rel < -1e-9 else value
 
 
-_CHUNK_FARMS = 64  # farms per thread task of the parallel variants
+@njit(cache=True, inline="always")
+def _slabs(n_farms: int, n_tasks: int) -> tuple[int, int]:
+    """(count, farms per slab) of the slabs a parallel variant splits ``n_farms`` farms into
+    (``n_tasks``: ``apc_env.core.kernels.parallel_tasks``)."""
+    count = max(1, min(n_farms, n_tasks))
+    return count, (n_farms + count - 1) // count
 
 
 @njit(cache=True)
@@ -306,14 +311,17 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
 
 @njit(cache=True, parallel=True)
 def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
-    """:func:`after_step` over farms in numba's threads (farms are independent: the same bits)."""
-    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
-    for n in prange(n_chunks):
-        b0 = n * _CHUNK_FARMS
-        _after_step_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, rows, steps, table_w, start_s, initial_w,
-                          ref_params, consts, prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w,
-                          farm_reference_w, reward, terms)
+                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
+                        n_tasks):  # pragma: no cover
+    """:func:`after_step` over farms in numba's threads, in ``n_tasks`` slabs (farms are independent:
+    the same bits)."""
+    count, size = _slabs(ctl.shape[1], n_tasks)
+    for n in prange(count):
+        b0 = n * size
+        b1 = min(b0 + size, ctl.shape[1])
+        if b0 < b1:
+            _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                              prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
 
 
 @njit(cache=True)
@@ -330,14 +338,16 @@ def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, 
 
 @njit(cache=True, parallel=True)
 def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                         farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
-    """:func:`observation` over farms in numba's threads."""
-    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
-    for n in prange(n_chunks):
-        b0 = n * _CHUNK_FARMS
-        _observation_farms(b0, min(b0 + _CHUNK_FARMS, ctl.shape[1]), ctl, flags, meas, sources, inv_scale, steps,
-                           signal_start_step, lags, n_steps, farm_power_w, table_w, start_s, initial_w, ref_params,
-                           n_farm, out)
+                         farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
+                         n_tasks):  # pragma: no cover
+    """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
+    count, size = _slabs(ctl.shape[1], n_tasks)
+    for n in prange(count):
+        b0 = n * size
+        b1 = min(b0 + size, ctl.shape[1])
+        if b0 < b1:
+            _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                               farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True)
@@ -356,14 +366,16 @@ def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params
 def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                                 prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
                                 flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, n_farm,
-                                out):  # pragma: no cover
-    """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass (one barrier, not
-    two); only when the observation reads the state itself (no SCADA between the two)."""
-    n_chunks = (ctl.shape[1] + _CHUNK_FARMS - 1) // _CHUNK_FARMS
-    for n in prange(n_chunks):
-        b0 = n * _CHUNK_FARMS
-        b1 = min(b0 + _CHUNK_FARMS, ctl.shape[1])
-        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+                                out, n_tasks):  # pragma: no cover
+    """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass of ``n_tasks``
+    slabs (one barrier, not two); only when the observation reads the state itself (no SCADA
+    between the two)."""
+    count, size = _slabs(ctl.shape[1], n_tasks)
+    for n in prange(count):
+        b0 = n * size
+        b1 = min(b0 + size, ctl.shape[1])
+        if b0 < b1:
+            _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                              prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+            _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                               farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
