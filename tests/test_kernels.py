@@ -106,6 +106,19 @@ def test_point_classes_partition_points_at_equal_squared_distance(grid):
         assert len(keys) == 6
 
 
+@pytest.mark.parametrize("n_farms", [1, 3, 8, 9, 700, 1024])
+def test_slabs_cover_every_farm_once_in_order(n_farms):
+    """The parallel kernels' split (:mod:`apc_env.core.slabs`): consecutive slabs that together
+    hold each farm exactly once, never more slabs than farms, none empty inside the batch."""
+    from apc_env.core.slabs import slab_bounds, slab_count
+
+    count = slab_count(n_farms, 8)
+    bounds = [slab_bounds(n, n_farms, 8) for n in range(count)]
+    farms = [b for b0, b1 in bounds for b in range(b0, b1)]
+    assert 1 <= count <= min(n_farms, 8) and farms == list(range(n_farms))
+    assert all(b0 < b1 for b0, b1 in bounds if b0 < n_farms)
+
+
 def test_closed_loop_baselines_agree():
     """CCL+TCL on paper_12.75 (two seeds, full episode): every metric within 1e-6 relative."""
     from apc_env.evaluation import evaluate

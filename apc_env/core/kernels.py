@@ -10,7 +10,7 @@ contiguous rows that LLVM compiles to SIMD, with one scratch allocation per call
 floating-point sums and break the agreement with numpy), so SIMD changes no bit. Farms are
 independent, so a farm's result does not depend on the batch or on the thread that computes it.
 
-Threads: the parallel variants (``prange`` over chunks of farms) are used from
+Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick over chunks of 32) are used from
 ``SimParams.parallel_min_farms`` farms on (512 by default), only from the main thread of
 the process that first started numba's threads. numba's default ``workqueue`` layer is
 neither thread- nor fork-safe, so a forked child, or a second thread, runs the serial
@@ -32,6 +32,7 @@ from numba import njit, prange
 from .controller import PitchLaw, TorqueCurve, pitch_step, rate_limited, saturated, torque_command_nm
 from .estimator import EstimatorLaw, available_power_w, estimator_update
 from .numba_cache import invalidate_stale_cache
+from .slabs import parallel_tasks, slab_bounds, slab_count
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, table_cell
 from .wake import gauss, jensen
@@ -71,18 +72,6 @@ _TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"
 
 _N_CONTROL = 44
 _CHUNK_FARMS = 32  # farms per thread task of the parallel wake tick (farms differ in cost: small tasks balance)
-_TASKS_PER_THREAD = 4
-"""The parallel control step (and the env's parallel adapters) run in :func:`parallel_tasks`
-slabs of farms: a few large ones per thread, not chunks of 32 farms; each allocates its scratch
-rows and writes a slab of the new blocks. At 1024 to 16,384 farms the control step took 3-19 %
-less time (alternated in one process), the adapters 3-9 %, the same bits."""
-
-
-def parallel_tasks() -> int:
-    """Slabs of farms a parallel control step or adapter splits its batch into: four per thread of
-    numba's configured count. Passed to the kernels as an argument: a kernel that asks numba for
-    its thread count cannot be cached."""
-    return _TASKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS
 _N_WAKE = 20
 
 
@@ -297,11 +286,9 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
     if not _finite(demand):
         return -1
     bsz = old.shape[1]
-    n_chunks = max(1, min(bsz, n_tasks))
-    size = (bsz + n_chunks - 1) // n_chunks
-    for n in prange(n_chunks):
-        b0 = n * size
-        b1 = min(b0 + size, bsz)
+    count = slab_count(bsz, n_tasks)
+    for n in prange(count):
+        b0, b1 = slab_bounds(n, bsz, n_tasks)
         if b0 < b1:
             _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
     return 1 if steps[0] % int(c[8]) == 0 else 0

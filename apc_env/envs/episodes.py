@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
-from apc_env.core.kernels import parallel_tasks
+from apc_env.core.slabs import parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward

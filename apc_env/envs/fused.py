@@ -14,8 +14,16 @@ time); at many farms they make a dozen passes over (B, N) temporaries.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 from numba import njit, prange
+
+from apc_env.core import slabs
+from apc_env.core.numba_cache import invalidate_stale_cache
+from apc_env.core.slabs import slab_bounds, slab_count
+
+invalidate_stale_cache(__file__, [Path(slabs.__file__)], "apc_fused")  # its kernels inline the slab rule
 
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
@@ -152,14 +160,6 @@ def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, 
         lo = table_w[b, i]
         value = lo + f * (table_w[b, i + 1] - lo)
     return initial_w[b] if rel < -1e-9 else value
-
-
-@njit(cache=True, inline="always")
-def _slabs(n_farms: int, n_tasks: int) -> tuple[int, int]:
-    """(count, farms per slab) of the slabs a parallel variant splits ``n_farms`` farms into
-    (``n_tasks``: ``apc_env.core.kernels.parallel_tasks``)."""
-    count = max(1, min(n_farms, n_tasks))
-    return count, (n_farms + count - 1) // count
 
 
 @njit(cache=True)
@@ -315,10 +315,9 @@ def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_param
                         n_tasks):  # pragma: no cover
     """:func:`after_step` over farms in numba's threads, in ``n_tasks`` slabs (farms are independent:
     the same bits)."""
-    count, size = _slabs(ctl.shape[1], n_tasks)
+    count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0 = n * size
-        b1 = min(b0 + size, ctl.shape[1])
+        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
         if b0 < b1:
             _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                               prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
@@ -341,10 +340,9 @@ def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_sta
                          farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
                          n_tasks):  # pragma: no cover
     """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
-    count, size = _slabs(ctl.shape[1], n_tasks)
+    count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0 = n * size
-        b1 = min(b0 + size, ctl.shape[1])
+        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
         if b0 < b1:
             _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                                farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
@@ -370,10 +368,9 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
     """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass of ``n_tasks``
     slabs (one barrier, not two); only when the observation reads the state itself (no SCADA
     between the two)."""
-    count, size = _slabs(ctl.shape[1], n_tasks)
+    count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0 = n * size
-        b1 = min(b0 + size, ctl.shape[1])
+        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
         if b0 < b1:
             _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                               prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
