@@ -10,11 +10,11 @@ contiguous rows that LLVM compiles to SIMD, with one scratch allocation per call
 floating-point sums and break the agreement with numpy), so SIMD changes no bit. Farms are
 independent, so a farm's result does not depend on the batch or on the thread that computes it.
 
-Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick over chunks of 32) are used from
-``SimParams.parallel_min_farms`` farms on (512 by default), only from the main thread of
-the process that first started numba's threads. numba's default ``workqueue`` layer is
-neither thread- nor fork-safe, so a forked child, or a second thread, runs the serial
-kernels instead.
+Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick
+over chunks of 32) are used from ``SimParams.parallel_min_farms`` farms on (512 by default),
+only from the main thread of the process that first started numba's threads. numba's default
+``workqueue`` layer is neither thread- nor fork-safe, so a forked child, or a second thread,
+runs the serial kernels instead.
 """
 
 from __future__ import annotations
@@ -289,8 +289,7 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
     count = slab_count(bsz, n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, bsz, n_tasks)
-        if b0 < b1:
-            _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
+        _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
     return 1 if steps[0] % int(c[8]) == 0 else 0
 
 

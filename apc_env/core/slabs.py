@@ -32,8 +32,7 @@ def slab_count(n_farms: int, n_tasks: int) -> int:  # pragma: no cover - compile
 
 @njit(cache=True, inline="always")
 def slab_bounds(n: int, n_farms: int, n_tasks: int) -> tuple[int, int]:  # pragma: no cover - compiled
-    """Farms ``b0 .. b1 - 1`` of slab ``n`` of :func:`slab_count` (equal slabs, the last one short;
-    a slab past the end is empty, ``b0 >= b1``)."""
-    size = (n_farms + slab_count(n_farms, n_tasks) - 1) // slab_count(n_farms, n_tasks)
-    b0 = n * size
-    return b0, min(b0 + size, n_farms)
+    """Farms ``b0 .. b1 - 1`` of slab ``n`` of :func:`slab_count`: consecutive slabs whose sizes
+    differ by at most one farm, none empty."""
+    count = slab_count(n_farms, n_tasks)
+    return n * n_farms // count, (n + 1) * n_farms // count

@@ -318,9 +318,8 @@ def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_param
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
-        if b0 < b1:
-            _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                              prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
 
 
 @njit(cache=True)
@@ -343,9 +342,8 @@ def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_sta
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
-        if b0 < b1:
-            _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                               farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True)
@@ -371,8 +369,7 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
-        if b0 < b1:
-            _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                              prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-            _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                               farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
+                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
