@@ -91,6 +91,31 @@ def test_open_loop_disk_rotor_grid_agrees():
     assert_agree(ref, got)
 
 
+def test_steady_points_equal_numpy_bitwise_and_reset_states_too():
+    """The compiled steady solver (resets) gives numpy's bits, both branches and the edges of the
+    wind range, zero and rated demands; a reset from it starts the state numpy's reset starts."""
+    compiled, reference = FarmModel(SimParams(backend="numba")), FarmModel(SimParams(backend="numpy"))
+    rng = np.random.default_rng(3)
+    wind = rng.uniform(3.0, 25.0, (300, 9))
+    wind[0] = [3.0, 25.0, 11.4, 11.5, 8.0, 10.0, 12.0, 13.0, 18.0]
+    demand = rng.uniform(0.0, 5.5e6, (300, 9))
+    demand[1], demand[2] = 0.0, 5e6
+    got, ref = compiled.steady_operating_point(wind, demand), reference.steady_operating_point(wind, demand)
+    assert set(got) == set(ref)
+    for key in ref:
+        assert got[key].shape == ref[key].shape and got[key].dtype == ref[key].dtype, key
+        assert np.array_equal(got[key], ref[key]), key
+    assert ref["saturated"].any() and not ref["saturated"].all()
+    assert (ref["pitch_rad"] > 0).any() and (ref["pitch_rad"] == 0).any()  # both branches
+    scalar = compiled.steady_operating_point(np.float64(9.0), 5e6)
+    assert scalar["power_w"].shape == () and scalar["power_w"] == reference.steady_operating_point(np.float64(9.0), 5e6)["power_w"]
+    cond = FarmConditions(np.stack([grid_layout(3, 3, 5.0)] * 2), [9.0, 14.0], [270.0, 262.0], [0.08, 0.06], [0.0, 0.0])
+    states = [m.reset(cond, np.full((2, 9), 3e6), [np.random.default_rng(b) for b in range(2)], 30.0)
+              for m in (reference, compiled)]
+    for name in CTL_FIELDS + ("saturated", "in_service"):
+        assert np.array_equal(getattr(states[0], name), getattr(states[1], name)), name
+
+
 @pytest.mark.parametrize("grid", ["floris", "disk"])
 def test_point_classes_partition_points_at_equal_squared_distance(grid):
     """The compiled tick's classes: a partition of the points, each of one lateral offset and one

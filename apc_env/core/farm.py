@@ -424,7 +424,10 @@ class FarmModel:
         return op
 
     def steady_operating_point(self, wind_speed_m_s: np.ndarray, power_demand_w: np.ndarray) -> dict[str, np.ndarray]:
-        """Steady state of turbines in uniform wind under the tracking law (see :mod:`.steady`)."""
+        """Steady state of turbines in uniform wind under the tracking law (see :mod:`.steady`); the
+        compiled backend solves it in a kernel, to the same bits."""
+        if self.compiled_control:
+            return self._kernels.steady_operating_point(wind_speed_m_s, power_demand_w)
         return steady_operating_point(self.sim.turbine, self.sim.controller, self.table, wind_speed_m_s, power_demand_w)
 
     def _wake_turbulence(self, cond: FarmConditions, rngs, duration_s: float):

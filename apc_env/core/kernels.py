@@ -1,9 +1,10 @@
-"""Compiled kernels (numba), one per clock: the control step and the wake tick.
+"""Compiled kernels (numba), one per clock: the control step and the wake tick; and the
+steady operating points a reset starts from.
 
-Both call the compiled twins of the generic laws (:mod:`.controller`, :mod:`.estimator`,
-:mod:`.wake`, see :mod:`.ufuncs`) and the scalar table lookup of :mod:`.turbine`; so the
-physics is written once and the numpy path (:mod:`.step_numpy`) is its readable reference
-and test oracle. The control step works on blocks of turbines laid flat, in passes over
+All call the compiled twins of the generic laws (:mod:`.controller`, :mod:`.estimator`,
+:mod:`.wake`, :mod:`.turbine`, see :mod:`.ufuncs`) and the scalar table lookup of
+:mod:`.turbine`; so the physics is written once and the numpy path (:mod:`.step_numpy`,
+:mod:`.steady`) is its readable reference and test oracle. The control step works on blocks of turbines laid flat, in passes over
 contiguous rows that LLVM compiles to SIMD, with one scratch allocation per call (see
 :func:`_control_farms`); the wake tick loops over farms and rotor pairs with scalars.
 ``cache=True`` keeps the compiled code on disk; no ``fastmath`` (it would reorder
@@ -29,12 +30,15 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .controller import PitchLaw, TorqueCurve, pitch_step, rate_limited, saturated, torque_command_nm
+from .controller import (
+    PitchLaw, TorqueCurve, pitch_step, rate_limited, saturated, steady_pitch_integral, torque_command_nm,
+)
 from .estimator import EstimatorLaw, available_power_w, estimator_update
 from .numba_cache import invalidate_stale_cache
 from .slabs import parallel_tasks, slab_bounds, slab_count
+from .steady import BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S, pitch_grid_rad
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
-from .turbine import cp_at, cp_ct_at, table_cell
+from .turbine import cp_at, cp_ct_at, rotor_torque_thrust, table_cell
 from .wake import gauss, jensen
 from .wake.geometry import point_classes
 from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
@@ -473,6 +477,69 @@ def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, 
                     starts)
 
 
+# ---------------------------------------------------------------------- steady state (reset)
+STEADY_KEYS = ("rotor_speed_rad_s", "pitch_rad", "gen_torque_nm", "power_w", "thrust_n", "ct", "pitch_integral")
+"""The rows of :func:`steady_points`' float output, in order (its bool output is the saturation flag)."""
+
+
+@njit(cache=True, error_model="numpy")
+def _steady_aero(c, coeffs, rotor_speed, wind, pitch):  # pragma: no cover - compiled
+    """:func:`~.turbine.aero_torque_thrust` of one rotor: (torque, thrust, Ct)."""
+    tsr = rotor_speed * c[0] / wind
+    cell, fu, fw = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch)
+    cp, ct = cp_ct_at(coeffs, cell, fu, fw)
+    torque, thrust = rotor_torque_thrust(c[3], rotor_speed, wind, cp, ct)
+    return torque, thrust, ct
+
+
+@njit(cache=True, error_model="numpy")
+def steady_points(c, coeffs, grid, steps, min_speed, wind, demand, out, sat):  # pragma: no cover - compiled
+    """:func:`~.steady.steady_operating_point` of each turbine of the flat rows ``wind`` and
+    ``demand`` (W), into ``out`` (:data:`STEADY_KEYS`, M) and ``sat`` (M,).
+
+    The same operations on scalars, in the same order, so the bits are numpy's. Each turbine
+    runs only the bisection of its own branch (numpy runs both and selects one).
+    """
+    eta, gearbox, margin = c[1], c[2], c[11]
+    curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
+    law = PitchLaw(c[21], c[22], c[23], c[24], c[25], c[26], c[27], c[28])
+    fine = law.min_pitch_rad
+    gen_rated = law.rated_gen_speed_rad_s
+    rotor_rated = gen_rated / gearbox
+    for m in range(wind.size):
+        v = wind[m]
+        p_over_eta = demand[m] / eta
+        t_req = torque_command_nm(curve, gen_rated, fine, p_over_eta)[0]
+        pitched = _steady_aero(c, coeffs, rotor_rated, v, fine)[0] >= gearbox * t_req
+        if pitched:  # pitch bisection from the peak-torque pitch of the grid (numpy's argmax: the first)
+            lo, best = grid[0], _steady_aero(c, coeffs, rotor_rated, v, grid[0])[0]
+            for k in range(1, grid.size):
+                tq = _steady_aero(c, coeffs, rotor_rated, v, grid[k])[0]
+                if tq > best:
+                    lo, best = grid[k], tq
+            hi = grid[grid.size - 1]
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                above = _steady_aero(c, coeffs, rotor_rated, v, mid)[0] > gearbox * t_req
+                lo, hi = (mid, hi) if above else (lo, mid)
+            pitch, omega = 0.5 * (lo + hi), rotor_rated
+        else:  # rotor-speed bisection at fine pitch
+            lo, hi = min_speed, rotor_rated
+            for _ in range(steps):
+                mid = 0.5 * (lo + hi)
+                accelerates = (_steady_aero(c, coeffs, mid, v, fine)[0]
+                               > gearbox * torque_command_nm(curve, mid * gearbox, fine, p_over_eta)[0])
+                lo, hi = (mid, hi) if accelerates else (lo, mid)
+            pitch, omega = fine, 0.5 * (lo + hi)
+        gen_speed = omega * gearbox
+        torque = torque_command_nm(curve, gen_speed, fine, p_over_eta)[0]
+        _, greedy, track = torque_command_nm(curve, gen_speed, pitch, p_over_eta)
+        _, thrust, ct = _steady_aero(c, coeffs, omega, v, pitch)
+        out[0, m], out[1, m], out[2, m], out[3, m] = omega, pitch, torque, torque * gen_speed * eta
+        out[4, m], out[5, m], out[6, m] = thrust, ct, steady_pitch_integral(law, pitch)
+        sat[m] = saturated(curve, greedy, track, pitch, margin)
+
+
 # ---------------------------------------------------------------------- dispatch
 _THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
 
@@ -507,6 +574,7 @@ class KernelSet:
         self.points = np.ascontiguousarray(m.points, dtype=float)
         self.point_members, self.point_starts = point_classes(self.points)
         self.parallel_min_farms = m.sim.parallel_min_farms
+        self.pitch_grid_rad = pitch_grid_rad()
 
     def parallel(self, n_farms: int) -> bool:
         """Do kernels over ``n_farms`` farms run in numba's threads here (``SimParams.parallel_min_farms``)?"""
@@ -525,6 +593,18 @@ class KernelSet:
         if status >= 0:
             state.commit_blocks(ctl, flags)
         return status
+
+    def steady_operating_point(self, wind_speed_m_s: np.ndarray, power_demand_w: np.ndarray) -> dict[str, np.ndarray]:
+        """:func:`~.steady.steady_operating_point` compiled: the same dict, the same bits."""
+        v = np.asarray(wind_speed_m_s, dtype=float)
+        demand = np.broadcast_to(np.asarray(power_demand_w, dtype=float), v.shape)
+        out = np.empty((len(STEADY_KEYS), v.size))
+        sat = np.empty(v.size, dtype=np.bool_)
+        steady_points(self.control, self.coeffs, self.pitch_grid_rad, BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S,
+                      np.ascontiguousarray(v.reshape(-1)), np.ascontiguousarray(demand.reshape(-1)), out, sat)
+        op = {key: row.reshape(v.shape) for key, row in zip(STEADY_KEYS, out)}
+        op["saturated"] = sat.reshape(v.shape)
+        return op
 
     def wake_tick(self, state: FarmState, mask: np.ndarray | None) -> None:
         """One wake tick of the farms in ``mask`` (all if None)."""

@@ -14,6 +14,17 @@ from .controller import (
 )
 from .turbine import AeroTable, TurbineParams, aero_torque_thrust
 
+BISECTION_STEPS = 45
+"""Halvings of both bisections: the brackets shrink by 2^-45, to about 1e-14 of their width."""
+MIN_ROTOR_SPEED_RAD_S = 0.05
+"""The low end of the rotor-speed bracket (rad/s), below any tracking operating point."""
+
+
+def pitch_grid_rad() -> np.ndarray:
+    """The pitch angles (0 to 30 deg by 0.5 deg) searched for the peak-torque pitch that starts
+    the pitched branch's bracket."""
+    return np.deg2rad(np.linspace(0.0, 30.0, 61))
+
 
 def steady_operating_point(
     turbine: TurbineParams,
@@ -29,6 +40,10 @@ def steady_operating_point(
     falling side of T_aero(pitch). Otherwise pitch stays at its fine limit and the
     rotor speed solves T_aero(w) = N min(T_greedy, P_dem / (w eta)), whose net torque
     falls through zero exactly once above the greedy (optimal tip-speed) point.
+
+    The readable reference: the compiled backend solves each turbine with
+    :func:`apc_env.core.kernels.steady_points`, the same steps on scalars, which tests hold
+    to this function bitwise.
     """
     t, c = turbine, controller
     curve = TorqueCurve.from_params(c)
@@ -49,17 +64,17 @@ def steady_operating_point(
     aero0, _, _ = aero_torque_thrust(t, table, w_r, v, fine)
     pitched = aero0 >= n * t_req
     # pitched branch: bisection between the pitch of peak torque and 30 deg
-    grid = np.deg2rad(np.linspace(0.0, 30.0, 61)).reshape((-1,) + (1,) * v.ndim)
+    grid = pitch_grid_rad().reshape((-1,) + (1,) * v.ndim)
     tq, _, _ = aero_torque_thrust(t, table, w_r, v, np.broadcast_to(grid, grid.shape[:1] + v.shape))
     lo = np.take(grid.ravel(), np.argmax(tq, axis=0))
     hi = np.full(v.shape, grid.ravel()[-1])
     # unpitched branch: bisection on rotor speed; both branches share one table lookup
-    wlo = np.full(v.shape, 0.05)
+    wlo = np.full(v.shape, MIN_ROTOR_SPEED_RAD_S)
     whi = np.full(v.shape, w_rated)
     speeds = np.stack([w_r, w_r])
     winds = np.stack([v, v])
     pitches = np.stack([fine, fine])
-    for _ in range(45):
+    for _ in range(BISECTION_STEPS):
         speeds[1] = 0.5 * (wlo + whi)
         pitches[0] = 0.5 * (lo + hi)
         a, _, _ = aero_torque_thrust(t, table, speeds, winds, pitches)

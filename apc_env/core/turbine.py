@@ -166,9 +166,19 @@ def aero_torque_thrust(
     """Aerodynamic torque (N m, low-speed shaft), thrust (N) and Ct of a rotor in uniform wind."""
     tsr = rotor_speed_rad_s * turbine.rotor_radius_m / wind_speed_m_s
     cp, ct = table.lookup(tsr, pitch_rad)
-    q = (0.5 * turbine.air_density_kg_m3 * turbine.rotor_area_m2) * wind_speed_m_s**2
-    torque = q * wind_speed_m_s * cp / np.maximum(rotor_speed_rad_s, 1e-3)
-    return torque, q * ct, ct
+    q_coef = 0.5 * turbine.air_density_kg_m3 * turbine.rotor_area_m2
+    torque, thrust = rotor_torque_thrust(q_coef, rotor_speed_rad_s, wind_speed_m_s, cp, ct)
+    return torque, thrust, ct
+
+
+@generic
+def rotor_torque_thrust(q_coef: float, rotor_speed_rad_s, wind_speed_m_s, cp, ct):
+    """Aerodynamic torque (N m) and thrust (N) of a rotor in uniform wind from its Cp and Ct:
+    ``q v Cp / w`` and ``q Ct`` with ``q = q_coef v^2`` (``q_coef`` = rho A / 2), the speed
+    floored at 1e-3 rad/s. The steady solver's law (:func:`aero_torque_thrust`, and the
+    compiled twin in :func:`apc_env.core.kernels.steady_points`)."""
+    q = q_coef * (wind_speed_m_s * wind_speed_m_s)
+    return q * wind_speed_m_s * cp / np.maximum(rotor_speed_rad_s, 1e-3), q * ct
 
 
 @generic
