@@ -4,12 +4,13 @@ steady operating points a reset starts from.
 All call the compiled twins of the generic laws (:mod:`.controller`, :mod:`.estimator`,
 :mod:`.wake`, :mod:`.turbine`, see :mod:`.ufuncs`) and the scalar table lookup of
 :mod:`.turbine`; so the physics is written once and the numpy path (:mod:`.step_numpy`,
-:mod:`.steady`) is its readable reference and test oracle. The control step works on blocks of turbines laid flat, in passes over
-contiguous rows that LLVM compiles to SIMD, with one scratch allocation per call (see
-:func:`_control_farms`); the wake tick loops over farms and rotor pairs with scalars.
-``cache=True`` keeps the compiled code on disk; no ``fastmath`` (it would reorder
-floating-point sums and break the agreement with numpy), so SIMD changes no bit. Farms are
-independent, so a farm's result does not depend on the batch or on the thread that computes it.
+:mod:`.steady`) is its readable reference and test oracle. The control step works on blocks
+of turbines laid flat, in passes over contiguous rows that LLVM compiles to SIMD, with one
+scratch allocation per call (see :func:`_control_farms`); the wake tick loops over farms and
+rotor pairs with scalars, the steady solver over turbines. ``cache=True`` keeps the compiled
+code on disk; no ``fastmath`` (it would reorder floating-point sums and break the agreement
+with numpy), so SIMD changes no bit. Farms are independent, so a farm's result does not
+depend on the batch or on the thread that computes it.
 
 Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick
 over chunks of 32) are used from ``SimParams.parallel_min_farms`` farms on (512 by default),
