@@ -268,18 +268,28 @@ class EpisodeBatch:
         self._step_demand(action_to_demand(action, self.rated_power_w))
 
     def step_actions(self, action: Any, name: str = "action") -> None:
-        """:meth:`check_actions` then :meth:`step`; with the compiled adapters the finiteness test and
-        the conversion to demands are one compiled pass (:func:`.fused.actions_to_demand`, the same bits)."""
-        if not self.fused:
-            self.step(self.check_actions(action, name))
-            return
-        a = check_action_form(action, self._action_shape, name)
-        if a.dtype != np.float64 and a.dtype != np.float32:
-            a = a.astype(np.float64)
-        demand = np.empty(self._action_shape)
-        if not fused_kernels.actions_to_demand(a, self._half_rated_w, demand):
+        """:meth:`check_actions` then :meth:`step` (:meth:`try_step_actions`, one compiled pass with
+        the compiled adapters)."""
+        if not self.try_step_actions(check_action_form(action, self._action_shape, name)):
             raise ValueError(f"{name} contains NaN or inf")
+
+    def try_step_actions(self, action: np.ndarray) -> bool:
+        """:meth:`step` with actions of the right form (real numbers of shape (B, N),
+        :func:`~.observation.check_action_form`): False, and nothing stepped, if one is NaN or inf.
+        With the compiled adapters the finiteness test and the conversion to demands are one
+        compiled pass (:func:`.fused.actions_to_demand`, the same bits as :func:`~.observation.action_to_demand`)."""
+        if not self.fused:
+            if not np.isfinite(action).all():
+                return False
+            self.step(action.astype(np.float64, copy=False))
+            return True
+        if action.dtype != np.float64 and action.dtype != np.float32:
+            action = action.astype(np.float64)
+        demand = np.empty(self._action_shape)
+        if not fused_kernels.actions_to_demand(action, self._half_rated_w, demand):
+            return False
         self._step_demand(demand)
+        return True
 
     def _step_demand(self, demand: np.ndarray) -> None:
         """Advance every farm one control step with power demands (B, N) (W)."""

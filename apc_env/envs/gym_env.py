@@ -13,7 +13,7 @@ from apc_env.core import SimParams
 from apc_env.scenario import Scenario
 
 from .episodes import EpisodeBatch, resolve
-from .observation import ObservationLayout, check_action
+from .observation import ObservationLayout, check_action_form
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 
 __all__ = ["WakedFarmEnv"]
@@ -215,13 +215,19 @@ class WakedFarmEnv(gym.Env):
     def step(self, action: Any):
         if self._batch.state is None:
             raise RuntimeError("step() before reset(): call reset() first")
-        return self.step_checked(check_action(action, (self._n,)))
+        out = self.step_form(check_action_form(action, (self._n,)))
+        if out is None:
+            raise ValueError("action contains NaN or inf")
+        return out
 
-    def step_checked(self, action: np.ndarray):
-        """:meth:`step` with an action already checked (float64 (N,)): the PettingZoo env checks
-        its agents' actions itself and steps through here, so each action is checked once."""
+    def step_form(self, action: np.ndarray):
+        """:meth:`step` with an action of the right form (real numbers of shape (N,),
+        :func:`~.observation.check_action_form`), or None, and nothing stepped, if a value is NaN
+        or inf: the PettingZoo env checks its agents' actions itself and steps through here, and
+        names the agent. The finiteness test is the compiled conversion's (one pass)."""
         b = self._batch
-        b.step(action.reshape(1, self._n))
+        if not b.try_step_actions(action.reshape(1, self._n)):
+            return None
         if self._history is not None:
             self._record()
         return (

@@ -40,7 +40,7 @@ from apc_env.scoring import local_thrust_penalty
 
 from .episodes import FARM_INFO_KEYS, TURBINE_INFO_KEYS
 from .gym_env import WakedFarmEnv
-from .observation import check_action
+from .observation import check_action, check_action_form
 from .render import RENDER_MODES
 
 __all__ = ["WakedFarmParallelEnv", "parallel_env"]
@@ -135,7 +135,10 @@ class WakedFarmParallelEnv(ParallelEnv):
             missing = sorted(set(self.agents) - actions.keys())
             extra = sorted(actions.keys() - set(self.agents))
             raise ValueError(f"actions: need exactly one per live agent; missing {missing}, unknown {extra}")
-        obs, reward, terminated, truncated, info = self.env.step_checked(self._action_vector(actions))
+        out = self.env.step_form(self._action_vector(actions))
+        if out is None:  # a NaN or inf: nothing stepped; name the agent
+            self._checked_each([actions[agent] for agent in self.possible_agents])
+        obs, reward, terminated, truncated, info = out
         if self.local_thrust_weight:
             rewards_arr = reward - local_thrust_penalty(info["thrust_n"], self.local_thrust_weight)
             rewards = dict(zip(self.possible_agents, rewards_arr.tolist()))
@@ -187,7 +190,9 @@ class WakedFarmParallelEnv(ParallelEnv):
 
     # ------------------------------------------------------------------ helpers
     def _action_vector(self, actions: Mapping[str, Any]) -> np.ndarray:
-        """The (N,) action of the farm from one action per agent, each a scalar or of shape (1,).
+        """The (N,) action of the farm from one action per agent, each a scalar or of shape (1,),
+        of the right form (:func:`~.observation.check_action_form`); the env's step tests
+        finiteness in its compiled pass.
 
         Fast path: the actions stacked at once and checked together; anything it does not
         accept is checked agent by agent, so the error names the agent."""
@@ -195,9 +200,14 @@ class WakedFarmParallelEnv(ParallelEnv):
         try:
             stacked = np.asarray(values)
             if stacked.shape in ((self._n,), (self._n, 1)):
-                return check_action(stacked.reshape(self._n), (self._n,))
+                return check_action_form(stacked.reshape(self._n), (self._n,))
         except (ValueError, TypeError):  # ragged, or a bad value: the loop below names the agent
             pass
+        return self._checked_each(values)
+
+    def _checked_each(self, values: list[Any]) -> np.ndarray:
+        """The agents' actions checked one by one (:func:`~.observation.check_action`): the first
+        bad one raises, naming its agent."""
         vec = np.empty(self._n)
         for i, (agent, value) in enumerate(zip(self.possible_agents, values)):
             a = np.asarray(value)
