@@ -149,6 +149,20 @@ def test_bad_actions_raise(action, message):
         env.step(action)
 
 
+def test_a_rejected_action_steps_nothing():
+    """A NaN anywhere in the action raises before the farm moves: the next good step equals the
+    first step of an env that never saw the bad action (the compiled conversion stops first)."""
+    a, b = make(), make()
+    a.reset(seed=5)
+    b.reset(seed=5)
+    good = np.linspace(-0.5, 0.5, 9)
+    with pytest.raises(ValueError, match="action contains NaN or inf"):
+        a.step(np.r_[good[:8], np.nan])
+    oa, ra, *_, ia = a.step(good)
+    ob, rb, *_, ib = b.step(good)
+    assert np.array_equal(oa, ob) and ra == rb and ia["time_s"] == ib["time_s"]
+
+
 def test_out_of_range_actions_are_clipped():
     a, b = make(), make()
     a.reset(seed=3)

@@ -110,6 +110,14 @@ def test_bad_agent_actions_name_the_agent():
         env.step(list(good.values()))
     env.step({**good, "turbine_0": 0.0, "turbine_1": [0.0]})  # a scalar or a list of one number is one action
     env.step(good)
+    fresh = apc_env.parallel_env(scenario="paper_13", **SHORT)
+    fresh.reset(seed=0)
+    fresh.step({**good, "turbine_0": 0.0, "turbine_1": [0.0]})
+    fresh.step(good)
+    obs, _, _, _, infos = env.step(good)  # the bad actions above stepped nothing
+    fresh_obs, _, _, _, fresh_infos = fresh.step(good)
+    assert all(np.array_equal(obs[a], fresh_obs[a]) for a in obs)
+    assert infos["turbine_0"]["time_s"] == fresh_infos["turbine_0"]["time_s"]
 
 
 def test_parallel_render_rgb_array():
