@@ -24,7 +24,9 @@ from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
 
 from . import fused as fused_kernels
-from .observation import REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form
+from .observation import (
+    REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form, non_finite_error,
+)
 
 __all__ = [
     "FARM_INFO_KEYS", "INFO_KEYS", "REWARD_INFO_KEYS", "REWARD_INFO_KEYS_V0", "TURBINE_INFO_KEYS", "EpisodeBatch",
@@ -271,7 +273,7 @@ class EpisodeBatch:
         """:meth:`check_actions` then :meth:`step` (:meth:`try_step_actions`, one compiled pass with
         the compiled adapters)."""
         if not self.try_step_actions(check_action_form(action, self._action_shape, name)):
-            raise ValueError(f"{name} contains NaN or inf")
+            raise non_finite_error(name)
 
     def try_step_actions(self, action: np.ndarray) -> bool:
         """:meth:`step` with actions of the right form (real numbers of shape (B, N),

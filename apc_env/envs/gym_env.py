@@ -13,7 +13,7 @@ from apc_env.core import SimParams
 from apc_env.scenario import Scenario
 
 from .episodes import EpisodeBatch, resolve
-from .observation import ObservationLayout, check_action_form
+from .observation import ObservationLayout, check_action_form, non_finite_error
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 
 __all__ = ["WakedFarmEnv"]
@@ -217,7 +217,7 @@ class WakedFarmEnv(gym.Env):
             raise RuntimeError("step() before reset(): call reset() first")
         out = self.step_form(check_action_form(action, (self._n,)))
         if out is None:
-            raise ValueError("action contains NaN or inf")
+            raise non_finite_error()
         return out
 
     def step_form(self, action: np.ndarray):

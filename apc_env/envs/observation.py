@@ -141,8 +141,13 @@ def check_action(action: Any, shape: tuple[int, ...], name: str = "action") -> n
     """
     a = check_action_form(action, shape, name).astype(np.float64, copy=False)
     if not np.isfinite(a).all():
-        raise ValueError(f"{name} contains NaN or inf")
+        raise non_finite_error(name)
     return a
+
+
+def non_finite_error(name: str = "action") -> ValueError:
+    """The error for an action ``name`` with a NaN or inf in it: the one wording of every env."""
+    return ValueError(f"{name} contains NaN or inf")
 
 
 def check_action_form(action: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
