@@ -138,7 +138,7 @@ def test_slabs_cover_every_farm_once_in_order(n_farms):
     from apc_env.core.slabs import slab_bounds, slab_count
 
     count = slab_count(n_farms, 8)
-    bounds = [slab_bounds(n, n_farms, 8) for n in range(count)]
+    bounds = [slab_bounds(n, n_farms, count) for n in range(count)]
     farms = [b for b0, b1 in bounds for b in range(b0, b1)]
     assert 1 <= count <= min(n_farms, 8) and farms == list(range(n_farms))
     assert all(b0 < b1 for b0, b1 in bounds if b0 < n_farms)

@@ -293,7 +293,7 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
     bsz = old.shape[1]
     count = slab_count(bsz, n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, bsz, n_tasks)
+        b0, b1 = slab_bounds(n, bsz, count)
         _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
     return 1 if steps[0] % int(c[8]) == 0 else 0
 

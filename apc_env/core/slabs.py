@@ -31,8 +31,7 @@ def slab_count(n_farms: int, n_tasks: int) -> int:  # pragma: no cover - compile
 
 
 @njit(cache=True, inline="always")
-def slab_bounds(n: int, n_farms: int, n_tasks: int) -> tuple[int, int]:  # pragma: no cover - compiled
-    """Farms ``b0 .. b1 - 1`` of slab ``n`` of :func:`slab_count`: consecutive slabs whose sizes
-    differ by at most one farm, none empty."""
-    count = slab_count(n_farms, n_tasks)
+def slab_bounds(n: int, n_farms: int, count: int) -> tuple[int, int]:  # pragma: no cover - compiled
+    """Farms ``b0 .. b1 - 1`` of slab ``n`` of ``count`` (:func:`slab_count`): consecutive slabs
+    whose sizes differ by at most one farm, none empty."""
     return n * n_farms // count, (n + 1) * n_farms // count

@@ -317,7 +317,7 @@ def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_param
     the same bits)."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
+        b0, b1 = slab_bounds(n, ctl.shape[1], count)
         _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
 
@@ -341,7 +341,7 @@ def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_sta
     """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
+        b0, b1 = slab_bounds(n, ctl.shape[1], count)
         _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                            farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
@@ -368,7 +368,7 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
     between the two)."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, ctl.shape[1], n_tasks)
+        b0, b1 = slab_bounds(n, ctl.shape[1], count)
         _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
         _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
