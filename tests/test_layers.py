@@ -17,8 +17,20 @@ import pytest
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("apc_env", "baselines", "agents")
-LAYER = {"apc_env.core": 0, "apc_env": 1, "baselines": 2, "agents": 3, "apc_env.app": 4}
-"""A module's layer: the longest matching prefix. The application is the top."""
+LAYER = {
+    "apc_env.core": 0,
+    "apc_env": 1, "apc_env.strict": 1, "apc_env.safeio": 1, "apc_env.signals": 1, "apc_env.scenario": 1,
+    "apc_env.metrics": 1, "apc_env.scoring": 1,
+    "apc_env.envs": 2,
+    "apc_env.evaluation": 3,
+    "baselines": 4,
+    "agents": 5,
+    "apc_env.app": 6,
+}
+"""A module's layer: the longest matching prefix. Bottom to top: the physics core; the domain (strict
+files, signals, scenarios, metrics, the score); the envs; the evaluation path; baselines; agents; the
+application. The package's ``__init__`` (layer 1) reaches the envs' registration only (checked apart,
+in :func:`test_package_init_registers_only`)."""
 
 
 def _modules() -> dict[str, Path]:
@@ -73,6 +85,8 @@ GRAPH = {name: {m for m in _imports(name, path) if m in MODULES and m != name} f
 def test_nothing_imports_upward():
     upward = []
     for name, path in MODULES.items():
+        if name == "apc_env":  # the package's front door: test_package_init_registers_only
+            continue
         mine = _layer(name)
         for m in _imports(name, path):
             theirs = _layer(m)
@@ -84,7 +98,7 @@ def test_nothing_imports_upward():
 def test_the_library_never_imports_torch():
     heavy = []
     for name, path in MODULES.items():
-        if _layer(name) in (0, 1):
+        if _layer(name) <= LAYER["apc_env.evaluation"]:
             heavy += [f"{name} imports {m}" for m in _imports(name, path)
                       if m.split(".")[0] in ("torch", "stable_baselines3", "sb3_contrib", "ray")]
     assert not heavy, heavy
@@ -106,6 +120,43 @@ def _module_level_imports(path: Path) -> set[str]:
 
     visit(ast.parse(path.read_text(), filename=str(path)))
     return found
+
+
+def test_package_init_registers_only():
+    """``apc_env/__init__`` imports the ids' registration (gymnasium only) when it runs, and the PettingZoo
+    env only inside its module ``__getattr__``."""
+    path = MODULES["apc_env"]
+    eager = _module_level_imports(path) - {"__future__", "typing"}
+    assert eager == {"apc_env"}, eager
+    tree = ast.parse(path.read_text())
+    top = {ast.unparse(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))}
+    assert top == {"from typing import Any", "from apc_env.envs.registration import register_envs"}, top
+
+
+IMPORT_CHECK = """
+import sys, importlib
+importlib.import_module({module!r})
+envs = sorted(m for m in sys.modules if m.startswith("apc_env.envs.") and m != "apc_env.envs.registration")
+bad = envs + [m for m in ("pettingzoo", "apc_env.scenario", "torch", "baselines", "agents") if m in sys.modules]
+print(",".join(bad))
+"""
+
+
+@pytest.mark.parametrize("module", ["apc_env", "apc_env.core", "apc_env.metrics", "apc_env.scoring", "apc_env.signals"])
+def test_lower_layers_load_no_env_at_run_time(module):
+    """What an import really pulls in, in a fresh interpreter: the physics, the metrics and the score load
+    no adapter, no PettingZoo and no scenario layer (the static test above reads imports; this runs them)."""
+    out = subprocess.run([sys.executable, "-c", IMPORT_CHECK.format(module=module)], capture_output=True,
+                         text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "", f"import {module} loads {out.stdout.strip()}"
+
+
+def test_import_apc_env_registers_the_ids():
+    code = ("import gymnasium, apc_env; from apc_env.envs.registration import ENV_IDS; "
+            "assert all(i in gymnasium.registry for i in ENV_IDS); "
+            "env = apc_env.parallel_env(scenario='paper_13'); print(env.possible_agents[0])")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == "turbine_0"
 
 
 def test_ray_is_imported_only_inside_functions():

@@ -157,7 +157,7 @@ def vector_env(num_envs: int, steps: int, sim: SimParams | None = None) -> float
 
 
 def parallel(steps: int) -> float:
-    from ..envs import parallel_env
+    from ..envs.parallel_env import parallel_env
 
     env = parallel_env(scenario="paper_13")
     env.reset(seed=0)

@@ -3,7 +3,8 @@
 - ``WakedFarmEnv``: the single-agent env, registered as ``apc_env/WakedFarm-v0``.
 - ``WakedFarmVectorEnv``: the native batched ``gymnasium.vector.VectorEnv`` (its vector
   entry point).
-- ``parallel_env`` / ``WakedFarmParallelEnv``: the PettingZoo ``ParallelEnv``.
+- ``WakedFarmParallelEnv``: the PettingZoo ``ParallelEnv`` (made by ``apc_env.parallel_env``;
+  ``apc_env.envs.parallel_env`` is its module).
 - ``ObservationLayout``, ``demand_to_action``, ``action_to_demand``: the observation
   and action conventions.
 - ``apc_env.envs.episodes``: the batched bookkeeping (scenario draws, reference, action
@@ -12,12 +13,17 @@ The stable-baselines3 ``VecEnv`` bridge lives in ``agents.sb3_bridge`` (it impor
 which the library never does).
 """
 
-from .episodes import FARM_INFO_KEYS, INFO_KEYS, REWARD_INFO_KEYS, TURBINE_INFO_KEYS
-from .gym_env import WakedFarmEnv
-from .observation import ObservationLayout, action_to_demand, demand_to_action
-from .parallel_env import WakedFarmParallelEnv, parallel_env
-from .registration import ENV_ID, register_envs
-from .vector_env import WakedFarmVectorEnv
+from importlib import import_module
+from typing import Any
+
+_HOME = {
+    "FARM_INFO_KEYS": "episodes", "INFO_KEYS": "episodes", "REWARD_INFO_KEYS": "episodes", "TURBINE_INFO_KEYS": "episodes",
+    "WakedFarmEnv": "gym_env", "ObservationLayout": "observation", "action_to_demand": "observation",
+    "demand_to_action": "observation", "WakedFarmParallelEnv": "parallel_env",
+    "ENV_ID": "registration", "register_envs": "registration", "WakedFarmVectorEnv": "vector_env",
+}
+"""Where each public name lives: imported on first use (PEP 562), so that importing the package, or
+its registration module from ``apc_env/__init__``, loads no adapter, PettingZoo or scenario layer."""
 
 __all__ = [
     "ENV_ID",
@@ -31,8 +37,13 @@ __all__ = [
     "WakedFarmVectorEnv",
     "action_to_demand",
     "demand_to_action",
-    "parallel_env",
     "register_envs",
 ]
 
-register_envs()
+
+def __getattr__(name: str) -> Any:
+    if name in _HOME:
+        value = getattr(import_module(f".{_HOME[name]}", __name__), name)
+        globals()[name] = value
+        return value
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
