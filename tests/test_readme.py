@@ -7,18 +7,21 @@ import math
 
 import pytest
 
-from apc_env.app.readme import BLOCKS, REPO, RESULTS_DIR, blocks_in, generate, read_results_csv
+from apc_env.app.readme import BLOCKS, PAGES, RESULTS_DIR, blocks_in, generate, read_results_csv
 from apc_env.app.results import add_scores
 from apc_env.app.specs import parse_spec
 from apc_env.evaluation import evaluate
 from apc_env.metrics import SCALAR_METRICS
 
 
-def test_every_readme_table_is_what_the_committed_results_generate():
-    held = blocks_in((REPO / "README.md").read_text())
-    assert set(held) == set(BLOCKS), "every generated table has its block in the README"
-    for name, text in held.items():
-        assert text == generate(name), f"README block {name!r} is stale: run python -m apc_env.app.readme"
+def test_every_generated_table_is_what_the_committed_results_generate():
+    seen = set()
+    for page in PAGES:
+        held = blocks_in(page.read_text())
+        seen |= set(held)
+        for name, text in held.items():
+            assert text == generate(name), f"{page.name} block {name!r} is stale: run python -m apc_env.app.readme"
+    assert seen == set(BLOCKS), f"every generated table stands in a page; missing: {sorted(set(BLOCKS) - seen)}"
 
 
 @pytest.mark.parametrize("scenario", ["test_easy_deep"])

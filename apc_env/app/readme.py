@@ -1,10 +1,11 @@
-"""The README's result tables, generated from committed results so that they cannot drift.
+"""The README's and the docs' result tables, generated from committed results so that they cannot drift.
 
-``python -m apc_env.app.readme`` rewrites every block of ``README.md`` between
+``python -m apc_env.app.readme`` rewrites every block of the pages in :data:`PAGES` (the
+README's front page and the documentation's results page) between
 ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->`` from the results CSVs in
 ``docs/results/`` (``leaderboard.csv``: the default leaderboard; ``validation.csv``: the
 baselines on the validation scenarios), with the same functions the leaderboard uses.
-``tests/test_readme.py`` checks that the README holds exactly what this generates, and
+``tests/test_readme.py`` checks that the pages hold exactly what this generates, and
 re-runs a few committed rows to check that the CSVs still match the code.
 """
 
@@ -19,10 +20,12 @@ from typing import Any
 
 from .results import floors_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
-__all__ = ["BLOCKS", "RESULTS_DIR", "generate", "read_results_csv", "update_readme"]
+__all__ = ["BLOCKS", "PAGES", "RESULTS_DIR", "generate", "read_results_csv", "update_pages", "update_readme"]
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS_DIR = REPO / "docs" / "results"
+PAGES = (REPO / "README.md", REPO / "docs" / "leaderboard.md")
+"""The pages that hold generated blocks (a block may stand in several)."""
 _INTS = {"seed"}
 _STRINGS = {"policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash", "score_version",
             "backend", "numba_version"}
@@ -100,5 +103,12 @@ def update_readme(path: str | Path = REPO / "README.md") -> list[str]:
     return done
 
 
+def update_pages(pages: Sequence[str | Path] = PAGES) -> dict[str, list[str]]:
+    """Rewrite every block of every page; returns, per page, the names rewritten."""
+    return {str(Path(p).relative_to(REPO) if Path(p).is_relative_to(REPO) else p): update_readme(p) for p in pages}
+
+
 if __name__ == "__main__":  # pragma: no cover
-    print("rewrote:", ", ".join(update_readme(sys.argv[1] if len(sys.argv) > 1 else REPO / "README.md")))
+    pages = sys.argv[1:] or PAGES
+    for page, names in update_pages(pages).items():
+        print(f"{page}: rewrote {', '.join(names) or 'nothing'}")
