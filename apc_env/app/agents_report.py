@@ -43,6 +43,8 @@ from typing import Any
 
 import numpy as np
 
+from ..safeio import atomic_output, write_atomic
+
 NON_LEARNED = ("ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
 """The non-privileged, non-learned baselines an agent must beat (the best of them on the test set)."""
 LEVELS = ("uniform", "ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
@@ -164,7 +166,7 @@ def baseline_scores(configs: Sequence[Path], cache: Path) -> dict[str, dict[str,
             per[name][sc] = float(np.mean([r.metrics["score"] for r in res]))
     per = {name: per[name] for name in LEVELS}
     levels = {name: float(np.mean(list(v.values()))) for name, v in per.items()}
-    cache.write_text(json.dumps({"key": key, "levels": levels, "per_scenario": per}, indent=1) + "\n")
+    write_atomic(cache, json.dumps({"key": key, "levels": levels, "per_scenario": per}, indent=1) + "\n")
     return per
 
 
@@ -238,8 +240,8 @@ def plot_curves(data: dict[str, dict[str, Any]], levels: dict[str, float], out: 
     zoom.set_ylim(low - pad, top + pad)
     zoom.set_title("zoom on the curves and the best baseline")
     fig.tight_layout()
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out)
+    with atomic_output(out) as tmp:
+        fig.savefig(tmp, format=Path(out).suffix.lstrip(".") or "png")
     plt.close(fig)
     return out
 
@@ -392,7 +394,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         text += "\n" + test_markdown(agg, seeds, "Validation scenarios, the final evaluation of each run")
         print(test_markdown(agg, seeds, "Validation scenarios, the final evaluation of each run"))
         if ns.table:
-            ns.table.write_text(text)
+            write_atomic(ns.table, text)
     else:
         if ns.part in (None, "baselines") and not (ns.part is None and (ns.out / "baselines" / "results.csv").is_file()):
             run_test_leaderboard(ns.configs, ns.out, ns.seeds, ns.workers, ns.resume, "baselines")
@@ -402,11 +404,11 @@ def main(argv: Sequence[str] | None = None) -> None:
             return
         names = agent_names(ns.configs)[0]
         agg = aggregate(score_table(ns.out / "baselines" / "results.csv", ns.out / "agents" / "results.csv"), names)
-        (ns.out / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
+        write_atomic(ns.out / "aggregate.json", json.dumps(agg, indent=1) + "\n")
         text = test_markdown(agg, ns.seeds)
         print(text)
         if ns.summary:
-            ns.summary.write_text(text)
+            write_atomic(ns.summary, text)
 
 
 if __name__ == "__main__":

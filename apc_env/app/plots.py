@@ -18,6 +18,8 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from ..safeio import atomic_output
+
 __all__ = [
     "leaderboard_overview",
     "leaderboard_scenario_bars",
@@ -33,8 +35,8 @@ _LINE_COLORS = ("tab:blue", "tab:orange", "tab:green", "tab:purple", "tab:brown"
 
 def _save(fig: Figure, path: str | Path) -> Path:
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=_DPI)
+    with atomic_output(path) as tmp:  # whole or not at all; the format named, the temporary file has no suffix
+        fig.savefig(tmp, dpi=_DPI, format=path.suffix.lstrip(".") or "png")
     return path
 
 

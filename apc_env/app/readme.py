@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from ..safeio import write_atomic
 from .results import floors_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
 __all__ = ["BLOCKS", "PAGES", "RESULTS_DIR", "generate", "read_results_csv", "update_pages", "update_readme"]
@@ -99,7 +100,7 @@ def update_readme(path: str | Path = REPO / "README.md") -> list[str]:
             body = generate(name)
             text = pat.sub(lambda m, b=body: m.group(1) + b + m.group(3), text)
             done.append(name)
-    Path(path).write_text(text)
+    write_atomic(path, text)
     return done
 
 

@@ -33,6 +33,7 @@ import numpy as np
 
 from .specs import evaluate
 from .leaderboard import PAPER_SCENARIOS
+from ..safeio import write_atomic
 from ..scenario import load_scenario
 
 __all__ = [
@@ -243,7 +244,7 @@ def run_reproduce(
     sat_md = saturation_markdown(sat_entries)
     rmse_md = rmse_markdown(rmse_entries)
     for name, text in (("saturation.md", sat_md), ("rmse.md", rmse_md)):
-        (out / name).write_text(text)
+        write_atomic(out / name, text)
         files.append(out / name)
     files += _figures(out, records, rmse_entries, starts, fig_seed)
     print(sat_md)

@@ -31,6 +31,7 @@ from scipy import stats
 from .. import __version__
 from ..evaluation import META_KEYS
 from ..metrics import METRICS, SCALAR_METRICS, TABLE_METRICS
+from ..safeio import atomic_output
 from ..scenario import SUITE_ID, TIERS
 from ..scoring import GATE_LIMIT_PCT, GATE_METRIC, REFERENCE_POLICY, SCORE_VERSION, Anchor, passes_gate, score
 
@@ -153,9 +154,9 @@ def tier_table(rows: Sequence[Mapping[str, Any]], group: str = "test") -> dict[s
 
 
 def write_results_csv(rows: Sequence[Mapping[str, Any]], path: str | Path) -> None:
-    """One CSV row per run, columns :data:`ROW_KEYS` (floats written exactly, with ``repr``)."""
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w", newline="") as f:
+    """One CSV row per run, columns :data:`ROW_KEYS` (floats written exactly, with ``repr``); written whole
+    or not at all (:func:`apc_env.safeio.atomic_output`)."""
+    with atomic_output(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(ROW_KEYS), extrasaction="ignore")
         writer.writeheader()
         for r in rows:

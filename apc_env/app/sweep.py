@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from ..safeio import write_atomic
 from .specs import PLAIN_NAME
 
 __all__ = ["SweepInterrupted", "Trial", "check_sweep", "parse_grid", "run_sweep"]
@@ -105,8 +106,7 @@ def _write_point_config(base: Path, point: dict[str, Any], path: Path) -> None:
         if key not in data[ENV_ID]:
             raise ValueError(f"--grid: {key} is not a hyperparameter of {base} (keys: {', '.join(data[ENV_ID])})")
         data[ENV_ID][key] = value
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    write_atomic(path, yaml.safe_dump(data, sort_keys=False))
 
 
 def _plan(algo: str, config: Path, seeds: list[int], grid: dict[str, list[Any]], total_steps: int | None) -> dict[str, Any]:
@@ -194,7 +194,7 @@ def run_sweep(algo: str, config: str | Path, seeds: list[int], grid_items: list[
     plan, trials = check_sweep(algo, config, seeds, grid_items, out, total_steps, resume)
     out = Path(out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    (out / PLAN_FILE).write_text(json.dumps(plan, indent=1) + "\n")
+    write_atomic(out / PLAN_FILE, json.dumps(plan, indent=1) + "\n")
     grid = plan["grid"]
     points = [dict(zip(grid, values)) for values in itertools.product(*grid.values())] or [{}]
     for point in points:
@@ -221,9 +221,9 @@ def _report(out: Path, labels: list[str], scenarios: list[str] | None, seeds: li
         run_test_leaderboard(configs, report, seeds, workers, False, part, scenarios=scenarios, ray=address)
     agg = aggregate(score_table(report / "baselines" / "results.csv", report / "agents" / "results.csv"),
                     agent_names(configs)[0])
-    (report / "aggregate.json").write_text(json.dumps(agg, indent=1) + "\n")
+    write_atomic(report / "aggregate.json", json.dumps(agg, indent=1) + "\n")
     where = "Held-out test scenarios" if scenarios is None else "Scenarios " + ", ".join(Path(s).stem for s in scenarios)
     text = test_markdown(agg, seeds, where)
-    (report / "test_results.md").write_text(text)
+    write_atomic(report / "test_results.md", text)
     print(text)
     return report / "test_results.md"
