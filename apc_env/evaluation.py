@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -21,8 +22,10 @@ from typing import Any, Callable
 import numpy as np
 
 from . import __version__
+from .core import check_memory
 from .metrics import Trajectory, compute_metrics
-from .envs.episodes import INFO_KEYS
+from .envs.episodes import FARM_INFO_KEYS, INFO_KEYS
+from .safeio import write_atomic
 from .envs.registration import ENV_ID
 from .scenario import SUITE_ID, Scenario, load_scenario
 from .scoring import SCORE_VERSION, Anchor, score
@@ -67,8 +70,8 @@ class RunResult:
         return {"policy": self.policy, "scenario": self.scenario, "seed": self.seed, **self.meta, **self.metrics}
 
     def write_json(self, path: str | Path) -> None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        Path(path).write_text(json.dumps(self.to_json(), indent=2) + "\n")
+        """Write the results JSON whole or not at all (:func:`apc_env.safeio.write_atomic`)."""
+        write_atomic(path, json.dumps(self.to_json(), indent=2) + "\n")
 
 
 META_KEYS = ("tier", "group", "env_id", "version", "suite", "scenario_hash", "score_version", "backend", "numba_version")
@@ -112,6 +115,29 @@ def check_seeds(seeds: Any) -> list[int]:
     if len(set(values)) != len(values):
         raise ValueError(f"seeds: must be distinct, got {values}")
     return [int(s) for s in values]
+
+
+def evaluation_nbytes(scenario: Scenario, n_farms: int, *, record: bool = False, sim: Any = None) -> int:
+    """Bytes an evaluation of ``n_farms`` episodes of ``scenario`` in one batch needs, from shapes alone:
+    the vector env's state (:func:`apc_env.envs.vector_env.batch_nbytes`) and the recorded ``info``
+    arrays (every value counted as 8 bytes: an upper bound)."""
+    from .envs.vector_env import batch_nbytes
+
+    keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
+    per_step = 8 * sum(1 if k in FARM_INFO_KEYS else scenario.n_turbines for k in keep)
+    return batch_nbytes(n_farms, scenario, sim) + n_farms * scenario.n_steps * per_step
+
+
+def check_evaluation_memory(scenarios: Scenario | Sequence[Scenario], n_seeds: int, *, record: bool = False,
+                            sim: Any = None) -> None:
+    """MemoryError (one line, with the figures: :func:`apc_env.core.check_memory`) if evaluating ``n_seeds``
+    episodes of each scenario together (:func:`evaluation_nbytes`) would not fit; nothing is allocated."""
+    bases = [scenarios] if isinstance(scenarios, Scenario) else list(scenarios)
+    nbytes = sum(evaluation_nbytes(b, n_seeds, record=record, sim=sim) for b in bases)
+    longest = max(b.episode_s for b in bases)
+    what = (f"evaluating {', '.join(b.name for b in bases)} ({n_seeds} episode{'s' if n_seeds != 1 else ''} "
+            f"of {longest:g} s{' each' if len(bases) > 1 else ''}, {max(b.n_turbines for b in bases)} turbines)")
+    check_memory(nbytes, what)
 
 
 PolicyFactory = Callable[[Any], Any]
@@ -194,6 +220,7 @@ def evaluate_together(
     if not bases:
         raise ValueError("scenarios: at least one is needed")
     env_kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
+    check_evaluation_memory(bases, len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
     envs: list[Any] = []
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     try:

@@ -82,6 +82,7 @@ from numpy.typing import ArrayLike
 
 from apc_env.core import SimParams
 from apc_env.core.farm import CONDITION_RANGES
+from apc_env.safeio import UnsafeFileError, check_path_text, excerpt
 from apc_env.strict import read_yaml
 from apc_env.signals import AGC_RECORD_S, SYNTHETIC_BANDS_HZ, AgcSignal, Signal, SyntheticSignal, make_signal
 
@@ -150,6 +151,11 @@ class _FieldError(ValueError):
         return _FieldError(f"{prefix}.{self.path}" if self.path else prefix, self.reason)
 
 
+def _shown(value: Any) -> str:
+    """``value`` for a message: a bounded repr (:func:`apc_env.safeio.excerpt`), never the whole of a large value."""
+    return excerpt(repr(value) if isinstance(value, str) else value, 60)
+
+
 @contextmanager
 def _under(prefix: str) -> Iterator[None]:
     """Prefix the field path of any ValueError raised inside with ``prefix``."""
@@ -164,7 +170,7 @@ def _under(prefix: str) -> Iterator[None]:
 def _real(key: str, value: Any) -> float:
     """``value`` as a finite float (bools and strings are refused)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _FieldError(key, f"must be a number, got {type(value).__name__} {value!r}")
+        raise _FieldError(key, f"must be a number, got {type(value).__name__} {_shown(value)}")
     out = float(value)
     if not math.isfinite(out):
         raise _FieldError(key, f"must be finite, got {out}")
@@ -191,22 +197,22 @@ def _positive(key: str, value: Any, unit: str = "") -> float:
 def _integer(key: str, value: Any, lo: int) -> int:
     """An integer >= lo (a float such as 3.0 is refused)."""
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise _FieldError(key, f"must be an integer, got {type(value).__name__} {value!r}")
+        raise _FieldError(key, f"must be an integer, got {type(value).__name__} {_shown(value)}")
     if value < lo:
-        raise _FieldError(key, f"must be >= {lo}, got {value}")
+        raise _FieldError(key, f"must be >= {lo}, got {_shown(value)}")
     return int(value)
 
 
 def _text(key: str, value: Any) -> str:
     if not isinstance(value, str):
-        raise _FieldError(key, f"must be a string, got {type(value).__name__} {value!r}")
+        raise _FieldError(key, f"must be a string, got {type(value).__name__} {_shown(value)}")
     return value
 
 
 def _pair(key: str, value: Any) -> tuple[float, float]:
     """A ``[low, high]`` range of finite numbers with low <= high."""
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
-        raise _FieldError(key, f"must be a [low, high] list, got {value!r}")
+        raise _FieldError(key, f"must be a [low, high] list, got {_shown(value)}")
     lo, hi = _real(f"{key}[0]", value[0]), _real(f"{key}[1]", value[1])
     if lo > hi:
         raise _FieldError(key, f"low must be <= high, got [{lo:g}, {hi:g}]")
@@ -216,10 +222,10 @@ def _pair(key: str, value: Any) -> tuple[float, float]:
 def _choices(key: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
     """A non-empty list of distinct names from ``allowed``."""
     if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
-        raise _FieldError(key, f"must be a non-empty list of names from {list(allowed)}, got {value!r}")
+        raise _FieldError(key, f"must be a non-empty list of names from {list(allowed)}, got {_shown(value)}")
     for item in value:
         if item not in allowed:
-            raise _FieldError(key, f"unknown name {item!r} (allowed: {', '.join(allowed)})")
+            raise _FieldError(key, f"unknown name {_shown(item)} (allowed: {', '.join(allowed)})")
     if len(set(value)) != len(value):
         raise _FieldError(key, f"names must be distinct, got {list(value)}")
     return tuple(value)
@@ -228,11 +234,11 @@ def _choices(key: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
 def _check_keys(data: Any, required: Sequence[str], optional: Sequence[str] = ()) -> None:
     """``data`` is a mapping with every required key and no unknown one."""
     if not isinstance(data, Mapping):
-        raise _FieldError("", f"must be a mapping, got {type(data).__name__} {data!r}")
+        raise _FieldError("", f"must be a mapping of keys ({', '.join(required)}, ...), got {type(data).__name__}")
     allowed = (*required, *optional)
     for key in data:
         if key not in allowed:
-            raise _FieldError(str(key), f"unknown key (allowed: {', '.join(allowed)})")
+            raise _FieldError(excerpt(str(key), 40), f"unknown key (allowed: {', '.join(allowed)})")
     for key in required:
         if key not in data:
             raise _FieldError(key, "missing key")
@@ -246,7 +252,7 @@ def _set(obj: Any, name: str, value: Any) -> None:
 def _check_version(value: Any) -> None:
     """The file format version must be the one this module reads."""
     if _integer("version", value, 1) != FORMAT_VERSION:
-        raise _FieldError("version", f"unsupported file format version {value!r} (supported: {FORMAT_VERSION})")
+        raise _FieldError("version", f"unsupported file format version {_shown(value)} (supported: {FORMAT_VERSION})")
 
 
 def _whole_steps(key: str, duration_s: float, dt_s: float) -> int:
@@ -300,11 +306,11 @@ class Layout:
         if isinstance(value, np.ndarray):
             value = value.tolist()
         if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
-            raise _FieldError(key, f"must be a non-empty list of [x, y] pairs, got {value!r}")
+            raise _FieldError(key, f"must be a non-empty list of [x, y] pairs, got {_shown(value)}")
         points = []
         for i, point in enumerate(value):
             if isinstance(point, (str, bytes)) or not isinstance(point, Sequence) or len(point) != 2:
-                raise _FieldError(f"{key}[{i}]", f"must be an [x, y] pair, got {point!r}")
+                raise _FieldError(f"{key}[{i}]", f"must be an [x, y] pair, got {_shown(point)}")
             points.append((_real(f"{key}[{i}][0]", point[0]), _real(f"{key}[{i}][1]", point[1])))
         xy = np.array(points)
         dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
@@ -591,7 +597,7 @@ class SignalRandomization:
         if self.synthetic_seed is not None:
             seeds = self.synthetic_seed
             if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) != 2:
-                raise _FieldError("synthetic_seed", f"must be a [low, high] list of integers, got {seeds!r}")
+                raise _FieldError("synthetic_seed", f"must be a [low, high] list of integers, got {_shown(seeds)}")
             lo_s, hi_s = _integer("synthetic_seed[0]", seeds[0], 0), _integer("synthetic_seed[1]", seeds[1], 0)
             if lo_s > hi_s:
                 raise _FieldError("synthetic_seed", f"low must be <= high, got [{lo_s}, {hi_s}]")
@@ -660,7 +666,7 @@ class Randomization:
         if self.outage_turbines is not None:
             turbines = self.outage_turbines
             if isinstance(turbines, (str, bytes)) or not isinstance(turbines, Sequence) or not turbines:
-                raise _FieldError("outage_turbines", f"must be a non-empty list of turbine indices, got {turbines!r}")
+                raise _FieldError("outage_turbines", f"must be a non-empty list of turbine indices, got {_shown(turbines)}")
             _set(self, "outage_turbines", tuple(_integer(f"outage_turbines[{i}]", t, 0) for i, t in enumerate(turbines)))
         if isinstance(self.signal, Mapping):
             with _under("signal"):
@@ -754,7 +760,7 @@ class Scenario:
     )
 
     def __post_init__(self) -> None:
-        name = self.name if isinstance(self.name, str) else repr(self.name)
+        name = self.name if isinstance(self.name, str) else _shown(self.name)
         with _named(name):
             self._validate()
 
@@ -764,9 +770,9 @@ class Scenario:
             raise _FieldError("name", "must not be empty")
         _text("description", self.description)
         if self.tier is not None and self.tier not in TIERS:
-            raise _FieldError("tier", f"must be one of {', '.join(TIERS)}, got {self.tier!r}")
+            raise _FieldError("tier", f"must be one of {', '.join(TIERS)}, got {_shown(self.tier)}")
         if self.group is not None and self.group not in GROUPS:
-            raise _FieldError("group", f"must be one of {', '.join(GROUPS)}, got {self.group!r}")
+            raise _FieldError("group", f"must be one of {', '.join(GROUPS)}, got {_shown(self.group)}")
         for key, cls in (("layout", Layout), ("wind", Wind), ("reference", Reference)):
             if not isinstance(getattr(self, key), cls):
                 raise _FieldError(key, f"must be a {cls.__name__}, got {type(getattr(self, key)).__name__}")
@@ -878,7 +884,7 @@ class Scenario:
         for key in given:
             if key not in _OVERRIDES:
                 raise UnknownOverrideError(
-                    f"scenario '{self.name}': got an unexpected keyword argument {key!r}, not a scenario override "
+                    f"scenario '{excerpt(self.name, 64)}': got an unexpected keyword argument {_shown(key)}, not a scenario override "
                     f"(allowed: {', '.join(OVERRIDE_KEYS)})"
                 )
         if not given:
@@ -985,13 +991,13 @@ class Scenario:
 
 @contextmanager
 def _named(name: str) -> Iterator[None]:
-    """Prefix errors raised inside with ``scenario 'name': `` (once)."""
+    """Prefix errors raised inside with ``scenario 'name': `` (once; a long name cut short)."""
     try:
         yield
     except ValueError as err:
         if str(err).startswith("scenario '"):
             raise
-        raise ValueError(f"scenario '{name}': {err}") from None
+        raise ValueError(f"scenario '{excerpt(name, 64)}': {err}") from None
 
 
 # --------------------------------------------------------------------------- files
@@ -1016,9 +1022,12 @@ def list_scenarios() -> list[str]:
 def _read_file(path: Path, expect_name: str | None = None) -> Scenario:
     """Load one scenario file; a shipped file's ``name`` must be its file name."""
     data = read_yaml(path, "scenario file")
+    if not isinstance(data, Mapping):  # not a scenario: say what it holds, never its content
+        raise ValueError(f"scenario file '{path}': not a scenario file (a YAML mapping of "
+                         f"{', '.join(Scenario.TOP_KEYS[:4])}, ...): it holds a {type(data).__name__}")
     scenario = Scenario.from_dict(data, base_dir=path.parent, source=path.stem)
     if expect_name is not None and scenario.name != expect_name:
-        raise ValueError(f"scenario '{scenario.name}': name: must equal the file name {expect_name!r} ({path})")
+        raise ValueError(f"scenario '{excerpt(scenario.name, 64)}': name: must equal the file name {expect_name!r} ({path})")
     return scenario
 
 
@@ -1046,7 +1055,21 @@ def _resolve_name_or_path(spec: str | os.PathLike[str]) -> Scenario:
     names = list_scenarios()
     if isinstance(spec, str) and spec in names:
         return _read_file(scenarios_dir() / f"{spec}.yaml", expect_name=spec)
+    try:
+        check_path_text(os.fspath(spec), "scenario")
+    except UnsafeFileError as err:
+        raise ValueError(str(err)) from None
     path = Path(spec).expanduser()
-    if not isinstance(spec, str) or path.suffix in (".yaml", ".yml") or path.is_file():
-        return _read_file(path)
-    raise ValueError(f"unknown scenario {spec!r}; known scenarios: {', '.join(names)} (or give a path to a .yaml file)")
+    if not isinstance(spec, str) or path.suffix in (".yaml", ".yml") or _exists(path):
+        return _read_file(path)  # anything there is read as a file: a FIFO or a device is refused by name
+    raise ValueError(f"unknown scenario {_shown(spec)}; known scenarios: {', '.join(names)} (or give a path to a "
+                     ".yaml file)")
+
+
+def _exists(path: Path) -> bool:
+    """Whether anything is at ``path`` (a file, a folder, a FIFO, a device), never raising."""
+    try:
+        os.stat(path)
+    except (OSError, ValueError):
+        return False
+    return True

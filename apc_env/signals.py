@@ -47,8 +47,11 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from apc_env.safeio import UnsafeFileError, excerpt, read_regular
+
 __all__ = [
     "AGC_RECORD_S",
+    "MAX_CSV_BYTES",
     "AgcSignal",
     "ConstantSignal",
     "CsvSignal",
@@ -61,6 +64,10 @@ __all__ = [
     "make_signal",
     "synthetic_series",
 ]
+
+MAX_CSV_BYTES = 16 << 20
+"""The largest ``csv`` signal file read, bytes (16 MiB: a day at 0.25 s in ``time_s,value`` rows; the AGC
+record is 26 kB). Larger files are refused before they are read."""
 
 AGC_RECORD_S = 2400.0
 """Length of the AGC test record in seconds (1201 samples, 2 s apart)."""
@@ -90,6 +97,11 @@ class Signal(Protocol):
 # --------------------------------------------------------------------------- checks
 
 
+def _shown(value: Any) -> str:
+    """``value`` for a message: a bounded repr (:func:`apc_env.safeio.excerpt`)."""
+    return excerpt(repr(value) if isinstance(value, str) else value, 60)
+
+
 def _fail(kind: str, key: str, reason: str) -> ValueError:
     return ValueError(f"signal kind '{kind}': {key}: {reason}")
 
@@ -97,7 +109,7 @@ def _fail(kind: str, key: str, reason: str) -> ValueError:
 def _real(kind: str, key: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
     """``value`` as a finite float within [lo, hi], else a ValueError naming ``key``."""
     if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _fail(kind, key, f"must be a number, got {type(value).__name__} {value!r}")
+        raise _fail(kind, key, f"must be a number, got {type(value).__name__} {_shown(value)}")
     out = float(value)
     if not math.isfinite(out):
         raise _fail(kind, key, f"must be finite, got {out}")
@@ -134,38 +146,46 @@ def _parse_table(text: str, source: str, column: str | None) -> tuple[np.ndarray
 
     Raises ValueError naming the problem: a missing column, a row of the wrong
     width, a field that is not a number, NaN or inf, fewer than two rows, or a
-    time column that is not strictly increasing.
+    time column that is not strictly increasing. Rows are parsed one at a time
+    into one preallocated array; messages quote at most a short excerpt of a field.
     """
-    rows = [row for row in csv.reader(io.StringIO(text)) if any(c.strip() for c in row)]
-    if not rows:
-        raise ValueError(f"{source}: empty file")
-    header = [h.strip() for h in rows[0]]
-    if "time_s" not in header:
-        raise ValueError(f"{source}: missing column 'time_s' (columns: {header})")
-    if column is None:
-        others = [h for h in header if h != "time_s"]
-        if len(others) != 1:
-            raise ValueError(f"{source}: give 'column', the file has value columns {others}")
-        column = others[0]
-    if column not in header:
-        raise ValueError(f"{source}: missing column '{column}' (columns: {header})")
-    i_t, i_v = header.index("time_s"), header.index(column)
-    data = np.empty((len(rows) - 1, 2))
-    for n, row in enumerate(rows[1:]):
-        if len(row) != len(header):
-            raise ValueError(f"{source}: line {n + 2}: {len(row)} fields, the header has {len(header)}")
-        for j, i in enumerate((i_t, i_v)):
-            try:
-                data[n, j] = float(row[i])
-            except ValueError:
-                raise ValueError(f"{source}: line {n + 2}: {header[i]}: not a number: {row[i]!r}") from None
+    rows = (row for row in csv.reader(io.StringIO(text)) if any(c.strip() for c in row))
+    try:
+        first = next(rows, None)
+        if first is None:
+            raise ValueError(f"{source}: empty file")
+        header = [h.strip() for h in first]
+        if "time_s" not in header:
+            raise ValueError(f"{source}: missing column 'time_s' (columns: {_shown(header)})")
+        if column is None:
+            others = [h for h in header if h != "time_s"]
+            if len(others) != 1:
+                raise ValueError(f"{source}: give 'column', the file has value columns {_shown(others)}")
+            column = others[0]
+        if column not in header:
+            raise ValueError(f"{source}: missing column '{excerpt(column, 40)}' (columns: {_shown(header)})")
+        i_t, i_v = header.index("time_s"), header.index(column)
+        data = np.empty((text.count("\n") + 1, 2))
+        n = -1
+        for n, row in enumerate(rows):
+            if len(row) != len(header):
+                raise ValueError(f"{source}: line {n + 2}: {len(row)} fields, the header has {len(header)}")
+            for j, i in enumerate((i_t, i_v)):
+                try:
+                    data[n, j] = float(row[i])
+                except ValueError:
+                    raise ValueError(f"{source}: line {n + 2}: {excerpt(header[i], 40)}: not a number: "
+                                     f"{_shown(row[i])}") from None
+    except csv.Error as err:
+        raise ValueError(f"{source}: not a CSV table ({excerpt(str(err), 60)})") from None
+    data = data[: n + 1].copy()
     t, v = data[:, 0], data[:, 1]
     if len(t) < 2:
         raise ValueError(f"{source}: needs at least two rows of data, got {len(t)}")
     for name, col in (("time_s", t), (column, v)):
         bad = np.flatnonzero(~np.isfinite(col))
         if bad.size:
-            raise ValueError(f"{source}: line {bad[0] + 2}: {name}: NaN or inf")
+            raise ValueError(f"{source}: line {bad[0] + 2}: {excerpt(name, 40)}: NaN or inf")
     back = np.flatnonzero(np.diff(t) <= 0)
     if back.size:
         k = back[0] + 1
@@ -374,9 +394,9 @@ class SyntheticSignal:
 
     def __post_init__(self) -> None:
         if self.style not in SYNTHETIC_BANDS_HZ:
-            raise _fail(self.kind, "style", f"must be one of {sorted(SYNTHETIC_BANDS_HZ)}, got {self.style!r}")
+            raise _fail(self.kind, "style", f"must be one of {sorted(SYNTHETIC_BANDS_HZ)}, got {_shown(self.style)}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
-            raise _fail(self.kind, "seed", f"must be a non-negative integer, got {self.seed!r}")
+            raise _fail(self.kind, "seed", f"must be a non-negative integer, got {_shown(self.seed)}")
         _set(self, "seed", int(self.seed))
         duration = _real(self.kind, "duration_s", self.duration_s, 1.0, 86400.0)
         _set(self, "duration_s", duration)
@@ -418,11 +438,14 @@ class CsvSignal:
             raise _fail(self.kind, "path", f"must be a string, got {type(self.path).__name__}")
         if self.column is not None and not isinstance(self.column, str):
             raise _fail(self.kind, "column", f"must be a string, got {type(self.column).__name__}")
-        path = Path(self.path).expanduser().resolve()
         try:
-            text = path.read_text()
-        except OSError as err:
-            raise _fail(self.kind, "path", f"cannot read {str(path)!r}: {err.strerror}") from None
+            path = Path(self.path).expanduser().resolve()
+            text = read_regular(path, MAX_CSV_BYTES, "signal file").decode()
+        except (UnsafeFileError, OSError) as err:
+            raise _fail(self.kind, "path", str(err) if isinstance(err, UnsafeFileError) else
+                        f"cannot read {_shown(str(self.path))}: {err.strerror or err}") from None
+        except UnicodeDecodeError:
+            raise _fail(self.kind, "path", f"{_shown(str(path))} is not a text file (not CSV)") from None
         try:
             t, r = _parse_table(text, str(path), self.column)
         except ValueError as err:
@@ -469,7 +492,7 @@ def make_signal(spec: Mapping[str, Any] | Signal, *, base_dir: str | Path | None
     kind = spec["kind"]
     cls = SIGNAL_KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
-        raise ValueError(f"signal: kind: unknown kind {kind!r} (one of: {known})")
+        raise ValueError(f"signal: kind: unknown kind {_shown(kind)} (one of: {known})")
     params = {k: v for k, v in spec.items() if k != "kind"}
     allowed = cls.REQUIRED + cls.OPTIONAL
     for key in params:

@@ -36,6 +36,10 @@ MAX_YAML_NODES = 100_000
 """The most nodes a YAML document may expand to, aliases counted at every use."""
 
 
+class _TooLarge(ValueError):
+    """A document refused by :func:`_check_size` (its message is already the whole one)."""
+
+
 class StrictLoader(yaml.SafeLoader):
     """``yaml.SafeLoader`` that refuses a key given twice in one mapping."""
 
@@ -69,12 +73,12 @@ def _check_size(root: yaml.Node | None, where: str) -> None:
     while stack:
         node, depth, done = stack.pop()
         if depth > MAX_YAML_DEPTH:
-            raise ValueError(f"{where}: nested more than {MAX_YAML_DEPTH} levels deep")
+            raise _TooLarge(f"{where}: nested more than {MAX_YAML_DEPTH} levels deep")
         children = _children(node)
         if done:
             sizes[id(node)] = 1 + sum(sizes[id(c)] for c in children)
             if sizes[id(node)] > MAX_YAML_NODES:
-                raise ValueError(f"{where}: expands to more than {MAX_YAML_NODES:,} values (nested aliases?)")
+                raise _TooLarge(f"{where}: expands to more than {MAX_YAML_NODES:,} values (nested aliases?)")
             continue
         if id(node) in sizes:
             continue
@@ -106,7 +110,9 @@ def parse_yaml(text: str, where: str) -> Any:
         line = f" (line {err.problem_mark.line + 1})" if err.problem_mark is not None else ""
         raise ValueError(f"{where}: not valid YAML: {err.problem or err.context}{line}") from None
     except yaml.YAMLError as err:
-        raise ValueError(f"{where}: not valid YAML: {' '.join(str(err).split())}") from None
+        raise ValueError(f"{where}: not valid YAML: {excerpt(' '.join(str(err).split()), 200)}") from None
+    except _TooLarge:
+        raise
     except ValueError as err:  # a scalar the resolver matched but Python refuses, e.g. a 5,000-digit integer
         raise ValueError(f"{where}: a value that cannot be read: {excerpt(str(err).splitlines()[0], 100)}") from None
 

@@ -199,7 +199,7 @@ def test_csv_loader_errors(tmp_path: Path, text: str, column: str | None, match:
 
 
 def test_csv_missing_file(tmp_path: Path) -> None:
-    with pytest.raises(ValueError, match="signal kind 'csv': path: cannot read"):
+    with pytest.raises(ValueError, match="signal kind 'csv': path: signal file .*nope.csv': cannot read it"):
         make_signal({"kind": "csv", "path": str(tmp_path / "nope.csv")})
 
 

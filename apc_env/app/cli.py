@@ -4,11 +4,14 @@ Every command is a thin layer over a library function (``apc_env.app.specs.evalu
 ``apc_env.app.leaderboard.run_leaderboard``, ``apc_env.app.reproduce.run_reproduce``,
 ``agents.train.cli_train``, ``apc_env.app.sweep.run_sweep``, ``agents.convert.convert``,
 ``apc_env.app.bench.run_bench``; ``--ray`` runs on Ray, ``apc_env.app.ray_backend``).
-Before any work it checks everything the user gave (policies and their files, scenarios,
-seeds, every output path, a run folder's state) and turns a bad one into one line,
-``apc-bench COMMAND: error: ...``, and exit code 2. A model or checkpoint file refused
-while working (``agents.safefiles.ModelFileError``) is the same one line. Ctrl-C ends with
-exit code 130 and says what was kept. Tracebacks are for bugs, or for ``--debug``.
+Before any work it checks everything the user gave (every path's text, policies and their
+files, scenarios, seeds, the memory an evaluation needs, every output path, a run folder's
+state) and turns a bad one into one line, ``apc-bench COMMAND: error: ...``, and exit code
+2; a message quotes at most a short excerpt of what it read. A model or checkpoint file
+refused while working (``agents.safefiles.ModelFileError``), or a result that cannot be
+written (``apc_env.safeio.OutputWriteError``: results are written to a temporary file and
+renamed, so the previous file is left whole) is the same one line. Ctrl-C ends with exit
+code 130 and says what was kept. Tracebacks are for bugs, or for ``--debug``.
 """
 
 from __future__ import annotations
@@ -59,10 +62,11 @@ def _fail(message: str, cause: BaseException | None = None) -> None:
 
 
 def _checked(fn, *args: Any, prefix: str = "", **kwargs: Any) -> Any:
-    """``fn(*args, **kwargs)``, its ValueError (a user error found before work) turned into a UsageError."""
+    """``fn(*args, **kwargs)``, its ValueError or MemoryError (a user error found before work: a bad input, or
+    one too large for this machine, :func:`apc_env.core.check_memory`) turned into a UsageError."""
     try:
         return fn(*args, **kwargs)
-    except ValueError as err:
+    except (ValueError, MemoryError) as err:
         _fail(f"{prefix}{err}", err)
 
 
@@ -73,17 +77,15 @@ def _seed_list(values: Sequence[int]) -> list[int]:
 
 
 def _parse_override(text: str) -> tuple[str, Any]:
-    """``KEY=VALUE`` with VALUE read as YAML (numbers, lists), e.g. ``episode_s=100``."""
-    import yaml
+    """``KEY=VALUE`` with VALUE read as strict YAML (numbers, lists: :func:`apc_env.strict.parse_yaml`),
+    e.g. ``episode_s=100``; a UsageError otherwise (one line, like every other check)."""
+    from ..safeio import excerpt
+    from ..strict import parse_yaml
 
     if "=" not in text:
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, got {text!r}")
+        _fail(f"--set: expected KEY=VALUE, got {excerpt(repr(text), 60)}")
     key, value = text.split("=", 1)
-    try:
-        parsed = yaml.safe_load(value)
-    except yaml.YAMLError:
-        raise argparse.ArgumentTypeError(f"{key}: cannot read value {value!r}") from None
-    return key.strip(), parsed
+    return key.strip(), _checked(parse_yaml, value, excerpt(key.strip(), 40), prefix="--set: ")
 
 
 def _baseline_names() -> list[str]:
@@ -125,7 +127,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one episode per seed, run as one batch (default: 0)")
     p.add_argument("--out", type=Path, metavar="FILE.json",
                    help="results JSON: one object for one seed, a list of objects for several")
-    p.add_argument("--set", dest="overrides", type=_parse_override, action="append", default=[], metavar="KEY=VALUE",
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override a scenario field, e.g. --set episode_s=100 --set eval_start_s=50 (repeatable)")
     p.add_argument("--progress", action="store_true", help="show a progress bar over control steps")
     _add_ray_options(p)
@@ -269,6 +271,40 @@ def _algo_names() -> tuple[str, ...]:
 # --------------------------------------------------------------------------- checks
 
 
+_PATH_OPTIONS: dict[str, str] = {
+    "policy": "--policy", "scenario": "--scenario", "scenarios": "--scenarios", "policies": "--policies",
+    "agents": "--agents", "out": "--out", "config": "--config", "zip": "MODEL.zip", "normalization": "--normalization",
+    "report_scenarios": "--report-scenarios",
+}
+"""The arguments that name files or folders (a name such as ``ccl`` too), by their ``argparse`` destination."""
+_INPUT_FILES: tuple[str, ...] = ("config", "zip", "normalization")
+"""The arguments that name one file to read."""
+
+
+def _check_paths(args: argparse.Namespace) -> None:
+    """Every path the user gave, before anything else: a text no file system takes (too long, a NUL) is
+    one line, not an ``OSError`` later; a file to read that is there but not a regular file (a FIFO, a
+    device such as ``/dev/zero``) is refused by name, not read."""
+    import os
+    import stat
+
+    from ..safeio import check_path_text
+
+    for dest, option in _PATH_OPTIONS.items():
+        value = getattr(args, dest, None)
+        for text in ([] if value is None else value if isinstance(value, list) else [value]):
+            _checked(check_path_text, str(text), option)
+            if dest not in _INPUT_FILES:
+                continue
+            try:
+                mode = os.stat(text).st_mode
+            except OSError:
+                continue  # missing: the command says so in its own words
+            if not stat.S_ISREG(mode) and not stat.S_ISDIR(mode):
+                _fail(f"{option}: {text}: not a regular file (a FIFO, a device or a socket); refusing to read it")
+
+
+
 def _check_policy(parser: argparse.ArgumentParser, spec: str, what: str = "--policy") -> None:
     """A policy spec, and for an agent every file of it (before any work)."""
     from .specs import check_spec
@@ -330,13 +366,14 @@ def _print_results(results: Sequence[Any]) -> None:
 
 
 def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    from ..safeio import excerpt
     from ..scenario import OVERRIDE_KEYS
     from .specs import cannot_act, evaluate
 
-    overrides = dict(args.overrides)
+    overrides = dict(_parse_override(text) for text in args.overrides)
     unknown = [k for k in overrides if k not in OVERRIDE_KEYS]
     if unknown:
-        _fail(f"--set: unknown scenario field {unknown[0]!r} (allowed: {', '.join(OVERRIDE_KEYS)})")
+        _fail(f"--set: unknown scenario field {excerpt(repr(unknown[0]), 60)} (allowed: {', '.join(OVERRIDE_KEYS)})")
     seeds = _seed_list(args.seeds)
     _check_policy(parser, args.policy)
     scenario = _load_scenario(parser, args.scenario, overrides)
@@ -344,6 +381,9 @@ def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
     if why is not None:
         _fail(f"--policy {args.policy}: {why}: give a scenario of the farm size it was trained on, "
               "or use a parameter-shared (ppo-ma) agent")
+    from ..evaluation import check_evaluation_memory
+
+    _checked(check_evaluation_memory, scenario, len(seeds), prefix="--scenario: " if not overrides else "--set: ")
     _out_file(args.out)
     if args.workers < 1:
         _fail(f"--workers: must be >= 1, got {args.workers}")
@@ -357,8 +397,10 @@ def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
                                   seeds_per_task=args.seeds_per_task)
     _print_results(results)
     if args.out is not None:
+        from ..safeio import write_atomic
+
         payload = results[0].to_json() if len(results) == 1 else [r.to_json() for r in results]
-        args.out.write_text(json.dumps(payload, indent=2) + "\n")
+        write_atomic(args.out, json.dumps(payload, indent=2) + "\n")
         print(f"wrote {args.out}")
     return 0
 
@@ -515,9 +557,12 @@ def _one_line(err: BaseException) -> str:
 
 
 def _user_error(err: BaseException) -> bool:
-    """A UsageError, a model or checkpoint file refused while working (agents.safefiles.ModelFileError), or no
-    Ray cluster at ``--ray ADDRESS`` (apc_env.app.ray_backend.RayConnectionError)."""
-    if isinstance(err, UsageError):
+    """A UsageError, a model or checkpoint file refused while working (agents.safefiles.ModelFileError), a
+    result that cannot be written (apc_env.safeio.OutputWriteError), or no Ray cluster at ``--ray ADDRESS``
+    (apc_env.app.ray_backend.RayConnectionError)."""
+    from ..safeio import OutputWriteError
+
+    if isinstance(err, (UsageError, OutputWriteError)):
         return True
     ray_backend = sys.modules.get("apc_env.app.ray_backend")
     if ray_backend is not None and isinstance(err, ray_backend.RayConnectionError):
@@ -536,6 +581,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     args.argv = argv
     try:
+        _check_paths(args)
         return args.handler(args, args.subparser)
     except KeyboardInterrupt:
         if args.debug:

@@ -16,15 +16,19 @@ run folder: ``runs/ppo`` and ``runs/ppo/model`` are both ``ppo``.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import re
 from pathlib import Path
 from typing import Any
 
 from ..evaluation import RunResult, evaluate as _evaluate_policy
+from ..safeio import UnsafeFileError, check_path_text, excerpt, sha256_regular
 from ..scenario import Scenario, load_scenario
 from ..scoring import REFERENCE_POLICY
 
-__all__ = ["SpecError", "PolicySpec", "cannot_act", "check_name", "check_spec", "evaluate", "parse_spec"]
+__all__ = ["SpecError", "PolicySpec", "cannot_act", "check_name", "check_spec", "evaluate", "identity", "model_digest",
+           "parse_spec"]
 
 PLAIN_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]{0,63}")
 """A name that is safe as a file name: letters, digits, ``_``, ``-`` and ``.``, not starting with ``.`` or ``-``."""
@@ -84,24 +88,33 @@ def check_name(name: str, what: str = "policy") -> str:
     """``name`` if it is a plain name (:data:`PLAIN_NAME`); SpecError otherwise."""
     if not PLAIN_NAME.fullmatch(name):
         raise SpecError(
-            f"{what} name {name!r} is not a plain name: use letters, digits, _, - and . (not first), at most 64 "
-            "characters (it names files of the results)"
+            f"{what} name {excerpt(repr(name), 80)} is not a plain name: use letters, digits, _, - and . (not first), "
+            "at most 64 characters (it names files of the results)"
         )
     return name
+
+
+def _exists(path: str) -> bool:
+    """Whether anything is at ``path``, never raising (a path too long or unreadable is not there)."""
+    try:
+        os.stat(path)
+    except (OSError, ValueError):
+        return False
+    return True
 
 
 def _default_name(path: str) -> str:
     """An agent's name from its path: the run folder's (``runs/ppo/model`` -> ``ppo``), or a file's stem."""
     p = Path(path).resolve()
-    name = p.name if p.is_dir() else p.stem
+    name = p.name if os.path.isdir(p) else p.stem
     return p.parent.name if name == "model" else name
 
 
 def _split_label(spec: str) -> tuple[str | None, str]:
     """``NAME=PATH`` -> (NAME, PATH) when PATH exists and ``spec`` itself is not a file; else (None, spec)."""
-    if "=" in spec and not Path(spec).exists():
+    if "=" in spec and not _exists(spec):
         name, path = spec.split("=", 1)
-        if name and Path(path).exists():
+        if name and _exists(path):
             return name, path
     return None, spec
 
@@ -115,16 +128,22 @@ def parse_spec(spec: str | PolicySpec) -> PolicySpec:
     spec = str(spec)
     if spec in BASELINES:
         return PolicySpec(spec, baseline=spec)
+    try:
+        check_path_text(spec)
+    except UnsafeFileError as err:
+        raise SpecError(str(err)) from None
     label, path = _split_label(spec)
-    if Path(path).exists():
+    if _exists(path) and not (os.path.isdir(path) or os.path.isfile(path)):
+        raise SpecError(f"{excerpt(path, 200)}: not a saved agent (a FIFO, a device or a socket, not a folder)")
+    if _exists(path):
         name = check_name(label) if label is not None else _default_name(path)
         if label is None and not PLAIN_NAME.fullmatch(name):
             raise SpecError(f"the agent {path!r} would be named {name!r}, which is not a plain name: "
                             f"label it NAME=PATH, e.g. agent={path}")
         return PolicySpec(name, path=path)
     raise SpecError(
-        f"unknown policy {spec!r}: give a baseline ({', '.join(BASELINES)}), the path of a saved agent, "
-        "or NAME=PATH"
+        f"unknown policy {excerpt(repr(spec), 80)}: give a baseline ({', '.join(BASELINES)}), the path of a saved "
+        "agent, or NAME=PATH"
     )
 
 
@@ -144,6 +163,34 @@ def check_spec(spec: str) -> None:
         policy_info(ps.path)
     except ValueError as err:
         raise SpecError(str(err)) from err
+
+
+def model_digest(spec: str | PolicySpec) -> str | None:
+    """SHA-256 (hex) of a saved agent's model folder: every regular file in it, by name and content (the files
+    its loader reads); None for a baseline. Two agents with equal digests act the same."""
+    ps = parse_spec(spec)
+    if ps.path is None:
+        return None
+    from agents.modelfile import model_dir
+
+    folder = model_dir(ps.path)
+    digest = hashlib.sha256()
+    for entry in sorted(folder.iterdir()):
+        if entry.is_file():
+            digest.update(entry.name.encode() + b"\0" + bytes.fromhex(sha256_regular(entry, "model file")))
+    return digest.hexdigest()
+
+
+def identity(spec: str | PolicySpec) -> dict[str, Any]:
+    """What a policy spec stands for, to tell whether two runs used the same policy: a baseline's name, or an
+    agent's model folder (resolved: a run folder and its ``model/`` are one) and :func:`model_digest`
+    (``{"baseline": ...}`` or ``{"path": ..., "model_sha256": ...}``)."""
+    ps = parse_spec(spec)
+    if ps.path is None:
+        return {"baseline": ps.baseline}
+    from agents.modelfile import model_dir
+
+    return {"path": str(model_dir(ps.path).resolve()), "model_sha256": model_digest(ps)}
 
 
 def cannot_act(spec: str | PolicySpec, scenario: str | Scenario) -> str | None:

@@ -292,11 +292,11 @@ class WakedFarmVectorEnv(VectorEnv):
         return rows
 
 
-def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
-    """Refuse, before anything is allocated, a batch whose core state, reference rows and SCADA
-    buffers would exceed the allowed share of available memory (:func:`apc_env.core.check_memory`)."""
-    if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
-        return  # EpisodeBatch names the problem
+def batch_nbytes(num_envs: int, base: Scenario, sim: SimParams | None = None) -> int:
+    """Bytes of a batch of ``num_envs`` farms of ``base``: core state, reference rows and SCADA buffers,
+    from their shapes (nothing is allocated); ``sim`` defaults to the scenario's."""
+    if sim is None:
+        base, sim = resolve(base, None, {})
     rnd = base.randomize
     speeds = rnd.wind_speed_m_s if rnd is not None and rnd.wind_speed_m_s is not None else (base.wind.wind_speed_m_s,)
     fluct = rnd.fluctuation_intensity if rnd is not None and rnd.fluctuation_intensity is not None else (base.wind.fluctuation_intensity,)
@@ -304,7 +304,16 @@ def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
                            wake_turbulence=sim.wake.wake_turbulence_gain > 0)
     nbytes += num_envs * (base.n_steps + 1) * 8  # each sub-env's farm reference
     nbytes += num_envs * Scada.nbytes_per_farm(base.measurement, base.n_turbines, sim.control_dt_s)
-    check_memory(nbytes, f"a vector env of {num_envs} farms of {base.n_turbines} turbines and {base.episode_s:g} s")
+    return nbytes
+
+
+def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
+    """Refuse, before anything is allocated, a batch whose core state, reference rows and SCADA
+    buffers (:func:`batch_nbytes`) would exceed the allowed share of available memory (:func:`apc_env.core.check_memory`)."""
+    if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
+        return  # EpisodeBatch names the problem
+    check_memory(batch_nbytes(num_envs, base, sim),
+                 f"a vector env of {num_envs} farms of {base.n_turbines} turbines and {base.episode_s:g} s")
 
 
 def _masked(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:
