@@ -18,9 +18,18 @@ is paired with the reference's run on the same scenario and seed
   was run, with which code version, and how long it took (``"status": "complete"``).
 
 The folder belongs to one leaderboard: a non-empty ``out_dir`` is refused unless
-``resume`` (continue the leaderboard whose ``manifest.json`` is there, with the same
-policies, scenarios and seeds: only the missing pairs run, and the tables equal an
-uninterrupted run's) or ``force`` (delete the files above first, keep anything else).
+``resume`` (continue the leaderboard whose ``manifest.json`` is there: only the missing
+pairs run, and the tables equal an uninterrupted run's) or ``force`` (delete the files
+above first, keep anything else). A resume compares what it continues with what it was
+given, and refuses in one line when anything differs (:data:`PLAN_KEYS`): the package,
+env, score and suite versions, the policies (a baseline by name, an agent by its resolved
+model folder and the SHA-256 of its files: ``ars=runs/seed1001`` is not ``ars=runs/seed1``,
+and a model file changed since is not the same agent), each scenario's hash
+(:func:`apc_env.evaluation.scenario_hash`: a scenario file edited between the runs is
+refused, not mixed into one table), and the seeds; every kept run's JSON must carry the
+same scenario hash and versions. The workers run the scenarios as they were checked and
+hashed (the loaded objects, not the files again). Every file is written whole or not at
+all (:func:`apc_env.safeio.atomic_output`): a failed write leaves the previous file.
 Ctrl-C (SIGINT to the process group) stops within seconds: the workers ignore SIGINT and
 are terminated by the parent, every finished pair's JSONs are already on disk, and
 :class:`LeaderboardInterrupted` says how many pairs finished.
@@ -44,13 +53,14 @@ from typing import Any
 
 from .. import __version__
 from ..envs.registration import ENV_IDS
-from ..evaluation import ENV_ID, META_KEYS, check_seeds
+from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, scenario_hash
 from ..metrics import METRIC_KEYS
-from ..scenario import SUITE_ID, list_scenarios, load_scenario
-from ..scoring import REFERENCE_POLICY
+from ..safeio import UnsafeFileError, excerpt, read_regular, write_atomic
+from ..scenario import SUITE_ID, Scenario, list_scenarios, load_scenario
+from ..scoring import REFERENCE_POLICY, SCORE_VERSION
 from .jobs import evaluate_job
 from .results import RUN_KEYS, add_scores, leaderboard_markdown, summarize, write_results_csv
-from .specs import cannot_act, check_name, parse_spec
+from .specs import cannot_act, check_name, identity, parse_spec
 
 __all__ = [
     "DEFAULT_SEEDS",
@@ -75,8 +85,13 @@ _THREAD_VARS = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "N
 
 OWNED: tuple[str, ...] = ("runs", "plots", "leaderboard.md", "results.csv", "manifest.json")
 """What a leaderboard writes into its folder (and ``force`` deletes)."""
-PLAN_KEYS: tuple[str, ...] = ("env_id", "version", "suite", "policies", "scenarios", "seeds")
-"""The manifest entries a resumed leaderboard must share with the one it continues."""
+PLAN_KEYS: tuple[str, ...] = ("version", "env_id", "score_version", "suite", "policies", "policy_identities",
+                              "scenarios", "scenario_hashes", "seeds")
+"""The manifest entries a resumed leaderboard must share with the one it continues (recorded at the start)."""
+MAX_MANIFEST_BYTES = 16 << 20
+"""The largest ``manifest.json`` read by a resume (a default leaderboard's is about 10 kB)."""
+MAX_RUN_JSON_BYTES = 1 << 20
+"""The largest run JSON read by a resume (one is about 2 kB)."""
 
 
 class LeaderboardInterrupted(KeyboardInterrupt):
@@ -183,7 +198,7 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
                 p.join(timeout=1)
 
 
-def _run_jobs(jobs: Sequence[tuple[str, str]], seeds: tuple[int, ...], workers: int,
+def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...], workers: int,
               on_done: Callable[[list[dict[str, Any]]], None], ray: str | None = None,
               seeds_per_task: int | None = None) -> None:
     """Run the pairs (in this process, on ``workers`` spawned processes, or as Ray tasks when ``ray`` is an
@@ -215,9 +230,9 @@ def _run_jobs(jobs: Sequence[tuple[str, str]], seeds: tuple[int, ...], workers: 
 
 
 def _check_inputs(
-    policies: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int]
-) -> tuple[list[str], list[str]]:
-    """Policy names and scenario names, checked before any worker starts (ValueError)."""
+    policies: Sequence[str], scenarios: Sequence[str | Scenario], seeds: Sequence[int]
+) -> tuple[list[str], list[Scenario]]:
+    """Policy names and the loaded scenarios, checked before any worker starts (ValueError)."""
     if not policies:
         raise ValueError("policies: at least one policy is needed")
     if not scenarios:
@@ -230,11 +245,12 @@ def _check_inputs(
             f"policies: two policies would both be called {dup[0]!r} (a saved agent is named by its run "
             "folder): label them NAME=PATH, e.g. ppo=runs/ppo"
         )
-    scenario_names = [check_name(load_scenario(s).name, "scenario") for s in scenarios]
+    loaded = [load_scenario(s) for s in scenarios]
+    scenario_names = [check_name(sc.name, "scenario") for sc in loaded]
     dup = sorted({n for n in scenario_names if scenario_names.count(n) > 1})
     if dup:
         raise ValueError(f"scenarios: two scenarios are both called {dup[0]!r}")
-    return names, scenario_names
+    return names, loaded
 
 
 def _run_path(out: Path, scenario: str, policy: str, seed: int) -> Path:
@@ -246,11 +262,52 @@ def _run_path(out: Path, scenario: str, policy: str, seed: int) -> Path:
 
 
 def _write_json(path: Path, data: Any) -> None:
-    """Write a JSON file whole or not at all (a temporary file renamed into place)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
+    """Write a JSON file whole or not at all (:func:`apc_env.safeio.write_atomic`)."""
+    write_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def _read_json(path: Path, max_bytes: int, what: str) -> Any:
+    """A JSON file of the folder being resumed (a regular file of at most ``max_bytes``); ValueError naming it."""
+    try:
+        return json.loads(read_regular(path, max_bytes, what))
+    except UnsafeFileError as err:
+        raise ValueError(f"--resume: {err}: delete it, or start again with --force") from None
+    except ValueError:
+        raise ValueError(f"--resume: {path} is not readable JSON: delete it, or start again with --force") from None
+
+
+def _describe(value: Any) -> str:
+    """A plan entry for a message: a short excerpt."""
+    return excerpt(value, 100)
+
+
+def _plan_difference(saved: dict[str, Any], plan: dict[str, Any]) -> str | None:
+    """How ``saved`` (the manifest of the leaderboard being resumed) differs from ``plan``: the first
+    entry of :data:`PLAN_KEYS` that differs, said for a reader; None when they agree."""
+    for key in PLAN_KEYS:
+        was, now = saved.get(key), plan[key]
+        if was == now:
+            continue
+        if key not in saved:
+            return f"its manifest.json has no {key} (written by an older apc-bench)"
+        if key == "policy_identities" and isinstance(was, dict):
+            for name, ident in now.items():
+                old = was.get(name)
+                if old == ident or not isinstance(old, dict):
+                    continue
+                if old.get("path") != ident.get("path") or old.get("baseline") != ident.get("baseline"):
+                    return (f"policy {name!r} = {_describe(old.get('path') or old.get('baseline'))}, not "
+                            f"{_describe(ident.get('path') or ident.get('baseline'))}")
+                return (f"policy {name!r} of model files sha256 {str(old.get('model_sha256'))[:12]}..., but "
+                        f"{_describe(ident['path'])} now holds {str(ident.get('model_sha256'))[:12]}... (its files "
+                        "changed)")
+        if key == "scenario_hashes" and isinstance(was, dict):
+            for name, digest in now.items():
+                if name in was and was[name] != digest:
+                    return (f"scenario {name!r} of hash {_describe(was[name])}, but it now has hash {digest} (its "
+                            "file or an override changed)")
+        return f"{key} {_describe(was)}, not {_describe(now)}"
+    return None
 
 
 def check_out_dir(out: Path, plan: dict[str, Any], resume: bool, force: bool) -> None:
@@ -262,17 +319,15 @@ def check_out_dir(out: Path, plan: dict[str, Any], resume: bool, force: bool) ->
     entries = sorted(p.name for p in out.iterdir()) if out.is_dir() else []
     if resume:
         manifest = out / "manifest.json"
-        if not manifest.is_file():
+        if not manifest.exists():
             raise ValueError(f"--resume: {out} holds no leaderboard to resume (no manifest.json): drop --resume")
-        try:
-            saved = json.loads(manifest.read_text())
-        except (OSError, ValueError):
-            raise ValueError(f"--resume: {manifest} is not readable JSON; start again with --force") from None
-        differ = [k for k in PLAN_KEYS if not isinstance(saved, dict) or saved.get(k) != plan[k]]
-        if differ:
-            was = saved.get(differ[0]) if isinstance(saved, dict) else None
-            raise ValueError(f"--resume: {out} was started with {differ[0]} {was!r}, not {plan[differ[0]]!r}: "
-                             "give the same policies, scenarios and seeds, or another --out")
+        saved = _read_json(manifest, MAX_MANIFEST_BYTES, "manifest")
+        if not isinstance(saved, dict):
+            raise ValueError(f"--resume: {manifest} is not a leaderboard's manifest: start again with --force")
+        why = _plan_difference(saved, plan)
+        if why is not None:
+            raise ValueError(f"--resume: {out} was started with {why}: give the same policies, scenarios and seeds "
+                             "(and apc-bench), or another --out")
     elif entries and not force:
         raise ValueError(f"--out {out} is not empty ({entries[0]}{', ...' if len(entries) > 1 else ''}): add --resume "
                          "to continue the leaderboard there, --force to replace its results, or give another folder")
@@ -287,21 +342,21 @@ def _clear_owned(out: Path) -> None:
             path.unlink()
 
 
-def _finished(out: Path, policy: str, scenario: str, seeds: tuple[int, ...]) -> list[dict[str, Any]] | None:
-    """The saved runs of a pair, if every seed's JSON is there and is this leaderboard's; else None."""
+def _finished(out: Path, policy: str, scenario: str, seeds: tuple[int, ...],
+              digest: str) -> list[dict[str, Any]] | None:
+    """The saved runs of a pair, if every seed's JSON is there and is this leaderboard's (the same scenario
+    ``digest``, versions and keys); else None."""
     rows = []
     for seed in seeds:
         path = _run_path(out, scenario, policy, seed)
-        if not path.is_file():
+        if not path.exists():
             return None
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, ValueError):
-            raise ValueError(f"--resume: {path} is not readable JSON: delete it to run it again") from None
+        data = _read_json(path, MAX_RUN_JSON_BYTES, "run JSON")
         keys = set(data) - {"score"} if isinstance(data, dict) else set()
         ok = (keys == {*RUN_KEYS, *META_KEYS, *METRIC_KEYS} and data["policy"] == policy
               and data["scenario"] == scenario and data["seed"] == seed and data["env_id"] in ENV_IDS
-              and data["version"] == __version__ and data["suite"] == SUITE_ID)
+              and data["version"] == __version__ and data["suite"] == SUITE_ID
+              and data["score_version"] == SCORE_VERSION and data["scenario_hash"] == digest)
         if not ok:
             raise ValueError(f"--resume: {path} is not a result of this leaderboard: delete it to run it again")
         rows.append(data)
@@ -314,12 +369,21 @@ def _with_reference(policies: Sequence[str]) -> list[str]:
     return out if REFERENCE_POLICY in out else [*out, REFERENCE_POLICY]
 
 
-def check_leaderboard(scenarios: Sequence[str], seeds: Sequence[int], policies: Sequence[str], out_dir: str | Path,
-                      workers: int = 2, *, resume: bool = False, force: bool = False, ray: str | None = None,
-                      seeds_per_task: int | None = None) -> dict[str, Any]:
-    """Every check of a leaderboard before any work (ValueError): workers, the Ray address (ray installed),
-    policies and their names, scenarios, seeds, and the output folder's state; returns the plan that
-    ``manifest.json`` records."""
+def check_leaderboard(scenarios: Sequence[str | Scenario], seeds: Sequence[int], policies: Sequence[str],
+                      out_dir: str | Path, workers: int = 2, *, resume: bool = False, force: bool = False,
+                      ray: str | None = None, seeds_per_task: int | None = None) -> dict[str, Any]:
+    """Every check of a leaderboard before any work (ValueError; MemoryError for a batch that would not fit):
+    workers, the Ray address (ray installed), policies and their names, scenarios, seeds, the memory of one
+    pair's batch, the output folder's state and, with ``resume``, that the leaderboard there is this one;
+    returns the plan that ``manifest.json`` records."""
+    return _prepare(scenarios, seeds, policies, out_dir, workers, resume=resume, force=force, ray=ray,
+                    seeds_per_task=seeds_per_task)[0]
+
+
+def _prepare(scenarios: Sequence[str | Scenario], seeds: Sequence[int], policies: Sequence[str],
+             out_dir: str | Path, workers: int = 2, *, resume: bool = False, force: bool = False,
+             ray: str | None = None, seeds_per_task: int | None = None) -> tuple[dict[str, Any], list[Scenario]]:
+    """:func:`check_leaderboard`'s plan, and the scenarios as loaded, checked and hashed (what the jobs run)."""
     if workers < 1:
         raise ValueError(f"workers: must be >= 1, got {workers}")
     if ray is not None:
@@ -327,15 +391,20 @@ def check_leaderboard(scenarios: Sequence[str], seeds: Sequence[int], policies: 
 
         check_ray(ray, seeds_per_task)
     policies = _with_reference(policies)
-    policy_names, scenario_names = _check_inputs(policies, list(scenarios), list(seeds))
-    plan = {"env_id": ENV_ID, "version": __version__, "suite": SUITE_ID, "policies": policy_names,
-            "scenarios": scenario_names, "seeds": check_seeds(seeds)}
+    policy_names, loaded = _check_inputs(policies, list(scenarios), list(seeds))
+    seeds = check_seeds(seeds)
+    for sc in loaded:  # one pair's batch (all its seeds) in one worker
+        check_evaluation_memory(sc, len(seeds))
+    plan = {"env_id": ENV_ID, "version": __version__, "score_version": SCORE_VERSION, "suite": SUITE_ID,
+            "policies": policy_names, "policy_identities": {n: identity(p) for n, p in zip(policy_names, policies)},
+            "scenarios": [sc.name for sc in loaded], "scenario_hashes": {sc.name: scenario_hash(sc) for sc in loaded},
+            "seeds": seeds}
     check_out_dir(Path(out_dir), plan, resume, force)
     if resume:  # the results to keep must be this leaderboard's (ValueError now, not after work)
-        for scenario in scenario_names:
+        for name, digest in plan["scenario_hashes"].items():
             for policy in policy_names:
-                _finished(Path(out_dir), policy, scenario, tuple(plan["seeds"]))
-    return plan
+                _finished(Path(out_dir), policy, name, tuple(seeds), digest)
+    return plan, loaded
 
 
 def run_leaderboard(
@@ -371,27 +440,27 @@ def run_leaderboard(
     seeds = tuple(check_seeds(DEFAULT_SEEDS if seeds is None else seeds))
     policies = _with_reference(default_policies() if policies is None else policies)
     workers = int(workers)
-    plan = check_leaderboard(scenarios, seeds, policies, out_dir, workers, resume=resume, force=force, ray=ray,
-                             seeds_per_task=seeds_per_task)
+    plan, loaded = _prepare(scenarios, seeds, policies, out_dir, workers, resume=resume, force=force, ray=ray,
+                            seeds_per_task=seeds_per_task)
     policy_names, scenario_names = plan["policies"], plan["scenarios"]
     out = Path(out_dir)
     name_of = dict(zip(policies, policy_names))
-    scenario_of = dict(zip(scenarios, scenario_names))
-    jobs, skipped = [], []
-    for s in scenarios:
+    jobs: list[tuple[str, Scenario]] = []
+    skipped = []
+    for sc in loaded:  # the scenarios as checked and hashed, not their files read again
         for p in policies:
-            why = cannot_act(p, s)
+            why = cannot_act(p, sc)
             if why is None:
-                jobs.append((p, s))
+                jobs.append((p, sc))
             else:
-                skipped.append({"policy": p, "scenario": s, "reason": why})
+                skipped.append({"policy": p, "scenario": sc.name, "reason": why})
 
     runs: list[dict[str, Any]] = []
     pending = []
-    for p, s in jobs:
-        done = _finished(out, name_of[p], scenario_of[s], seeds) if resume else None
+    for p, sc in jobs:
+        done = _finished(out, name_of[p], sc.name, seeds, plan["scenario_hashes"][sc.name]) if resume else None
         if done is None:
-            pending.append((p, s))
+            pending.append((p, sc))
         else:
             runs.extend(done)
     if force:
@@ -452,7 +521,7 @@ def _write_tables(out: Path, runs: list[dict[str, Any]], policies: Sequence[str]
     if skipped:
         text += "\n## Not run\n\n" + "".join(
             f"- `{parse_spec(k['policy']).name}` on `{k['scenario']}`: {k['reason']}\n" for k in skipped)
-    (out / "leaderboard.md").write_text(text)
+    write_atomic(out / "leaderboard.md", text)
 
     from .plots import leaderboard_overview, leaderboard_scenario_bars
 
