@@ -100,6 +100,27 @@ def test_files_that_are_not_regular_files_are_not_read(fifo, tmp_path, capsys):
     assert not (tmp_path / "lb").exists() and not (tmp_path / "r").exists()
 
 
+def test_a_signal_file_a_scenario_names_is_read_as_a_scenario_is(fifo, tmp_path, capsys):
+    import yaml
+
+    from apc_env.scenario import load_scenario
+
+    data = load_scenario("paper_13").to_dict()
+    cases = {fifo: "not a regular file (a FIFO); refusing to read it", Path("/dev/zero"): "not a regular file (a "
+             "character device); refusing to read it"}
+    big = tmp_path / "big.csv"
+    with open(big, "wb") as f:
+        f.truncate(17 << 20)  # sparse: 17 MiB that take no disk
+    cases[big] = "17,825,792 bytes, more than the 16,777,216 allowed"
+    for signal_file, reason in cases.items():
+        data["reference"]["signal"] = {"kind": "csv", "path": str(signal_file)}
+        path = tmp_path / "with_csv.yaml"
+        path.write_text(yaml.safe_dump(data))
+        assert _error(["evaluate", "--policy", "ccl", "--scenario", path], capsys) == (
+            f"apc-bench evaluate: error: scenario 'paper_13': reference.signal: signal kind 'csv': path: signal file "
+            f"'{signal_file}': {reason}")
+
+
 def test_messages_never_carry_what_they_read(tmp_path, capsys):
     err = _error(["evaluate", "--policy", "ccl", "--scenario", "/etc/passwd"], capsys)
     assert err == ("apc-bench evaluate: error: scenario file '/etc/passwd': not a scenario file (a YAML mapping of "
