@@ -24,7 +24,7 @@ import numpy as np
 from . import __version__
 from .core import check_memory
 from .metrics import Trajectory, compute_metrics
-from .envs.episodes import FARM_INFO_KEYS, INFO_KEYS
+from .envs.episodes import FARM_INFO_KEYS, INFO_KEYS, INTERFACE_KEYWORDS
 from .safeio import write_atomic
 from .envs.registration import ENV_ID
 from .scenario import SUITE_ID, Scenario, load_scenario
@@ -312,7 +312,7 @@ _REFERENCE_CACHE: dict[tuple, dict[str, Any]] = {}
 def _reference_metrics(reference: Any, scenario: Scenario, seeds: list[int], env_kwargs: dict[str, Any],
                        r_meta: dict[str, Any]) -> list[dict[str, Any]]:
     """The reference policy's metrics on the same scenario, seeds and backend (cached per process)."""
-    kwargs = {k: v for k, v in env_kwargs.items() if k not in ("version", "privileged")}  # physics only
+    kwargs = {k: v for k, v in env_kwargs.items() if k not in INTERFACE_KEYWORDS}  # the episodes only
     ident = (policy_factory(reference)[0], r_meta["scenario_hash"], r_meta["backend"], repr(sorted(kwargs.items())))
     keys = [(*ident, s) for s in seeds]
     missing = [s for s, k in zip(seeds, keys) if k not in _REFERENCE_CACHE]

@@ -15,6 +15,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from apc_env.core import SimParams
+from apc_env.envs import allocation
 from apc_env.envs.observation import ObservationLayout, demand_to_action
 
 RATED_POWER_W = SimParams().turbine.rated_power_w
@@ -100,10 +101,7 @@ def uniform_share(total_w: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarra
 def cannot_follow(meas: dict[str, np.ndarray], rated_power_w: float) -> np.ndarray:
     """Turbines that cannot follow a raised set point: saturated, already asked for rated, or out of service.
 
-    The paper calls a turbine saturated when P_dem > P_greedy, P_greedy being at most
-    rated power. The env clips demands to rated, so a turbine whose requested set point
-    exceeds rated shows up with an applied demand at rated and no flag from its own
-    controller; for the farm loops it is saturated all the same (without this the CCL's
-    anti-windup never engages while the front row is held at rated power).
+    The rule is :func:`apc_env.envs.allocation.cannot_follow` (its one owner, which the env's
+    ``shares_ccl`` mode uses too), applied to the decoded observation.
     """
-    return meas["saturated"] | (meas["power_demand_w"] >= rated_power_w * (1.0 - 1e-6)) | ~in_service(meas)
+    return allocation.cannot_follow(meas["saturated"], meas["power_demand_w"], in_service(meas), rated_power_w)

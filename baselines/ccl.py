@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from apc_env.envs.allocation import ccl_gain, ccl_update
+
 from .base import RATED_POWER_W, BaselinePolicy, cannot_follow, in_service, uniform_share
 
 
@@ -23,19 +25,18 @@ class CompensationLoop:
     turbines are saturated the integrator may only decrease (the farm is over-producing);
     a turbine already asked for rated power counts as saturated (:func:`cannot_follow`).
     The loops start with the AGC signal (300 s in the paper scenarios), as in the paper.
+    The law is :func:`apc_env.envs.allocation.ccl_update` (its one owner: the env's
+    ``shares_ccl`` action mode runs the same law); this class applies it to decoded observations.
     """
 
     def __init__(self, n_turbines: int, control_dt_s: float, rated_power_w: float = RATED_POWER_W) -> None:
-        self.gain = 1.0 / (control_dt_s * n_turbines)
+        self.gain = ccl_gain(n_turbines, control_dt_s)
         self.dt = control_dt_s
         self.rated_power_w = rated_power_w
 
     def update(self, u_p: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
-        error = meas["farm_error_w"]
         all_saturated = cannot_follow(meas, self.rated_power_w).all(axis=1)
-        step = self.gain * error * self.dt
-        step = np.where(all_saturated & (step > 0), 0.0, step)
-        return np.where(meas["signal_started"], u_p + step, u_p)
+        return ccl_update(u_p, meas["farm_error_w"], all_saturated, meas["signal_started"], self.gain, self.dt)
 
 
 class CCLPolicy(BaselinePolicy):

@@ -217,6 +217,41 @@ def test_record_video_writes_a_clip(tmp_path, monkeypatch):
     reader.close()
 
 
+# ----------------------------------------------------------------------------- the allocation action modes
+
+
+def test_torchrl_recipes_in_the_shares_modes():
+    """The TorchRL recipes with ``action_mode`` in their keywords: the specs check and the rollouts run."""
+    ns = run_recipe("torchrl_pettingzoo", overrides={**SHORT, "action_mode": "shares"}, steps=150)
+    assert ns["env"].action_spec["turbine", "action"].shape == (9, 1)
+    assert ns["rollout"]["next", "turbine", "info", "power_demand_w"].shape == (150, 9)
+    ns = run_recipe("torchrl_vector", overrides={"episode_s": 5.0, "eval_start_s": 0.0, "action_mode": "shares_ccl"},
+                    steps=60)
+    assert ns["env"].batch_size == (16,)
+    assert np.isfinite(ns["rollout"]["next", "farm_power_w"].numpy()).all()
+
+
+def test_supersuit_sb3_ppo_in_the_shares_mode():
+    """One PPO rollout and update of the SuperSuit recipe with each turbine sending its logit."""
+    budget = {"overrides": {"episode_s": 5.0, "eval_start_s": 0.0, "action_mode": "shares"}, "total_steps": 128 * 36}
+    model = run_recipe("supersuit_sb3", **budget)["model"]
+    assert model.num_timesteps == 128 * 36
+    assert {e["l"] for e in model.ep_info_buffer} == {50}
+
+
+@pytest.mark.slow
+def test_rl_zoo3_train_and_enjoy_in_the_shares_mode(tmp_path):
+    """rl-zoo3's command lines with the mode in ``--env-kwargs`` (which replaces the YAML's, so the
+    scenario is repeated): one short rollout and update, then 250 steps of the agent. Slow (two
+    subprocesses, tens of seconds); the keyword reaches ``gymnasium.make`` as in the test above."""
+    logs = tmp_path / "logs"
+    kwargs = ["--env-kwargs", "scenario:'train_3x3_short'", "action_mode:'shares'", "episode_s:20.0", "eval_start_s:0.0"]
+    run_command("rl_zoo3_train", ["-n", "256", "--eval-freq", "-1", "--hyperparams", "n_steps:64", "-f", str(logs),
+                                  *kwargs], cwd=ROOT)
+    out = run_command("rl_zoo3_enjoy", ["-f", str(logs), "-n", "250", *kwargs], cwd=ROOT)
+    assert "Episode Length 200" in out
+
+
 # ----------------------------------------------------------------------------- the recipes themselves
 
 

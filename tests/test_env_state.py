@@ -54,6 +54,29 @@ def test_vector_env_continues_bitwise_across_resets(mode, scenario):
             np.testing.assert_array_equal(x, y)
 
 
+@pytest.mark.parametrize("mode", ["shares", "shares_ccl"])
+def test_shares_modes_continue_bitwise(mode):
+    """The vector env in a shares mode (train_field: SCADA delay and noise, which the caps read) saved
+    mid-episode and restored into a fresh env: the integrator of shares_ccl travels with the state."""
+    kw = dict(scenario="train_field", action_mode=mode, **SHORT)
+    env = WakedFarmVectorEnv(2, **kw)
+    env.reset(seed=5)
+    actions = np.random.default_rng(0).uniform(-1, 1, (400, 2, 9))
+    for k in range(150):
+        env.step(actions[k])
+    if mode == "shares_ccl":
+        assert (env._batch.ccl_u_w != 0).all()
+    fresh = WakedFarmVectorEnv(2, **kw)
+    fresh.reset(seed=123)
+    for k in range(40):  # its integrator moves too: the load replaces it
+        fresh.step(actions[k])
+    _round_trip(env, fresh)
+    for k in range(150, 400):  # across the autoreset at 300 steps
+        a, b = env.step(actions[k]), fresh.step(actions[k])
+        for x, y in zip(a[:4], b[:4]):
+            np.testing.assert_array_equal(x, y)
+
+
 def test_parallel_env_continues_bitwise():
     env = apc_env.parallel_env(scenario="train_3x3_short", **SHORT)
     env.reset(seed=7)

@@ -62,6 +62,9 @@ def _run(scenario: str, num: int, steps: int, seed: int = 5, **kw) -> None:
     ("test_field_turn", {}),
     ("test_easy_4x2", {}),
     ("paper_13", {"privileged": True}),
+    ("paper_13", {"action_mode": "shares"}),  # the shares: numpy on both paths, the rest compiled
+    ("test_field_scada", {"action_mode": "shares_ccl"}),
+    ("test_field_outage", {"action_mode": "shares_ccl"}),
 ])
 def test_fused_adapters_equal_numpy_bitwise(scenario, kw):
     _run(scenario, 3, 60, episode_s=4.0, eval_start_s=1.0, signal_start_s=2.0, autoreset_mode="same_step", **kw)

@@ -110,6 +110,18 @@ def test_gymnasium_env_checker(monkeypatch):
     assert len(messages) == 1 and "needs a display" in messages[0], messages
 
 
+@pytest.mark.parametrize("mode", ["shares", "shares_ccl"])
+def test_gymnasium_env_checker_in_the_shares_modes(mode, monkeypatch):
+    """The full checker in the allocation action modes, as above: only the display warning."""
+    headless(monkeypatch)
+    env = make(render_mode="rgb_array", action_mode=mode)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    messages = [str(w.message) for w in caught]
+    assert len(messages) == 1 and "needs a display" in messages[0], messages
+
+
 def test_make_passive_checker_is_quiet():
     with warnings.catch_warnings():
         warnings.simplefilter("error")

@@ -14,8 +14,10 @@ from apc_env.envs import WakedFarmEnv, WakedFarmParallelEnv
 SHORT = {"episode_s": 10.0, "eval_start_s": 0.0}  # 100 steps
 
 
-def test_parallel_api_test():
-    env = apc_env.parallel_env(scenario="paper_12.75", **SHORT)
+@pytest.mark.parametrize("mode", ["demand", "shares", "shares_ccl"])
+def test_parallel_api_test(mode):
+    env = apc_env.parallel_env(scenario="paper_12.75", action_mode=mode, **SHORT)
+    assert env.action_mode == mode
     assert isinstance(env, WakedFarmParallelEnv)
     assert env.metadata["name"] == "waked_farm_v0"
     assert env.possible_agents == [f"turbine_{i}" for i in range(9)]
@@ -24,9 +26,26 @@ def test_parallel_api_test():
         parallel_api_test(env, num_cycles=120)  # runs past the 100-step truncation
 
 
-def test_parallel_seed_test():
+@pytest.mark.parametrize("mode", ["demand", "shares", "shares_ccl"])
+def test_parallel_seed_test(mode):
     # installed PettingZoo: parallel_seed_test(parallel_env_fn, num_cycles=500), fn takes no args
-    parallel_seed_test(lambda: apc_env.parallel_env(scenario="train_3x3_short", **SHORT), num_cycles=50)
+    parallel_seed_test(lambda: apc_env.parallel_env(scenario="train_3x3_short", action_mode=mode, **SHORT), num_cycles=50)
+
+
+@pytest.mark.parametrize("mode", ["shares", "shares_ccl"])
+def test_each_agent_sends_its_logit(mode):
+    """The agents' logits, joined, are the single env's shares action."""
+    par = apc_env.parallel_env(scenario="train_field", action_mode=mode, **SHORT)
+    single = WakedFarmEnv("train_field", action_mode=mode, **SHORT)
+    par.reset(seed=2)
+    single.reset(seed=2)
+    rng = np.random.default_rng(3)
+    for _ in range(30):
+        a = rng.uniform(-1, 1, 9).astype(np.float32)
+        _, rew, _, _, infos = par.step({f"turbine_{i}": a[i : i + 1] for i in range(9)})
+        o, r, _, _, info = single.step(a)
+        assert np.array_equal(par.state(), o) and rew["turbine_0"] == r
+        assert [infos[f"turbine_{i}"]["power_demand_w"] for i in range(9)] == info["power_demand_w"].tolist()
 
 
 def test_spaces_are_cached_and_local_obs_has_20_features():

@@ -58,12 +58,15 @@ def test_vector_info_convention():
     np.testing.assert_allclose(info["time_s"], 0.2)
 
 
-@pytest.mark.parametrize("scenario", ["paper_13", "train_3x3_short"])
-def test_sub_env_i_equals_single_env_seed_s_plus_i(scenario):
-    """Bitwise, across an autoreset (100-step episodes, 250 steps)."""
+@pytest.mark.parametrize("scenario, mode", [
+    ("paper_13", "demand"), ("train_3x3_short", "demand"), ("train_3x3_short", "shares"), ("train_field", "shares_ccl"),
+])
+def test_sub_env_i_equals_single_env_seed_s_plus_i(scenario, mode):
+    """Bitwise, across an autoreset (100-step episodes, 250 steps), in each action mode (train_field:
+    SCADA delay and noise, which the shares read)."""
     b, seed = 4, 11
-    venv = WakedFarmVectorEnv(b, scenario, **SHORT)
-    singles = [WakedFarmEnv(scenario, **SHORT) for _ in range(b)]
+    venv = WakedFarmVectorEnv(b, scenario, action_mode=mode, **SHORT)
+    singles = [WakedFarmEnv(scenario, action_mode=mode, **SHORT) for _ in range(b)]
     obs, _ = venv.reset(seed=seed)
     for i, env in enumerate(singles):
         o, _ = env.reset(seed=seed + i)

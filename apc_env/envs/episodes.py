@@ -24,13 +24,14 @@ from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
 
 from . import fused as fused_kernels
+from .allocation import cannot_follow, ccl_gain, ccl_update, check_action_mode, shares_to_demand
 from .observation import (
     REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form, non_finite_error,
 )
 
 __all__ = [
-    "FARM_INFO_KEYS", "INFO_KEYS", "REWARD_INFO_KEYS", "REWARD_INFO_KEYS_V0", "TURBINE_INFO_KEYS", "EpisodeBatch",
-    "farm_model", "resolve", "reward_info_keys",
+    "FARM_INFO_KEYS", "INFO_KEYS", "INTERFACE_KEYWORDS", "REWARD_INFO_KEYS", "REWARD_INFO_KEYS_V0",
+    "TURBINE_INFO_KEYS", "EpisodeBatch", "farm_model", "resolve", "reward_info_keys",
 ]
 
 TURBINE_INFO_KEYS: tuple[str, ...] = (
@@ -59,6 +60,11 @@ REWARD_INFO_KEYS: tuple[str, ...] = (
     "reward_tracking", "reward_gate", "reward_thrust_spread", "reward_thrust_rate", "reward_pitch",
 )
 """The reward terms of v1 (:func:`apc_env.scoring.step_reward`)."""
+
+
+INTERFACE_KEYWORDS: tuple[str, ...] = ("version", "privileged", "action_mode")
+"""The env keywords that change what a policy sees and sends, not the episodes: a reference policy
+run on the same episodes (the score's anchor) drops them."""
 
 
 def reward_info_keys(version: int) -> tuple[str, ...]:
@@ -106,6 +112,12 @@ class EpisodeBatch:
     tracking error plus ``thrust_weight`` times the thrust spread. ``privileged`` adds the
     privileged features to the observation (v1 only).
 
+    ``action_mode`` (:mod:`.allocation`) selects what an action is: ``"demand"`` (the default)
+    normalised power demands; ``"shares"`` one logit per turbine whose softmax shares of the
+    next set point are water-filled under the estimated available powers; ``"shares_ccl"`` the
+    same, of the next set point plus N u_P, u_P the CCL integrator the batch keeps per farm
+    (``ccl_u_w``, zero at reset, saved by :meth:`state_dict`).
+
     ``fused`` (default: with the compiled core, for farms of at most
     :data:`.fused.MAX_FARM_TURBINES` turbines) computes the reward, the set points and the
     observation after each step in the compiled kernels of :mod:`.fused`, bitwise equal to
@@ -121,6 +133,7 @@ class EpisodeBatch:
         version: int = 1,
         privileged: bool = False,
         fused: bool | None = None,
+        action_mode: str = "demand",
     ) -> None:
         if int(num) != num or num < 1:
             raise ValueError(f"num_envs: must be a positive integer, got {num}")
@@ -140,6 +153,7 @@ class EpisodeBatch:
         self.farm_rated_w = n * self.rated_power_w
         self.thrust_weight = thrust_weight
         self.version = int(version)
+        self.action_mode = check_action_mode(action_mode, self.version)
         self.layout = ObservationLayout(n, self.rated_power_w, self.control_dt_s, version=version, privileged=privileged)
         self.reward_keys = reward_info_keys(self.version)
         self.reward_terms: dict[str, np.ndarray] = {k: np.zeros(int(num)) for k in self.reward_keys}
@@ -156,6 +170,11 @@ class EpisodeBatch:
         self.farm_reference_now_w = np.zeros(self.num)
         self._lags = np.array((0, *REFERENCE_LAGS, -1), dtype=np.int64)  # -1: the next step
         self._action_shape = (self.num, n)
+        self.ccl_u_w = np.zeros(self.num)
+        """(B,) the CCL integrator u_P (W per turbine) of ``action_mode="shares_ccl"``."""
+        self._ccl_gain = ccl_gain(n, self.control_dt_s)
+        self.saved_keys = self.EPISODE_STATE + (("ccl_u_w",) if self.action_mode == "shares_ccl" else ())
+        """The attributes :meth:`state_dict` saves: :data:`EPISODE_STATE`, and the integrator in ``shares_ccl``."""
         fits = n <= fused_kernels.MAX_FARM_TURBINES
         if fused and not fits:
             raise ValueError(f"fused: the compiled adapters take farms of at most "
@@ -198,24 +217,24 @@ class EpisodeBatch:
         "_prev_thrust_n", "_prev_pitch_rad",
     )
     """The attributes that change during episodes (with ``scenarios``, the set points and the SCADA
-    ring): what :meth:`state_dict` holds."""
+    ring): what :meth:`state_dict` holds (``saved_keys``: with the integrator in ``shares_ccl``)."""
 
     def state_dict(self) -> dict[str, Any]:
         """The episodes now (live objects; :mod:`apc_env.envs.state` saves them); scenarios as dicts."""
         if self.state is None:
             raise RuntimeError("state_dict() before reset(): there are no episodes yet")
         return {"scenarios": [sc.to_dict() for sc in self.scenarios], "reference": self.reference.state_dict(),
-                "scada": self.scada.state_dict(), **{k: getattr(self, k) for k in self.EPISODE_STATE}}
+                "scada": self.scada.state_dict(), **{k: getattr(self, k) for k in self.saved_keys}}
 
     def load_state_dict(self, saved: dict[str, Any]) -> None:
         """Continue the episodes of a :meth:`state_dict` (of a batch of the same size and scenario)."""
-        if set(saved) != {"scenarios", "reference", "scada", *self.EPISODE_STATE}:
-            raise ValueError(f"episode state: expected the keys scenarios, reference, scada, {', '.join(self.EPISODE_STATE)}")
+        if set(saved) != {"scenarios", "reference", "scada", *self.saved_keys}:
+            raise ValueError(f"episode state: expected the keys scenarios, reference, scada, {', '.join(self.saved_keys)}")
         if len(saved["scenarios"]) != self.num or np.shape(saved["steps"]) != (self.num,):
             raise ValueError(f"episode state: saved for {len(saved['scenarios'])} farms, this batch has {self.num}")
         self.scenarios = [Scenario.from_dict(d) for d in saved["scenarios"]]
         self._obs_cache = None
-        for key in self.EPISODE_STATE:
+        for key in self.saved_keys:
             setattr(self, key, saved[key])
         self.reference.load_state_dict(saved["reference"])
         self.scada.load_state_dict(saved["scada"], self._turbine_measurements())
@@ -254,6 +273,7 @@ class EpisodeBatch:
         # new arrays, not writes into the old ones: the last step's info and reward hold those
         self.reward_terms = {key: _zeroed(v, idx) for key, v in self.reward_terms.items()}
         self.reward = _zeroed(self.reward, idx)
+        self.ccl_u_w = _zeroed(self.ccl_u_w, idx)
         self._prev_thrust_n = self.state.thrust_n.copy()
         self._prev_pitch_rad = self.state.pitch_rad.copy()
         self.farm_power_w = self.state.power_w.sum(axis=1)
@@ -266,8 +286,29 @@ class EpisodeBatch:
         return check_action(action, self._action_shape, name)
 
     def step(self, action: np.ndarray) -> None:
-        """Advance every farm one control step with checked actions (B, N) in [-1, 1] (clipped)."""
-        self._step_demand(action_to_demand(action, self.rated_power_w))
+        """Advance every farm one control step with checked actions (B, N) in [-1, 1] (clipped):
+        demands, or shares (:meth:`shares_demand`), as ``action_mode`` says."""
+        if self.action_mode == "demand":
+            self._step_demand(action_to_demand(action, self.rated_power_w))
+        else:
+            self._step_demand(self.shares_demand(action))
+
+    def shares_demand(self, action: np.ndarray) -> np.ndarray:
+        """(B, N) power demands (W) of checked ``shares`` actions (B, N), from what the observation
+        shows now (:mod:`.allocation`): the next set point, in ``shares_ccl`` plus N u_P with u_P the
+        integrator advanced on the farm error now (which this call updates), split by the softmax
+        weights over the turbines in service under their estimated available powers."""
+        self._check_running()  # before the integrator moves
+        meas = self._shown_measurements()
+        on = self._in_service()
+        total = self.reference.at(np.minimum(self.steps + 1, self.n_steps))  # the observation's next set point
+        if self.action_mode == "shares_ccl":
+            blocked = cannot_follow(meas[_OBS_SATURATED] > 0.5, meas[_OBS_DEMAND], on, self.rated_power_w)
+            started = self.steps >= self.signal_start_step
+            self.ccl_u_w = ccl_update(self.ccl_u_w, self.farm_reference_now_w - self.farm_power_w,
+                                      blocked.all(axis=1), started, self._ccl_gain, self.control_dt_s)
+            total = total + self.n_turbines * self.ccl_u_w
+        return shares_to_demand(action, total, meas[_OBS_AVAILABLE], on, self.rated_power_w)
 
     def step_actions(self, action: Any, name: str = "action") -> None:
         """:meth:`check_actions` then :meth:`step` (:meth:`try_step_actions`, one compiled pass with
@@ -280,7 +321,7 @@ class EpisodeBatch:
         :func:`~.observation.check_action_form`): False, and nothing stepped, if one is NaN or inf.
         With the compiled adapters the finiteness test and the conversion to demands are one
         compiled pass (:func:`.fused.actions_to_demand`, the same bits as :func:`~.observation.action_to_demand`)."""
-        if not self.fused:
+        if not self.fused or self.action_mode != "demand":  # the shares: numpy (see shares_demand)
             if not np.isfinite(action).all():
                 return False
             self.step(action.astype(np.float64, copy=False))
@@ -293,11 +334,15 @@ class EpisodeBatch:
         self._step_demand(demand)
         return True
 
-    def _step_demand(self, demand: np.ndarray) -> None:
-        """Advance every farm one control step with power demands (B, N) (W)."""
+    def _check_running(self) -> None:
+        """RuntimeError, naming the farms, if an episode has ended."""
         if _max(self.steps) >= self.n_steps:
             ended = np.flatnonzero(self.steps >= self.n_steps).tolist()
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
+
+    def _step_demand(self, demand: np.ndarray) -> None:
+        """Advance every farm one control step with power demands (B, N) (W)."""
+        self._check_running()
         state = self.model.step(self.state, demand)
         self._obs_cache = None
         if self.fused and self.version >= 1:
@@ -370,6 +415,11 @@ class EpisodeBatch:
     def _reference_at(self, steps: np.ndarray) -> np.ndarray:
         """The received farm set point of every farm at its given step (B,) or steps (B, K)."""
         return self.reference.at(steps)
+
+    def _shown_measurements(self) -> list[np.ndarray]:
+        """The per-turbine measurements the observation shows now (TURBINE_INFO_FOR_OBS order): the
+        SCADA's, or the state's when there is no SCADA (the compiled step then leaves the SCADA alone)."""
+        return self.scada.measurements() if self.scada.active else self._turbine_measurements()
 
     def _turbine_measurements(self) -> list[np.ndarray]:
         """The per-turbine measurements of the observation, exact and now (SCADA delays and noises them)."""
@@ -485,6 +535,8 @@ TURBINE_INFO_FOR_OBS: tuple[str, ...] = (
     "available_power_w", "saturated",
 )
 """The core state fields behind the observation's first eight per-turbine features, in order."""
+_OBS_DEMAND, _OBS_AVAILABLE, _OBS_SATURATED = (TURBINE_INFO_FOR_OBS.index(k) for k in
+                                               ("power_demand_w", "available_power_w", "saturated"))
 PRIVILEGED_STATE_FIELDS: tuple[str, ...] = ("wind_speed_m_s", "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm")
 """The core state fields behind the privileged observation's features, in order."""
 NOISY_MEASUREMENTS: tuple[str, ...] = ("power_w", "thrust_n", "wind_speed_est_m_s", "available_power_w")

@@ -34,10 +34,27 @@ class WakedFarmEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (N,), float32)``: the normalised power demand of each turbine,
-    demand_i = (a_i + 1) / 2 * P_rated with P_rated = 5 MW, so -1 asks for nothing and 1
-    for rated power. Finite values outside [-1, 1] are clipped. A wrong shape, NaN or inf
-    raises ``ValueError``. ``observation.demand_to_action`` and ``action_to_demand`` convert.
+    ``Box(-1, 1, (N,), float32)`` in every action mode (``action_mode``, default
+    ``"demand"``); finite values outside [-1, 1] are clipped; a wrong shape, NaN or inf raises
+    ``ValueError``.
+
+    - ``"demand"``: the normalised power demand of each turbine, demand_i = (a_i + 1) / 2 *
+      P_rated with P_rated = 5 MW, so -1 asks for nothing and 1 for rated power.
+      ``observation.demand_to_action`` and ``action_to_demand`` convert.
+    - ``"shares"``: one normalised logit per turbine (the allocation action,
+      :mod:`apc_env.envs.allocation`). Turbine i's weight is 10^(a_i), the softmax of the logits
+      z_i = a_i ln 10 over the turbines in service, so the largest share is at most 100 times the
+      smallest. The set point the next step is scored against (F + 8 below) is split by the
+      weights and water-filled under each turbine's estimated available power (6 N + i): a share
+      above its cap is held at the cap and the excess goes to the others, until none exceeds its
+      cap or all are capped. The demands sum to the set point whenever it fits under the caps;
+      zero logits give the uniform split, so tracking holds by construction and the agent
+      learns the balancing. A set point above the caps' sum is shared by the weights on top
+      of the caps (each demand clipped to P_rated).
+    - ``"shares_ccl"``: ``"shares"`` of the next set point plus N u_P, u_P the paper's CCL
+      integrator on the farm error now (u_P(k) = u_P(k-1) + K_I e(k) T_s, K_I = 1 / (T_s N),
+      its eq. 10, with the anti-windup of ``baselines.ccl``), which the env keeps per
+      episode (zero at reset, integrating from the signal start, saved by ``state_dict``).
 
     ## Observation Space
 
@@ -129,6 +146,8 @@ class WakedFarmEnv(gym.Env):
     - ``sim``: :class:`~apc_env.core.SimParams` (models, clocks, ``backend="numba"`` or
       ``"numpy"``); default ``SimParams()``.
     - ``privileged``: the privileged observation (v1).
+    - ``action_mode``: ``"demand"`` (default), ``"shares"`` or ``"shares_ccl"`` (v1; see Action
+      Space).
     - ``version``: set by the registered id (1 or 0); ``thrust_weight`` (v0 only): weight of
       v0's thrust-spread penalty.
 
@@ -136,7 +155,13 @@ class WakedFarmEnv(gym.Env):
 
     - v1: the observation adds each turbine's in-service flag and the set point of the next
       step; the reward is the primary score's per-step form; scenarios may turn the wind,
-      trip a turbine, hold set points and delay the SCADA.
+      trip a turbine, hold set points and delay the SCADA. Later, without a version bump, the
+      ``action_mode`` argument (``"shares"``, ``"shares_ccl"``): Gymnasium bumps a version
+      when results could change, and none can here: the default is the v1 action, bitwise
+      (``tests/test_allocation.py``), the spaces are v1's, and the new modes are chosen by
+      name, as LunarLander-v2 added its wind options. A result in a shares mode is tied to
+      its mode by the policy that needs it (a trained agent's config, a policy's
+      ``env_kwargs``).
     - v0: initial: observation ``(8 N + 8,)`` (v1 without the in-service flags and the next
       set point), reward -(e / (N P_rated))^2 - thrust_weight * std_i(F_T,i) / 1e6 N with the
       two terms ``reward_tracking`` and ``reward_thrust`` in ``info``.
@@ -153,11 +178,13 @@ class WakedFarmEnv(gym.Env):
         sim: SimParams | None = None,
         version: int = 1,
         privileged: bool = False,
+        action_mode: str = "demand",
         **overrides: Any,
     ) -> None:
         base, sim = resolve(scenario, sim, overrides)
         self.render_mode = check_render_mode(render_mode)
-        self._batch = EpisodeBatch(base, sim, 1, thrust_weight, version=version, privileged=privileged)
+        self._batch = EpisodeBatch(base, sim, 1, thrust_weight, version=version, privileged=privileged,
+                                   action_mode=action_mode)
         n = base.n_turbines
         self.base_scenario = base
         self.obs_layout: ObservationLayout = self._batch.layout
@@ -196,6 +223,11 @@ class WakedFarmEnv(gym.Env):
     def version(self) -> int:
         """The env version: 1 (``WakedFarm-v1``) or 0 (``WakedFarm-v0``)."""
         return self._batch.version
+
+    @property
+    def action_mode(self) -> str:
+        """What an action is: ``"demand"``, ``"shares"`` or ``"shares_ccl"`` (see Action Space)."""
+        return self._batch.action_mode
 
     @property
     def reward_info_keys(self) -> tuple[str, ...]:

@@ -5,8 +5,11 @@ Composition, not a second copy: every step goes through one
 reward and info per agent and joins the agents' actions.
 
 - Agents ``turbine_0`` ... ``turbine_{N-1}`` (turbine i in row i // cols, column i % cols).
-- Action of each agent: ``Box(-1, 1, (1,), float32)``, its own normalised demand, mapped as
-  in the single env (demand = (a + 1) / 2 P_rated; finite values are clipped).
+- Action of each agent: ``Box(-1, 1, (1,), float32)``, mapped as in the single env's
+  ``action_mode`` (finite values are clipped): its own normalised demand (``"demand"``,
+  demand = (a + 1) / 2 P_rated), or its own logit of the farm's allocation (``"shares"``,
+  ``"shares_ccl"``: weight 10^a of the softmax split of the next set point, water-filled
+  under the estimated available powers; the agents' logits are joined and split together).
 - Local observation, ``Box(float32, (K + F + 2,))``: the agent's K turbine features (v1:
   power, demand, thrust, rotor speed, pitch, estimated wind, available power, saturated, in
   service; v0 without the last), the F farm features (v1: reference, power, error,
@@ -62,13 +65,15 @@ class WakedFarmParallelEnv(ParallelEnv):
         render_mode: str | None = None,
         sim: SimParams | None = None,
         version: int = 1,
+        action_mode: str = "demand",
         **overrides: Any,
     ) -> None:
         local_thrust_weight = float(local_thrust_weight)
         if not math.isfinite(local_thrust_weight) or local_thrust_weight < 0:
             raise ValueError(f"local_thrust_weight: must be finite and >= 0, got {local_thrust_weight}")
         self.env = WakedFarmEnv(
-            scenario, thrust_weight=thrust_weight, render_mode=render_mode, sim=sim, version=version, **overrides
+            scenario, thrust_weight=thrust_weight, render_mode=render_mode, sim=sim, version=version,
+            action_mode=action_mode, **overrides,
         )
         self.render_mode = render_mode
         self.local_thrust_weight = local_thrust_weight
@@ -173,6 +178,11 @@ class WakedFarmParallelEnv(ParallelEnv):
         return self.env.scenario
 
     @property
+    def action_mode(self) -> str:
+        """What an agent's action is: ``"demand"``, ``"shares"`` or ``"shares_ccl"``."""
+        return self.env.action_mode
+
+    @property
     def turbine_xy_m(self) -> np.ndarray:
         return self.env.turbine_xy_m
 
@@ -234,5 +244,5 @@ class WakedFarmParallelEnv(ParallelEnv):
 
 def parallel_env(scenario: str | Scenario | Any = "paper_13", **kwargs: Any) -> WakedFarmParallelEnv:
     """The PettingZoo parallel env (``local_thrust_weight``, ``thrust_weight``, ``render_mode``,
-    ``sim`` and the scenario overrides as keywords)."""
+    ``sim``, ``action_mode`` and the scenario overrides as keywords)."""
     return WakedFarmParallelEnv(scenario, **kwargs)

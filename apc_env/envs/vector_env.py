@@ -42,7 +42,7 @@ class WakedFarmVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`~apc_env.envs.gym_env.WakedFarmEnv` on one batched core.
 
     Same keywords as the single env (``scenario``, overrides, ``thrust_weight``,
-    ``render_mode``, ``sim``) plus ``autoreset_mode`` (an ``AutoresetMode`` or its name as a
+    ``render_mode``, ``sim``, ``privileged``, ``action_mode``) plus ``autoreset_mode`` (an ``AutoresetMode`` or its name as a
     string, ``"next_step"``, ``"same_step"``, ``"disabled"``). ``reset(seed=s)`` seeds sub-env i
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
     ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
@@ -63,6 +63,7 @@ class WakedFarmVectorEnv(VectorEnv):
         sim: SimParams | None = None,
         version: int = 1,
         privileged: bool = False,
+        action_mode: str = "demand",
         info_keys: Sequence[str] | None = None,
         **overrides: Any,
     ) -> None:
@@ -70,7 +71,8 @@ class WakedFarmVectorEnv(VectorEnv):
         base, sim = resolve(scenario, sim, overrides)
         _check_batch_memory(num_envs, base, sim)
         self.render_mode = check_render_mode(render_mode)
-        self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged)
+        self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged,
+                                   action_mode=action_mode)
         self.num_envs = self._batch.num
         self.info_keys = self._check_info_keys(info_keys)
         self._info_mask_keys = tuple("_" + key for key in self.info_keys)
@@ -103,6 +105,11 @@ class WakedFarmVectorEnv(VectorEnv):
     def version(self) -> int:
         """The env version: 1 (``WakedFarm-v1``) or 0 (``WakedFarm-v0``)."""
         return self._batch.version
+
+    @property
+    def action_mode(self) -> str:
+        """What an action is: ``"demand"``, ``"shares"`` or ``"shares_ccl"`` (the single env's Action Space)."""
+        return self._batch.action_mode
 
     @property
     def state(self):
