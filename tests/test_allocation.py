@@ -14,9 +14,10 @@ import pytest
 import apc_env  # noqa: F401  (registration)
 from apc_env.envs import WakedFarmEnv
 from apc_env.envs.allocation import (
-    ACTION_MODES, LOGIT_PER_ACTION, ccl_gain, ccl_update, share_weights, shares_to_demand, water_fill,
+    ACTION_MODES, ccl_gain, ccl_update, share_weights, shares_to_demand, water_fill,
 )
 from apc_env.envs.registration import ENV_ID
+from apc_env.scenario import load_scenario
 
 P_RATED = 5e6
 SHORT = {"episode_s": 10.0, "eval_start_s": 0.0}
@@ -65,6 +66,47 @@ def test_water_fill_equals_the_level_split_and_is_row_independent():
         assert np.array_equal(water_fill(total[b : b + 1], weights[b : b + 1], caps[b : b + 1])[0], got[b])
 
 
+@pytest.mark.parametrize("ccl", [False, True])
+def test_compiled_split_equals_numpy_bitwise(ccl):
+    """:func:`apc_env.envs.fused.shares_demand` against :mod:`apc_env.envs.allocation` on random farms with
+    every edge case (outages, nothing available, beyond the caps, negative commands, blocked farms)."""
+    from apc_env.envs import fused
+    from apc_env.envs.allocation import SATURATED_DEMAND, cannot_follow
+
+    rng = np.random.default_rng(4)
+    b, n = 300, 9
+    action, on, cap, total = random_farms(rng, b, n)
+    saturated = rng.random((b, n)) > 0.6
+    applied = rng.uniform(0.5, 1.0, (b, n)) * P_RATED
+    saturated[5:40] = True  # blocked farms: the integrator may only fall
+    started = rng.random(b) > 0.2
+    steps = np.full(b, 7, dtype=np.int64)
+    signal_start = np.where(started, 0, 100).astype(np.int64)
+    ref_now, power = rng.uniform(0.3, 0.7, (2, b)) * n * P_RATED
+    u_p = rng.normal(0.0, 2e4, b)
+    gain, dt = ccl_gain(n, 0.1), 0.1
+    # a set-point table whose signal starts after step 8: every farm's next set point is its initial one
+    table, start, params = np.zeros((b, 3)), np.full(b, 1e6), np.array([0.1, 1.0, 3.0, 0.0])
+    logits = np.empty((b, n))
+    assert fused.clip_logits(action, 1.0, logits)
+    u_next, got = np.empty(b), np.empty((b, n))
+    meas = np.stack([cap, saturated, applied, on]).astype(float)  # as a SCADA sample, in SHARES_SOURCES order
+    sources = np.array([[fused.SRC_MEAS, k] for k in range(4)])
+    consts = np.array([gain, dt, P_RATED, P_RATED * SATURATED_DEMAND])
+    no_block = np.zeros((1, 1, 1))
+    fused.shares_demand(np.exp(logits), no_block, no_block.astype(bool), meas, sources, steps, signal_start, 100,
+                        ref_now, power, table, start, total, params, consts, ccl, u_p, u_next, got)
+    if ccl:
+        blocked = cannot_follow(saturated, applied, on, P_RATED).all(axis=1)
+        expect_u = ccl_update(u_p, ref_now - power, blocked, started, gain, dt)
+        assert np.array_equal(u_next, expect_u) and blocked.any() and (expect_u != u_p).any()
+        total = total + n * expect_u
+    assert np.array_equal(got, shares_to_demand(action, total, cap, on, P_RATED))
+    bad = action.copy()
+    bad[7, 3] = np.inf
+    assert not fused.clip_logits(bad, 1.0, logits)
+
+
 def test_caps_hold_and_the_shares_sum_to_the_set_point():
     rng = np.random.default_rng(1)
     action, on, cap, total = random_farms(rng, 500, 9)
@@ -82,15 +124,14 @@ def test_caps_hold_and_the_shares_sum_to_the_set_point():
     np.testing.assert_allclose(beyond[~fits].sum(axis=1), np.maximum(total[~fits], 0.0), rtol=1e-12)
 
 
-def test_zero_logits_give_the_uniform_split_and_one_unit_is_a_factor_of_ten():
+def test_zero_logits_give_the_uniform_split_and_one_unit_is_a_factor_of_e():
     on = np.array([[True] * 9, [True] * 4 + [False] + [True] * 4])
     total = np.array([31.3e6, 27.1e6])
     demand = shares_to_demand(np.zeros((2, 9)), total, np.full((2, 9), P_RATED), on, P_RATED)
     n_on = on.sum(axis=1)
     assert np.array_equal(demand, np.where(on, (total / n_on)[:, None], 0.0))  # the bits of uniform_share
     w = share_weights(np.array([[1.0, 0.0, -1.0, 2.0]]), np.ones((1, 4), bool))
-    np.testing.assert_allclose(w[0] / w[0, 1], [10.0, 1.0, 0.1, 10.0])  # clipped at 1
-    assert LOGIT_PER_ACTION == pytest.approx(np.log(10.0))
+    np.testing.assert_allclose(w[0] / w[0, 1], [np.e, 1.0, 1 / np.e, np.e], rtol=1e-15)  # clipped at 1
 
 
 def test_ccl_law_integrates_and_winds_up_only_downwards():
@@ -199,3 +240,30 @@ def test_state_dict_holds_the_integrator_only_in_shares_ccl():
     assert "ccl_u_w" in ccl.state_dict()["batch"]
     with pytest.raises(ValueError, match="ccl_u_w"):
         ccl.load_state_dict(demand.state_dict())
+
+
+class _ZeroLogits:
+    """A policy that always sends zero logits, in the shares mode its ``env_kwargs`` ask for."""
+
+    env_kwargs = {"action_mode": "shares"}
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(obs), 9), np.float32), state
+
+
+def test_the_score_reference_runs_in_the_demand_mode():
+    """A shares policy carries its mode in ``env_kwargs``; the score's reference (a demand policy) is run
+    on the same episodes in the demand mode (the mode is an interface keyword, not the episode's)."""
+    from apc_env.evaluation import evaluate
+    from apc_env.scoring import Anchor, score
+    from baselines import make_baseline
+
+    kw = {"episode_s": 20.0, "eval_start_s": 5.0, "signal_start_s": 5.0}
+    sc = load_scenario("paper_12.75", **kw)
+    ccl = lambda layout: make_baseline("ccl", layout)  # noqa: E731
+    runs = evaluate(_ZeroLogits(), sc, (0, 1), reference=ccl)
+    anchor = Anchor.from_runs([r.metrics for r in evaluate(ccl, sc, (0, 1))])
+    for r in runs:
+        metrics = {k: v for k, v in r.metrics.items() if k != "score"}
+        assert r.metrics["score"] == score(metrics, anchor)
+        assert r.metrics["tracking_mae_pct"] < 0.1

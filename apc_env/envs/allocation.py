@@ -1,13 +1,12 @@
 """The allocation action (``action_mode="shares"`` and ``"shares_ccl"``) and the paper's CCL law.
 
 Dispatch is an allocation: the farm's set point is known, the question is how to split it.
-In the ``shares`` modes the action is one normalised logit per turbine, a_i in [-1, 1]
-(finite values outside are clipped), and the env turns it into power demands:
+In the ``shares`` modes the action is one logit per turbine, a_i in [-1, 1] (finite values
+outside are clipped: :data:`LOGIT_BOUND`), and the env turns it into power demands:
 
-1. weights: w_i = 10^(a_i) over the turbines in service (0 for the others), i.e. the softmax
-   of the logits z_i = a_i ln 10 (:data:`LOGIT_PER_ACTION`). One unit of action is a factor
-   of 10 in weight, so the largest share is at most 100 times the smallest; zero logits give
-   equal weights.
+1. weights: w_i = exp(a_i) over the turbines in service (0 for the others): the softmax of
+   the logits. The largest weight is at most e^2 (about 7.4) times the smallest; zero logits
+   give equal weights.
 2. the farm total T: the set point the next step is scored against (the observation's
    ``farm_reference_next_w``), plus, in ``shares_ccl``, N u_P, u_P the CCL integrator below.
 3. water-filling (:func:`water_fill`): d_i = w_i T / sum(w) over the turbines not yet
@@ -29,22 +28,26 @@ both call it.
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
 
 __all__ = [
-    "ACTION_MODES", "LOGIT_PER_ACTION", "cannot_follow", "ccl_gain", "ccl_update", "check_action_mode",
+    "ACTION_MODES", "LOGIT_BOUND", "SATURATED_DEMAND", "cannot_follow", "ccl_gain", "ccl_update", "check_action_mode",
     "share_weights", "shares_to_demand", "water_fill",
 ]
 
 ACTION_MODES: tuple[str, ...] = ("demand", "shares", "shares_ccl")
 """The env's action modes: normalised power demands (the default), softmax shares of the next set
 point, and the shares of the next set point plus the CCL integrator's correction."""
-LOGIT_PER_ACTION = math.log(10.0)
-"""The logit of one unit of action: z_i = a_i ln 10, so a turbine's weight is 10^(a_i)."""
-_SATURATED_DEMAND = 1.0 - 1e-6
+LOGIT_BOUND = 1.0
+"""The logits' bound: the action space is Box(-1, 1) as in the demand mode (what SB3 and SAC's tanh squashing
+expect), and one unit of logit is a factor e in weight. The model-based split this range must hold is narrow:
+``teq_ccl_ff``'s equal-thrust shares on the validation scenarios are within +-0.2 of uniform in logits (their
+mean log-shares over the evaluation windows, 3 seeds each: front row +0.03 to +0.19, back row -0.02 to -0.16),
+and a turbine at -1 among eight at +1 still keeps 15 % of its uniform share: the balancing uses a fifth of the
+range, and the rest leaves room to shed load."""
+SATURATED_DEMAND = 1.0 - 1e-6
 """A turbine asked for at least this fraction of rated power counts as unable to follow (:func:`cannot_follow`)."""
 
 
@@ -58,14 +61,12 @@ def check_action_mode(mode: Any, version: int) -> str:
 
 
 def share_weights(action: np.ndarray, on: np.ndarray) -> np.ndarray:
-    """(B, N) softmax weights 10^(a_i - max a) of actions (B, N) over the turbines ``on`` (0 for the others).
+    """(B, N) softmax weights exp(a_i) of logits (B, N) over the turbines ``on`` (0 for the others).
 
-    Actions are clipped to [-1, 1]; shifting by the largest in-service action keeps every weight
-    in [0.01, 1] (unnormalised: :func:`water_fill` divides by their sum). Zero actions give 1.
+    Logits are clipped to [-1, 1], so the weights lie in [1/e, e] and need no shift by the largest
+    (unnormalised: :func:`water_fill` divides by their sum). Zero logits give exactly 1.
     """
-    a = np.minimum(np.maximum(action, -1.0), 1.0)
-    top = np.max(np.where(on, a, -1.0), axis=-1, keepdims=True)
-    return np.where(on, np.exp((a - top) * LOGIT_PER_ACTION), 0.0)
+    return np.where(on, np.exp(np.minimum(np.maximum(action, -LOGIT_BOUND), LOGIT_BOUND)), 0.0)
 
 
 def water_fill(total_w: np.ndarray, weights: np.ndarray, cap_w: np.ndarray) -> np.ndarray:
@@ -141,4 +142,4 @@ def cannot_follow(saturated: np.ndarray, demand_w: np.ndarray, on: np.ndarray, r
     loops it is saturated all the same (without this the CCL's anti-windup never engages while
     the front row is held at rated power).
     """
-    return saturated | (demand_w >= rated_power_w * _SATURATED_DEMAND) | ~on
+    return saturated | (demand_w >= rated_power_w * SATURATED_DEMAND) | ~on

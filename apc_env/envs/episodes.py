@@ -24,7 +24,9 @@ from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
 
 from . import fused as fused_kernels
-from .allocation import cannot_follow, ccl_gain, ccl_update, check_action_mode, shares_to_demand
+from .allocation import (
+    LOGIT_BOUND, SATURATED_DEMAND, cannot_follow, ccl_gain, ccl_update, check_action_mode, shares_to_demand,
+)
 from .observation import (
     REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form, non_finite_error,
 )
@@ -210,6 +212,12 @@ class EpisodeBatch:
         self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
         self._no_meas = np.zeros((1, 1, 1))
         self._half_rated_w = 0.5 * self.rated_power_w  # as action_to_demand computes it
+        shown = {k: sources[TURBINE_INFO_FOR_OBS.index(k)] for k in fused_kernels.SHARES_SOURCES[:3]}
+        shown["in_service"] = (fused_kernels.SRC_FLAGS, FLAG["in_service"])
+        self._shares_sources = np.array([shown[k] for k in fused_kernels.SHARES_SOURCES], dtype=np.int64)
+        consts = {"gain": self._ccl_gain, "dt_s": self.control_dt_s, "rated_w": self.rated_power_w,
+                  "blocked_w": self.rated_power_w * SATURATED_DEMAND}  # as the numpy path computes them
+        self._shares_consts = np.array([consts[k] for k in fused_kernels.SHARES_CONSTANTS])
 
     # ------------------------------------------------------------------ saved state
     EPISODE_STATE: tuple[str, ...] = (
@@ -290,6 +298,10 @@ class EpisodeBatch:
         demands, or shares (:meth:`shares_demand`), as ``action_mode`` says."""
         if self.action_mode == "demand":
             self._step_demand(action_to_demand(action, self.rated_power_w))
+        elif self.fused:
+            logits = np.empty(self._action_shape)
+            fused_kernels.clip_logits(action, LOGIT_BOUND, logits)
+            self._step_demand(self._shares_demand_fused(logits))
         else:
             self._step_demand(self.shares_demand(action))
 
@@ -297,7 +309,8 @@ class EpisodeBatch:
         """(B, N) power demands (W) of checked ``shares`` actions (B, N), from what the observation
         shows now (:mod:`.allocation`): the next set point, in ``shares_ccl`` plus N u_P with u_P the
         integrator advanced on the farm error now (which this call updates), split by the softmax
-        weights over the turbines in service under their estimated available powers."""
+        weights over the turbines in service under their estimated available powers. The numpy
+        reference of :meth:`_shares_demand_fused`."""
         self._check_running()  # before the integrator moves
         meas = self._shown_measurements()
         on = self._in_service()
@@ -310,6 +323,23 @@ class EpisodeBatch:
             total = total + self.n_turbines * self.ccl_u_w
         return shares_to_demand(action, total, meas[_OBS_AVAILABLE], on, self.rated_power_w)
 
+    def _shares_demand_fused(self, logits: np.ndarray) -> np.ndarray:
+        """:meth:`shares_demand` of clipped logits (B, N) (:func:`.fused.clip_logits`, overwritten) in one
+        compiled pass (:func:`.fused.shares_demand`), bitwise: the exponentials are numpy's."""
+        self._check_running()
+        s, ref = self.state, self.reference
+        meas = self.scada.shown() if self.scada.active else self._no_meas
+        ccl = self.action_mode == "shares_ccl"
+        u_next = np.empty(self.num) if ccl else self.ccl_u_w
+        demand = np.empty(self._action_shape)
+        fused_kernels.shares_demand(
+            np.exp(logits, out=logits), s.ctl, s.flags, meas, self._shares_sources, self.steps, self.signal_start_step,
+            self.n_steps, self.farm_reference_now_w, self.farm_power_w, ref.table_w, ref.start_s, ref.initial_w,
+            ref.params, self._shares_consts, ccl, self.ccl_u_w, u_next, demand,
+        )
+        self.ccl_u_w = u_next  # a new array (shares_ccl): a saved state's is never written into
+        return demand
+
     def step_actions(self, action: Any, name: str = "action") -> None:
         """:meth:`check_actions` then :meth:`step` (:meth:`try_step_actions`, one compiled pass with
         the compiled adapters)."""
@@ -320,14 +350,21 @@ class EpisodeBatch:
         """:meth:`step` with actions of the right form (real numbers of shape (B, N),
         :func:`~.observation.check_action_form`): False, and nothing stepped, if one is NaN or inf.
         With the compiled adapters the finiteness test and the conversion to demands are one
-        compiled pass (:func:`.fused.actions_to_demand`, the same bits as :func:`~.observation.action_to_demand`)."""
-        if not self.fused or self.action_mode != "demand":  # the shares: numpy (see shares_demand)
+        compiled pass (:func:`.fused.actions_to_demand`, the same bits as :func:`~.observation.action_to_demand`;
+        in the shares modes :func:`.fused.clip_logits` and :func:`.fused.shares_demand`)."""
+        if not self.fused:
             if not np.isfinite(action).all():
                 return False
             self.step(action.astype(np.float64, copy=False))
             return True
         if action.dtype != np.float64 and action.dtype != np.float32:
             action = action.astype(np.float64)
+        if self.action_mode != "demand":  # the shares: the clip and test compiled, then the exp, then the split
+            logits = np.empty(self._action_shape)
+            if not fused_kernels.clip_logits(action, LOGIT_BOUND, logits):
+                return False
+            self._step_demand(self._shares_demand_fused(logits))
+            return True
         demand = np.empty(self._action_shape)
         if not fused_kernels.actions_to_demand(action, self._half_rated_w, demand):
             return False

@@ -373,3 +373,129 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
         _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                            farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+
+
+# ---------------------------------------------------------------------- the allocation action
+@njit(cache=True)
+def clip_logits(action, bound, out):  # pragma: no cover
+    """The ``shares`` logits (B, N) clipped to [-bound, bound] into ``out`` (float64), as
+    :func:`~.allocation.share_weights` clips them (numpy's maximum, then minimum). False, at the
+    first NaN or inf. The caller takes their exponentials with ``np.exp``: numpy's own exp,
+    whose bits may differ from the compiled one on CPUs where numpy brings its own."""
+    lo, hi = -bound, bound
+    for b in range(action.shape[0]):
+        for i in range(action.shape[1]):
+            x = np.float64(action[b, i])
+            if not np.isfinite(x):
+                return False
+            x = x if x >= lo else lo
+            out[b, i] = x if x <= hi else hi
+    return True
+
+
+@njit(cache=True, inline="always")
+def _read_shown(ctl, flags, meas, sources, b, out) -> None:
+    """Farm b's measurements of ``sources`` (K, 2) into ``out`` (K, N), as the observation reads them:
+    a ``ctl`` row, a flag (0 or 1) or the SCADA's sample (``meas``)."""
+    n = out.shape[1]
+    for k in range(sources.shape[0]):
+        src, row = sources[k, 0], sources[k, 1]
+        if src == SRC_CTL:
+            for i in range(n):
+                out[k, i] = ctl[row, b, i]
+        elif src == SRC_FLAGS:
+            for i in range(n):
+                out[k, i] = 1.0 if flags[row, b, i] else 0.0
+        else:
+            for i in range(n):
+                out[k, i] = meas[row, b, i]
+
+
+SHARES_SOURCES = ("available_power_w", "saturated", "power_demand_w", "in_service")
+"""The measurements :func:`shares_demand` reads, in the order of its ``sources``."""
+SHARES_CONSTANTS = ("gain", "dt_s", "rated_w", "blocked_w")
+"""The order of :func:`shares_demand`'s constants: the CCL gain and step, rated power, and the demand
+from which a turbine cannot follow (:func:`~.allocation.cannot_follow`)."""
+
+
+@njit(cache=True)
+def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_step, n_steps, reference_now,
+                  farm_power_w, table_w, start_s, initial_w, ref_params, consts, ccl, u_p, u_next,
+                  out):  # pragma: no cover
+    """The ``shares`` demands (W) of every farm into ``out`` (B, N), bitwise as
+    :meth:`~.episodes.EpisodeBatch.shares_demand` computes them with :mod:`.allocation`.
+
+    ``exp_logits`` (B, N): exp of the clipped logits; ``sources`` (:data:`SHARES_SOURCES`): where
+    the observation's estimated available power, saturation flag, applied demand and in-service
+    flag are read (the state's blocks or the SCADA's sample ``meas``). The farm total is the next
+    set point (:func:`set_point_w`), plus, with ``ccl``, N u_P, u_P = ``u_p`` advanced by the CCL
+    law into ``u_next`` (B,); the split is :func:`~.allocation.water_fill`'s, farm by farm (numpy's
+    passes over the batch change nothing in a farm that has converged), its sums in numpy's
+    pairwise order (:func:`farm_sum`).
+    """
+    dt, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
+    gain, dt_s, rated_w, blocked_w = consts[0], consts[1], consts[2], consts[3]
+    n = exp_logits.shape[1]
+    w, cap, share, demand, work = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    on, free, over = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
+    shown = np.empty((sources.shape[0], n))
+    for b in range(exp_logits.shape[0]):
+        _read_shown(ctl, flags, meas, sources, b, shown)
+        for i in range(n):
+            on[i] = shown[3, i] > 0.5
+        s = steps[b] + 1
+        total = set_point_w(table_w, start_s, initial_w, b, s if s < n_steps else n_steps, dt, inv_table_dt, size,
+                            hold)
+        if ccl:
+            all_blocked = True
+            for i in range(n):
+                if not (shown[1, i] > 0.5 or shown[2, i] >= blocked_w or not on[i]):
+                    all_blocked = False
+            step = gain * (reference_now[b] - farm_power_w[b]) * dt_s
+            if all_blocked and step > 0:
+                step = 0.0
+            u = u_p[b] + step if steps[b] >= signal_start_step[b] else u_p[b]
+            u_next[b] = u
+            total = total + n * u
+        for i in range(n):
+            w[i] = exp_logits[b, i] if on[i] else 0.0
+            c = shown[0, i]
+            c = c if c >= 0.0 else 0.0
+            c = c if c <= rated_w else rated_w
+            cap[i] = c if on[i] else 0.0
+            free[i] = w[i] > 0.0
+            demand[i] = 0.0
+        remaining = total if total >= 0.0 else 0.0
+        for _ in range(n + 1):
+            for i in range(n):
+                work[i] = w[i] if free[i] else 0.0
+            weight_sum = farm_sum(work, n)
+            level = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
+            any_over = False
+            for i in range(n):
+                share[i] = w[i] * level
+                over[i] = free[i] and share[i] > cap[i]
+                any_over = any_over or over[i]
+            if not any_over:
+                break
+            for i in range(n):
+                work[i] = cap[i] if over[i] else 0.0
+            remaining = remaining - farm_sum(work, n)
+            for i in range(n):
+                if over[i]:
+                    demand[i] = cap[i]
+                    free[i] = False
+        any_free = False
+        for i in range(n):
+            if free[i]:
+                demand[i] = share[i]
+                any_free = True
+        if not any_free and remaining > 0.0:  # every turbine capped: the rest by the weights
+            for i in range(n):
+                work[i] = w[i]
+            weight_sum = farm_sum(work, n)
+            per_weight = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
+            for i in range(n):
+                demand[i] = demand[i] + w[i] * per_weight
+        for i in range(n):
+            out[b, i] = demand[i] if demand[i] <= rated_w else rated_w

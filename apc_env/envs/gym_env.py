@@ -41,20 +41,22 @@ class WakedFarmEnv(gym.Env):
     - ``"demand"``: the normalised power demand of each turbine, demand_i = (a_i + 1) / 2 *
       P_rated with P_rated = 5 MW, so -1 asks for nothing and 1 for rated power.
       ``observation.demand_to_action`` and ``action_to_demand`` convert.
-    - ``"shares"``: one normalised logit per turbine (the allocation action,
-      :mod:`apc_env.envs.allocation`). Turbine i's weight is 10^(a_i), the softmax of the logits
-      z_i = a_i ln 10 over the turbines in service, so the largest share is at most 100 times the
-      smallest. The set point the next step is scored against (F + 8 below) is split by the
-      weights and water-filled under each turbine's estimated available power (6 N + i): a share
-      above its cap is held at the cap and the excess goes to the others, until none exceeds its
-      cap or all are capped. The demands sum to the set point whenever it fits under the caps;
-      zero logits give the uniform split, so tracking holds by construction and the agent
-      learns the balancing. A set point above the caps' sum is shared by the weights on top
-      of the caps (each demand clipped to P_rated).
+    - ``"shares"``: one logit per turbine, a_i in [-1, 1] (the allocation action,
+      :mod:`apc_env.envs.allocation`). Turbine i's weight is exp(a_i), the softmax over the
+      turbines in service, so the largest weight is at most e^2 (7.4) times the smallest (the
+      equal-thrust split of ``teq_ccl`` sits within +-0.2 of zero). The set point the next
+      step is scored against (F + 8 below) is split by the weights and water-filled under
+      each turbine's estimated available power as the observation shows it (6 N + i): a
+      share above its cap is held at the cap and the excess goes to the others, until none
+      exceeds its cap or all are capped. The demands sum to the set point whenever it fits
+      under the caps; zero logits give the uniform split, so tracking holds by construction
+      and the agent learns the balancing. A set point above the caps' sum is shared by the
+      weights on top of the caps (each demand clipped to P_rated).
     - ``"shares_ccl"``: ``"shares"`` of the next set point plus N u_P, u_P the paper's CCL
       integrator on the farm error now (u_P(k) = u_P(k-1) + K_I e(k) T_s, K_I = 1 / (T_s N),
-      its eq. 10, with the anti-windup of ``baselines.ccl``), which the env keeps per
-      episode (zero at reset, integrating from the signal start, saved by ``state_dict``).
+      its eq. 10, with its anti-windup: :func:`~apc_env.envs.allocation.ccl_update`, the law
+      ``baselines.ccl`` runs too), which the env keeps per episode (zero at reset,
+      integrating from the signal start, saved by ``state_dict``).
 
     ## Observation Space
 

@@ -8,7 +8,7 @@ reward and info per agent and joins the agents' actions.
 - Action of each agent: ``Box(-1, 1, (1,), float32)``, mapped as in the single env's
   ``action_mode`` (finite values are clipped): its own normalised demand (``"demand"``,
   demand = (a + 1) / 2 P_rated), or its own logit of the farm's allocation (``"shares"``,
-  ``"shares_ccl"``: weight 10^a of the softmax split of the next set point, water-filled
+  ``"shares_ccl"``: weight exp(a) of the softmax split of the next set point, water-filled
   under the estimated available powers; the agents' logits are joined and split together).
 - Local observation, ``Box(float32, (K + F + 2,))``: the agent's K turbine features (v1:
   power, demand, thrust, rotor speed, pitch, estimated wind, available power, saturated, in
