@@ -159,11 +159,10 @@ class WakedFarmEnv(gym.Env):
       step; the reward is the primary score's per-step form; scenarios may turn the wind,
       trip a turbine, hold set points and delay the SCADA. Later, without a version bump, the
       ``action_mode`` argument (``"shares"``, ``"shares_ccl"``): Gymnasium bumps a version
-      when results could change, and none can here: the default is the v1 action, bitwise
-      (``tests/test_allocation.py``), the spaces are v1's, and the new modes are chosen by
-      name, as LunarLander-v2 added its wind options. A result in a shares mode is tied to
-      its mode by the policy that needs it (a trained agent's config, a policy's
-      ``env_kwargs``).
+      when results could change, and none can here: the default is the v1 action, bit for
+      bit (the same code path), the spaces are v1's, and the new modes are chosen by name, as
+      LunarLander-v2 added its wind options. A result in a shares mode is tied to its mode
+      by the policy that needs it (a trained agent's config, a policy's ``env_kwargs``).
     - v0: initial: observation ``(8 N + 8,)`` (v1 without the in-service flags and the next
       set point), reward -(e / (N P_rated))^2 - thrust_weight * std_i(F_T,i) / 1e6 N with the
       two terms ``reward_tracking`` and ``reward_thrust`` in ``info``.
