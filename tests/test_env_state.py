@@ -131,3 +131,82 @@ def test_tree_keeps_types_and_refuses_what_it_does_not_know():
         from_tree({"~pickle": "gASV..."}, arrays)
     with pytest.raises(ValueError, match="not a saved numpy Generator"):
         from_tree({"~generator": {"~dict": {"bit_generator": "os.system"}}}, arrays)
+
+
+# --------------------------------------------------------------------------- snapshot and restore, in memory
+
+FIELD = {"episode_s": 200.0, "signal_start_s": 5.0, "eval_start_s": 5.0}
+"""train_field for 200 s: fluctuations, a turn, held set points, SCADA delay and noise (an outage within reach)."""
+
+
+def _same_step(a, b):
+    """Two step (or reset) results equal to the bit: observation, reward, flags and every info entry."""
+    for x, y in zip(a[:-1], b[:-1]):
+        np.testing.assert_array_equal(x, y)
+    assert set(a[-1]) == set(b[-1])
+    for key in a[-1]:
+        np.testing.assert_array_equal(a[-1][key], b[-1][key], err_msg=key)
+
+
+@pytest.mark.parametrize("scenario", ["train_3x3_short", "train_field"])
+def test_single_env_snapshot_replays_bitwise(scenario):
+    import gymnasium as gym
+
+    env = gym.make("apc_env/WakedFarm-v1", scenario=scenario, **FIELD).unwrapped
+    env.reset(seed=3)
+    rng = np.random.default_rng(2)
+    acts = rng.uniform(-1, 1, (900, 9)).astype(np.float32)
+    for k in range(700):
+        env.step(acts[k])
+    snap = env.snapshot()
+    first = [env.step(a) for a in acts[700:]]
+    for _ in range(2):  # the snapshot is not used up: restore it twice
+        env.restore(snap)
+        for want, a in zip(first, acts[700:]):
+            _same_step(want, env.step(a))
+    fresh = gym.make("apc_env/WakedFarm-v1", scenario=scenario, **FIELD).unwrapped
+    fresh.reset(seed=99)
+    fresh.restore(snap)  # another env of the scenario continues it too
+    for want, a in zip(first, acts[700:]):
+        _same_step(want, fresh.step(a))
+    assert fresh.np_random.random() == env.np_random.random()  # the generator came along
+
+
+@pytest.mark.parametrize("scenario", ["train_3x3_short", "train_field"])
+def test_vector_env_snapshot_replays_bitwise_and_replicates_sub_envs(scenario):
+    env = WakedFarmVectorEnv(3, scenario=scenario, **FIELD)
+    env.reset(seed=11)
+    rng = np.random.default_rng(4)
+    acts = rng.uniform(-1, 1, (1000, 3, 9))
+    for k in range(600):
+        env.step(acts[k])
+    snap = env.snapshot()
+    first = [env.step(a) for a in acts[600:]]
+    env.restore(snap)
+    for want, a in zip(first, acts[600:]):
+        _same_step(want, env.step(a))
+    # sub-envs 2, 0, 0 of it as a batch of their own: each continues as that sub-env did
+    env.restore(snap)
+    farms = [2, 0, 0]
+    part = WakedFarmVectorEnv(3, scenario=scenario, **FIELD)
+    part.reset(seed=0)
+    part.load_state_dict(env.snapshot(farms))
+    for want, a in zip(first, acts[600:]):
+        got = part.step(a[farms])
+        np.testing.assert_array_equal(got[0], want[0][farms])
+        np.testing.assert_array_equal(got[1], want[1][farms])
+        for key in ("power_w", "thrust_n", "farm_reference_w", "reward_thrust_spread"):
+            np.testing.assert_array_equal(got[4][key], want[4][key][farms])
+
+
+def test_snapshot_errors_name_the_problem():
+    env = WakedFarmVectorEnv(2, scenario="train_3x3_short", **SHORT)
+    with pytest.raises(RuntimeError, match="before reset"):
+        env.snapshot()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match="sub-env indices below 2"):
+        env.snapshot([0, 2])
+    other = WakedFarmVectorEnv(3, scenario="train_3x3_short", **SHORT)
+    other.reset(seed=0)
+    with pytest.raises(ValueError, match="for 3 sub-envs"):
+        other.restore(env.snapshot())

@@ -1,4 +1,5 @@
-"""Merging a batch state with freshly reset farms (``FarmModel.reset_subset``)."""
+"""Merging a batch state with freshly reset farms (``FarmModel.reset_subset``), and taking some of its
+farms as a batch of their own (:func:`take_farms`, the env's snapshots of chosen sub-envs)."""
 
 from __future__ import annotations
 
@@ -84,3 +85,34 @@ def _merge_fluct(old: FarmState, new: FarmState, idx: np.ndarray):
     local[idx] = parts[1][1]
     offset[idx] = parts[1][2]
     return series, np.arange(bsz)[:, None] * lanes_max + local, offset
+
+
+def take_farms(state: FarmState, idx: np.ndarray) -> FarmState:
+    """A new batch state of the farms ``idx`` of ``state`` (in that order, repeats allowed): new arrays,
+    nothing shared with ``state``, so both continue independently.
+
+    Farm j of the result continues exactly as farm ``idx[j]`` would: a farm's future does not
+    depend on its neighbours in the batch. The wake clock's phase is kept; a numpy path's wake
+    geometry is rebuilt on the next tick.
+    """
+    idx = np.asarray(idx, dtype=np.int64)
+    if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= state.head.shape[0]:
+        raise ValueError(f"farms: expected a non-empty list of farm indices below {state.head.shape[0]}, got {idx}")
+    out = copy(state)
+    out.spare = out.spare_flags = None
+    out.geometry = None
+    for name in ("ctl", "flags", "wake"):
+        setattr(out, name, np.ascontiguousarray(getattr(state, name)[:, idx]))
+    for name in ("time_s", "steps", "head", "stream_m", "cross_m", "trip_time_s"):
+        setattr(out, name, getattr(state, name)[idx])
+    out.hist = np.ascontiguousarray(state.hist[:, :, idx])
+    out.conditions = state.conditions.select(idx)
+    if state.fluct is not None:
+        lanes_ = state.fluct.shape[1]
+        local = state.fluct_lane[idx] - (idx * lanes_)[:, None]
+        out.fluct = np.ascontiguousarray(state.fluct[idx])
+        out.fluct_lane = np.arange(idx.size)[:, None] * lanes_ + local
+        out.fluct_offset_s = state.fluct_offset_s[idx]
+    if state.wake_xi is not None:
+        out.wake_xi = np.ascontiguousarray(state.wake_xi[:, idx])
+    return out

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
+from apc_env.core.merge import take_farms
 from apc_env.core.slabs import parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
@@ -27,6 +28,7 @@ from . import fused as fused_kernels
 from .allocation import (
     LOGIT_BOUND, SATURATED_DEMAND, cannot_follow, ccl_gain, ccl_update, check_action_mode, shares_to_demand,
 )
+from .state import copy_generator
 from .observation import (
     REFERENCE_LAGS, ObservationLayout, action_to_demand, check_action, check_action_form, non_finite_error,
 )
@@ -234,13 +236,31 @@ class EpisodeBatch:
         return {"scenarios": [sc.to_dict() for sc in self.scenarios], "reference": self.reference.state_dict(),
                 "scada": self.scada.state_dict(), **{k: getattr(self, k) for k in self.saved_keys}}
 
+    def take_state(self, farms: np.ndarray) -> dict[str, Any]:
+        """A :meth:`state_dict` of the farms ``farms`` (in that order, repeats allowed) made of new objects
+        (arrays, generators): a batch of ``len(farms)`` farms of this scenario loads it and continues each
+        farm exactly as this batch would, while both go on independently."""
+        if self.state is None:
+            raise RuntimeError("snapshot before reset(): there are no episodes yet")
+        idx = np.asarray(farms, dtype=np.int64)
+        if idx.ndim != 1 or idx.size == 0 or idx.min() < 0 or idx.max() >= self.num:
+            raise ValueError(f"farms: expected a non-empty list of sub-env indices below {self.num}, got {farms!r}")
+        taken = {k: getattr(self, k)[idx] for k in self.saved_keys if k not in ("state", "reward_terms")}
+        # the drawn scenarios are frozen: shared, not converted (state_dict's dicts are for files)
+        return {"scenarios": [self.scenarios[i] for i in idx], "reference": self.reference.take(idx),
+                "scada": self.scada.take(idx), "state": take_farms(self.state, idx),
+                "reward_terms": {k: v[idx] for k, v in self.reward_terms.items()}, **taken}
+
     def load_state_dict(self, saved: dict[str, Any]) -> None:
-        """Continue the episodes of a :meth:`state_dict` (of a batch of the same size and scenario)."""
+        """Continue the episodes of a :meth:`state_dict` (of a batch of the same size and scenario).
+
+        The batch holds the given objects from then on (it steps them in place): load a copy to
+        continue from the same state again (:meth:`take_state` makes one)."""
         if set(saved) != {"scenarios", "reference", "scada", *self.saved_keys}:
             raise ValueError(f"episode state: expected the keys scenarios, reference, scada, {', '.join(self.saved_keys)}")
         if len(saved["scenarios"]) != self.num or np.shape(saved["steps"]) != (self.num,):
             raise ValueError(f"episode state: saved for {len(saved['scenarios'])} farms, this batch has {self.num}")
-        self.scenarios = [Scenario.from_dict(d) for d in saved["scenarios"]]
+        self.scenarios = [d if isinstance(d, Scenario) else Scenario.from_dict(d) for d in saved["scenarios"]]
         self._obs_cache = None
         for key in self.saved_keys:
             setattr(self, key, saved[key])
@@ -614,6 +634,10 @@ class ReferenceTable:
     def state_dict(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in self.ARRAYS}
 
+    def take(self, idx: np.ndarray) -> dict[str, np.ndarray]:
+        """:meth:`state_dict` of the farms ``idx`` (new arrays)."""
+        return {k: getattr(self, k)[idx] for k in self.ARRAYS}
+
     def load_state_dict(self, saved: dict[str, np.ndarray]) -> None:
         for k in self.ARRAYS:
             if np.shape(saved[k]) != getattr(self, k).shape:
@@ -687,6 +711,13 @@ class Scada:
     def state_dict(self) -> dict[str, Any]:
         eps = None if self._eps is None else self._eps.copy()
         return {"ring": self._ring, "head": self._head, "rngs": list(self._rngs), "noise": eps, "used": self._used.copy()}
+
+    def take(self, idx: np.ndarray) -> dict[str, Any]:
+        """:meth:`state_dict` of the farms ``idx`` (new arrays and generators: the noise to come is the same)."""
+        ring = None if self._ring is None else np.ascontiguousarray(self._ring[:, :, idx])
+        eps = None if self._eps is None else self._eps[idx]
+        rngs = [copy_generator(self._rngs[i]) for i in idx]
+        return {"ring": ring, "head": self._head, "rngs": rngs, "noise": eps, "used": self._used[idx]}
 
     def load_state_dict(self, saved: dict[str, Any], exact: list[np.ndarray]) -> None:
         self._ring, self._head, self._rngs = saved["ring"], int(saved["head"]), list(saved["rngs"])

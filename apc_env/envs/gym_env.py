@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from typing import Any
 
@@ -15,6 +16,7 @@ from apc_env.scenario import Scenario
 from .episodes import EpisodeBatch, resolve
 from .observation import ObservationLayout, check_action_form, non_finite_error
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
+from .state import copy_generator
 
 __all__ = ["WakedFarmEnv"]
 
@@ -130,6 +132,28 @@ class WakedFarmEnv(gym.Env):
     ``farm_reference_w``, ``time_s``; and the reward terms of the version (0.0 after reset,
     so that reset and step have the same keys). ``info`` is exact (SCADA effects are in the
     observation only). Turbine positions: ``env.unwrapped.turbine_xy_m`` (N, 2), m.
+
+    ## Snapshot and restore
+
+    ``snap = env.unwrapped.snapshot()`` copies the episode now; ``env.unwrapped.restore(snap)``
+    continues from it, in this env or another of the same scenario, as often as wanted (the
+    snapshot is not changed). A restored env replays the same observations, rewards,
+    truncations and infos to the bit for the same actions (``tests/test_env_state.py``),
+    because the snapshot holds everything the future depends on:
+
+    - the core's farm state: rotor, generator-filter, torque, pitch and estimator states,
+      the wake clocks and each rotor's Ct / turbulence history (the delayed wakes), the
+      episode's inflow-fluctuation and wake-turbulence series, direction profile and trip times;
+    - the drawn scenario and its set-point table (the future reference signal, held set
+      points included);
+    - the SCADA ring of delayed measurements and the noise generator with its drawn block;
+    - the step counters, last rewards and thrust/pitch of the last step (the rate terms);
+    - the env's generator (``np_random``), which draws the next episode at ``reset()``.
+
+    Not in it: the render history. ``state_dict()`` / ``load_state_dict()`` are the same content as live objects,
+    which the env goes on stepping in place (for saving with :mod:`apc_env.envs.state`, as
+    training checkpoints do); ``load_state_dict`` takes ownership of what it is given. The
+    vector env's ``snapshot(farms)`` also takes chosen sub-envs, replicated, for planners.
 
     ## Arguments
 
@@ -290,11 +314,22 @@ class WakedFarmEnv(gym.Env):
             self._renderer = None
 
     def state_dict(self) -> dict[str, Any]:
-        """The episode now and the generator (live objects; :mod:`apc_env.envs.state` saves them)."""
+        """The episode now and the generator: live objects, which the env goes on stepping in place
+        (save them with :mod:`apc_env.envs.state`, or take a :meth:`snapshot` to come back to)."""
         return {"batch": self._batch.state_dict(), "np_random": self._np_random, "np_random_seed": self._np_random_seed}
 
+    def snapshot(self) -> dict[str, Any]:
+        """An independent copy of the episode now (the ``Snapshot and restore`` section of the class docstring)."""
+        return {"batch": self._batch.take_state(np.zeros(1, dtype=np.int64)), "np_random": copy_generator(self._np_random),
+                "np_random_seed": self._np_random_seed}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Continue from a :meth:`snapshot` of an env of the same scenario; the snapshot stays as it was."""
+        self.load_state_dict(copy.deepcopy(snapshot))
+
     def load_state_dict(self, saved: dict[str, Any]) -> None:
-        """Continue from a :meth:`state_dict` of an env of the same scenario."""
+        """Continue from a :meth:`state_dict` (or a :meth:`snapshot`) of an env of the same scenario; the env
+        then holds and steps the given objects (:meth:`restore` copies them first)."""
         if set(saved) != {"batch", "np_random", "np_random_seed"}:
             raise ValueError("env state: expected batch, np_random and np_random_seed")
         self._batch.load_state_dict(saved["batch"])

@@ -22,12 +22,29 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["array_keys", "core_dataclasses", "from_tree", "to_tree"]
+__all__ = ["array_keys", "copy_generator", "core_dataclasses", "from_tree", "to_tree"]
 
 _BIT_GENERATORS = ("PCG64", "PCG64DXSM", "MT19937", "Philox", "SFC64")
 """numpy bit generators a saved Generator may name (looked up in ``np.random`` by this list only)."""
 _SCALAR_KINDS = "biuf"
 """numpy scalar kinds a tree may hold: bool, int, unsigned, float."""
+
+
+def copy_generator(gen: np.random.Generator | None) -> np.random.Generator | None:
+    """An independent numpy Generator that draws what ``gen`` would draw next (None stays None).
+
+    The bit generator's state is copied into a new one of its kind: 4-5 times faster than
+    ``copy.deepcopy`` (which goes through pickle), for snapshots that copy hundreds of them.
+    """
+    if gen is None:
+        return None
+    bits = type(gen.bit_generator)(_COPY_SEED)
+    bits.state = gen.bit_generator.state
+    return np.random.Generator(bits)
+
+
+_COPY_SEED = np.random.SeedSequence(0)
+"""Seeds the bit generator that :func:`copy_generator` overwrites at once (cheaper than drawing entropy)."""
 
 
 def to_tree(value: Any, arrays: dict[str, np.ndarray], path: str = "state") -> Any:

@@ -14,10 +14,19 @@ itself: the caller resets finished sub-envs with ``reset(options={"reset_mask": 
 (TorchRL's preferred mode), and stepping one that has ended is an error. Infos are dicts
 of arrays with a leading ``num_envs`` axis and ``_key`` boolean masks; reset and step give
 the same keys (the reward terms are 0 for a sub-env that was just reset).
+
+Snapshot and restore (the single env's spec sheet, ``WakedFarmEnv``, says what a snapshot
+holds): ``snap = venv.snapshot()`` copies every sub-env's episode, generator and pending
+autoreset; ``venv.restore(snap)`` continues from it, bitwise, as often as wanted.
+``venv.snapshot(farms)`` takes the sub-envs ``farms`` only, in that order and with
+repeats, for a vector env of ``len(farms)`` sub-envs of the same scenario: a planner rolls K
+candidates of each of B farms forward as one batch of B K sub-envs with
+``big.load_state_dict(venv.snapshot(np.repeat(np.arange(B), K)))`` (``baselines.search``).
 """
 
 from __future__ import annotations
 
+import copy
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
@@ -34,6 +43,7 @@ from apc_env.scenario import Scenario
 from .episodes import INFO_KEYS, EpisodeBatch, Scada, resolve
 from .observation import ObservationLayout
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
+from .state import copy_generator
 
 __all__ = ["WakedFarmVectorEnv", "parse_autoreset_mode"]
 
@@ -228,11 +238,35 @@ class WakedFarmVectorEnv(VectorEnv):
     # ------------------------------------------------------------------ saved state
     def state_dict(self) -> dict[str, Any]:
         """Everything that continues an episode exactly: the batch, each sub-env's generator, the
-        pending autoresets (live objects; :mod:`apc_env.envs.state` saves them). Not the render history."""
+        pending autoresets. Live objects, which the env goes on stepping in place (as a torch module's
+        ``state_dict`` holds its live tensors): save them (:mod:`apc_env.envs.state`, what a training
+        checkpoint does) or take a :meth:`snapshot` to come back to. Not the render history."""
         return {"batch": self._batch.state_dict(), "rngs": list(self._rngs), "autoreset": self._autoreset.copy()}
 
+    def snapshot(self, farms: Sequence[int] | np.ndarray | None = None) -> dict[str, Any]:
+        """An independent copy of the episodes now, to :meth:`restore` any number of times.
+
+        ``farms`` (default: every sub-env, in order) takes only those sub-envs, in the given order
+        and repeats allowed: the snapshot of a vector env of ``len(farms)`` sub-envs of this
+        scenario whose sub-env j continues exactly as sub-env ``farms[j]`` of this one. That is
+        what a planner needs to roll K candidates of each farm forward in one batch
+        (``farms = np.repeat(np.arange(num_envs), K)``). Everything random is in it (each
+        sub-env's generator, the SCADA noise generators and their drawn blocks, the inflow
+        series), so a restored env replays the same observations, rewards and infos, to the bit.
+        """
+        idx = np.arange(self.num_envs) if farms is None else np.asarray(farms, dtype=np.int64)
+        batch = self._batch.take_state(idx)
+        rngs = [copy_generator(self._rngs[i]) for i in idx]
+        return {"batch": batch, "rngs": rngs, "autoreset": self._autoreset[idx]}
+
+    def restore(self, snapshot: dict[str, Any]) -> None:
+        """Continue from a :meth:`snapshot` (of this env, or of sub-envs of one of this scenario, as many
+        as this env has); the snapshot stays as it was, to be restored again."""
+        self.load_state_dict(copy.deepcopy(snapshot))
+
     def load_state_dict(self, saved: dict[str, Any]) -> None:
-        """Continue from a :meth:`state_dict` of a vector env of the same size and scenario."""
+        """Continue from a :meth:`state_dict` (or a :meth:`snapshot`) of a vector env of the same size and
+        scenario. The env then holds and steps the given objects: :meth:`restore` copies them first."""
         if set(saved) != {"batch", "rngs", "autoreset"} or len(saved["rngs"]) != self.num_envs:
             raise ValueError(f"vector env state: expected batch, rngs and autoreset for {self.num_envs} sub-envs")
         self._batch.load_state_dict(saved["batch"])
