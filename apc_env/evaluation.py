@@ -223,11 +223,13 @@ def evaluate_together(
     check_evaluation_memory(bases, len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
     envs: list[Any] = []
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
+    bound = False
     try:
         for base in bases:  # the env builds only the info it records
             envs.append(WakedFarmVectorEnv(len(seeds), scenario=base, info_keys=keep, **env_kwargs))
         layout = _common_layout(envs, bases)
         agent = factory(layout)
+        bound = bind_planner(agent, envs)
         resets = [env.reset(seed=seeds) for env in envs]
         n_steps = envs[0].scenarios[0].n_steps
         if any(env.scenarios[0].n_steps != n_steps for env in envs):
@@ -258,10 +260,28 @@ def evaluate_together(
             obs = parts[0] if len(envs) == 1 else np.concatenate(parts)
         done = [(env.scenarios, run_meta(base, env)) for env, base in zip(envs, bases)]
     finally:
+        if bound:
+            agent.bind([])
         for env in envs:
             env.close()
     return [_results(name, base, seeds, rec, ret, scs, meta, layout, record)
             for base, rec, ret, (scs, meta) in zip(bases, recs, returns, done)]
+
+
+def bind_planner(agent: Any, envs: list[Any]) -> bool:
+    """The planner hook: give a policy that plans on the simulator (one with a ``bind`` method) the envs.
+
+    ``agent.bind(envs)`` receives the vector envs whose sub-envs, concatenated in order, are the
+    rows of every observation batch ``predict`` will see, before their first reset; a planner
+    reads their exact state and future from them (``snapshot(farms)``: the privileged
+    ``search``). ``agent.bind([])`` at the end releases them. Every other policy is untouched
+    (returns False): it only ever sees observations.
+    """
+    bind = getattr(agent, "bind", None)
+    if not callable(bind):
+        return False
+    bind(list(envs))
+    return True
 
 
 def _common_layout(envs: list[Any], bases: list[Scenario]) -> Any:

@@ -3,7 +3,8 @@
 ``make_baseline(name, layout)`` builds one from its name: ``uniform``, ``proportional``,
 ``ccl`` (the paper's setting case 1) and ``ccl_tcl`` (setting case 2), and the stronger ones
 that bound the benchmark's question: ``prop_ccl``, ``teq_ccl``, ``teq_ccl_ff``, ``ccl_tcl_ff``, the
-decentralised ``dec_ccl``, and the privileged reference ``oracle`` (ranked apart).
+decentralised ``dec_ccl``, and the privileged references ``oracle`` and ``search`` (ranked apart; the
+search is the task's ceiling).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from .dec_ccl import DecCCLPolicy
 from .oracle import OraclePolicy
 from .prop_ccl import PropCCLPolicy
 from .proportional import ProportionalPolicy
+from .search import SearchPolicy
 from .teq_ccl import TeqCCLFFPolicy, TeqCCLPolicy
 from .uniform import UniformPolicy
 
@@ -32,6 +34,7 @@ BASELINES: dict[str, type[BaselinePolicy]] = {
     "ccl_tcl_ff": CCLTCLFFPolicy,
     "dec_ccl": DecCCLPolicy,
     "oracle": OraclePolicy,
+    "search": SearchPolicy,
 }
 
 

@@ -195,7 +195,7 @@ def layout_for(name, layout):
     return ObservationLayout(layout.n_turbines, layout.rated_power_w, layout.control_dt_s, privileged=True)
 
 
-@pytest.mark.parametrize("name", list(BASELINES))
+@pytest.mark.parametrize("name", [n for n in BASELINES if not hasattr(BASELINES[n], "bind")])  # planners: test_search.py
 def test_predict_single_and_batched(layout, name):
     layout = layout_for(name, layout)
     policy = make_baseline(name, layout)

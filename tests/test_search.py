@@ -1,0 +1,84 @@
+"""The privileged search (baselines.search): it rolls the env's own future, acts on it, and goes through the one
+evaluation path by the planner hook."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from apc_env.envs.vector_env import WakedFarmVectorEnv
+from apc_env.evaluation import evaluate
+from apc_env.scoring import LOAD_TERMS
+from baselines import TeqCCLFFPolicy
+from baselines.search import SearchParams, SearchPolicy, score_weights, search_policy
+
+SHORT = {"episode_s": 40.0, "signal_start_s": 5.0, "eval_start_s": 5.0}
+
+
+@pytest.mark.parametrize("scenario", ["val_easy", "val_field"])
+def test_a_plan_is_the_future_it_predicted(scenario):
+    """With the plan held for its whole horizon, the rewards the env then gives add up, to the bit, to what the
+    rollout of the chosen candidate predicted (the rollouts are the true future: SCADA noise, held set points)."""
+    policy_cls = search_policy(gains_w_per_n=(0.0, 20.0, 60.0), horizon_s=2.0, replan_s=2.0)
+    env = WakedFarmVectorEnv(2, scenario=scenario, privileged=True, **SHORT)
+    policy = policy_cls(env.obs_layout)
+    policy.bind([env])
+    obs, _ = env.reset(seed=[10000, 10001])
+    state, start, got, chosen = None, np.ones(2, bool), np.zeros(2), []
+    for k in range(300):
+        action, state = policy.predict(obs, state, start)
+        if k % 20 == 0:
+            if k:
+                np.testing.assert_array_equal(got, want)
+            want, got = policy.planned.copy(), np.zeros(2)
+            chosen.append(state[:, policy.base_state_size].copy())
+        start[:] = False
+        obs, reward, *_ = env.step(action)
+        got += reward
+    assert policy.plans == 15
+    assert np.any(np.concatenate(chosen) != 0.0), "some plan chose feedback over the base"
+    policy.bind([])
+
+
+def test_only_the_base_is_the_base_bitwise():
+    """A search with no candidate but the base acts as the base policy, run for run."""
+    only_base = search_policy(gains_w_per_n=(0.0,))
+    kw = {**SHORT, "privileged": True}
+    a = evaluate(only_base, "val_easy", [10000], env_kwargs=kw)[0]
+    b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
+    assert a.metrics == b.metrics and a.episode_return == b.episode_return
+
+
+def test_the_search_beats_its_base_through_the_evaluation_path():
+    kw = {**SHORT, "privileged": True}
+    a = evaluate(search_policy(objective="score"), "val_easy", [10000], env_kwargs=kw)[0]
+    b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
+    assert a.metrics["thrust_spread_kn"] < b.metrics["thrust_spread_kn"]
+
+
+def test_without_bind_it_says_so():
+    env = WakedFarmVectorEnv(1, scenario="val_easy", **SHORT)
+    policy = SearchPolicy(env.obs_layout)
+    obs, _ = env.reset(seed=0)
+    with pytest.raises(RuntimeError, match=r"bind\(envs\) first"):
+        policy.predict(obs)
+
+
+def test_settings_are_checked():
+    with pytest.raises(ValueError, match="start with 0"):
+        SearchParams(gains_w_per_n=(20.0, 40.0))
+    with pytest.raises(ValueError, match="replan_s"):
+        SearchParams(horizon_s=1.0, replan_s=2.0)
+    with pytest.raises(ValueError, match="objective"):
+        SearchParams(objective="return")
+
+
+def test_score_weights_are_the_scores_marginal_rates():
+    """At ccl_tcl's typical loads (the reward's own scales) every weight is 1; at half the spread the spread
+    weighs (S + 1) / (S / 2 + 1) times more, as d ln(S + 1) / dS does."""
+    spread, rate, pitch = LOAD_TERMS
+    typical = {spread.metric: spread.step_scale - spread.floor, rate.metric: 40.0, pitch.metric: pitch.step_scale - pitch.floor}
+    w = score_weights(typical, thrust_rate_kn_s=rate.step_scale * 40.0 / 41.0)
+    np.testing.assert_allclose(w, 1.0)
+    half = score_weights({**typical, spread.metric: (spread.step_scale - spread.floor) / 2}, rate.step_scale * 40.0 / 41.0)
+    np.testing.assert_allclose(half[2], spread.step_scale / ((spread.step_scale - spread.floor) / 2 + spread.floor))
