@@ -43,7 +43,7 @@ import os
 import shutil
 import signal
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Collection, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from contextlib import contextmanager
 from multiprocessing import get_context
@@ -73,6 +73,7 @@ __all__ = [
     "default_policies",
     "default_scenarios",
     "run_leaderboard",
+    "write_pareto_plots",
 ]
 
 PAPER_SCENARIOS: tuple[str, ...] = ("paper_12.25", "paper_12.75", "paper_13", "paper_14")
@@ -516,8 +517,10 @@ def _write_tables(out: Path, runs: list[dict[str, Any]], policies: Sequence[str]
         runs[i] = {**ordered, **r}
         _write_json(_run_path(out, r["scenario"], r["policy"], r["seed"]), runs[i])
     write_results_csv(runs, out / "results.csv")
-    privileged = {parse_spec(p).name for p in policies if parse_spec(p).privileged}
-    text = leaderboard_markdown(runs, seeds=seeds, privileged=privileged)
+    specs = [parse_spec(p) for p in policies]
+    privileged = {ps.name for ps in specs if ps.privileged}
+    baselines = {ps.name for ps in specs if ps.baseline is not None}
+    text = leaderboard_markdown(runs, seeds=seeds, privileged=privileged, baselines=baselines)
     if skipped:
         text += "\n## Not run\n\n" + "".join(
             f"- `{parse_spec(k['policy']).name}` on `{k['scenario']}`: {k['reason']}\n" for k in skipped)
@@ -530,3 +533,23 @@ def _write_tables(out: Path, runs: list[dict[str, Any]], policies: Sequence[str]
     for name in scenario_names:
         leaderboard_scenario_bars([e for e in summary if e["scenario"] == name], plot_dir / f"{name}.png")
     leaderboard_overview(summary, plot_dir / "overview.png")
+    write_pareto_plots(runs, plot_dir, privileged)
+
+
+def write_pareto_plots(rows: Sequence[dict[str, Any]], folder: Path, privileged: Collection[str]) -> list[Path]:
+    """``pareto_{tier}.png`` and ``pareto_overall.png`` of the held-out test set (``validation_pareto_*`` of the
+    validation scenarios) in ``folder``: tracking RMSE against thrust spread, the Pareto front marked
+    (:func:`apc_env.app.plots.pareto_plot`)."""
+    from .plots import pareto_plot
+    from .results import pareto_points
+
+    written = []
+    for group, prefix, label in (("test", "pareto", "held-out test set"), ("validation", "validation_pareto",
+                                                                            "validation scenarios")):
+        for tier, points in pareto_points(rows, group).items():
+            what = "all tiers" if tier == "overall" else f"tier {tier}"
+            n = len({r["scenario"] for r in rows if r.get("group") == group and (tier == "overall" or r["tier"] == tier)})
+            title = (f"{label}, {what} ({n} scenarios): mean over scenarios and seeds\n"
+                     "policies that act on every scenario of it; green: no other policy beats it on both axes")
+            written.append(pareto_plot(points, folder / f"{prefix}_{tier}.png", title, sorted(privileged)))
+    return written

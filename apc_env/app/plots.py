@@ -17,6 +17,8 @@ from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from matplotlib.lines import Line2D
+from matplotlib.ticker import FuncFormatter
 
 from ..safeio import atomic_output
 
@@ -26,6 +28,7 @@ __all__ = [
     "paper_fig_overview",
     "paper_fig_power",
     "paper_fig_thrust",
+    "pareto_plot",
 ]
 
 _DPI = 130
@@ -103,6 +106,66 @@ def leaderboard_overview(summary: Sequence[Mapping[str, Any]], path: str | Path)
     fig.legend(*ax.get_legend_handles_labels(), ncols=min(len(policies), 7), fontsize="small", loc="outside lower center")
     fig.suptitle("apc-bench leaderboard: the primary score, mean over seeds, error bars 95 % CI")
     return _save(fig, path)
+
+
+def pareto_plot(points: Sequence[Mapping[str, Any]], path: str | Path, title: str,
+                privileged: Sequence[str] = ()) -> Path:
+    """The benchmark's two axes: tracking RMSE (kW, log scale) against thrust spread (kN), one point per
+    policy (:func:`apc_env.app.results.pareto_points`), the Pareto front (the policies no other beats
+    on both) marked and joined; privileged policies hollow."""
+    if not points:
+        raise ValueError("points: nothing to plot")
+    fig = Figure(figsize=(7.5, 5.4), dpi=_DPI, layout="constrained")
+    ax = fig.subplots()
+    front = sorted((p for p in points if p["front"]), key=lambda p: p["x"])
+    if front:
+        xs = [p["x"] * 1e-3 for p in front]
+        ys = [p["y"] for p in front]
+        ax.step(xs, ys, where="post", color="tab:green", linewidth=1.2, alpha=0.7, zorder=1, label="Pareto front")
+    for p in points:
+        hollow = p["policy"] in privileged
+        color = "tab:green" if p["front"] else "tab:gray"
+        ax.scatter(p["x"] * 1e-3, p["y"], s=70 if p["front"] else 40, zorder=3, marker="o",
+                   facecolors="white" if hollow else color, edgecolors=color, linewidths=1.5)
+    ax.set_xscale("log")
+    ax.margins(x=0.08, y=0.08)
+    plain = FuncFormatter(lambda v, _: f"{v:g}")
+    ax.xaxis.set_major_formatter(plain)
+    ax.xaxis.set_minor_formatter(plain)
+    ax.tick_params(axis="x", which="both", labelsize="small")
+    ax.set_xlabel("tracking RMSE (kW, log scale; lower is better)")
+    ax.set_ylabel("thrust spread (kN; lower is better)")
+    ax.grid(alpha=0.3, which="both")
+    _label_points(ax, points, privileged)
+    handles = [Line2D([], [], color="tab:green", marker="o", linestyle="-", label="on the Pareto front"),
+               Line2D([], [], color="tab:gray", marker="o", linestyle="", label="beaten on both axes by another"),
+               Line2D([], [], color="tab:gray", marker="o", markerfacecolor="white", linestyle="",
+                      label="privileged (ranked apart)")]
+    fig.legend(handles=handles, fontsize="small", loc="outside lower center", ncols=3)
+    ax.set_title(title, fontsize="medium")
+    return _save(fig, path)
+
+
+def _label_points(ax, points: Sequence[Mapping[str, Any]], privileged: Sequence[str]) -> None:
+    """Name each point beside it, moving a label down (in display units) until it overlaps no other."""
+    ax.figure.canvas.draw()  # fixes the limits, so that data map to display coordinates
+    to_pt = 72.0 / ax.figure.dpi
+    right_edge = ax.bbox.x1 * to_pt
+    placed: list[tuple[float, float, float, float]] = []
+    for p in sorted(points, key=lambda p: (-p["y"], p["x"])):
+        label = p["policy"] + (" (privileged)" if p["policy"] in privileged else "")
+        x, y = ax.transData.transform((p["x"] * 1e-3, p["y"])) * to_pt  # points
+        width, height = 4.3 * len(label), 8.5  # an x-small label, in points
+        right = x + 5 + width < right_edge
+        x0 = x + 5 if right else x - 5 - width
+        y0 = y + 1
+        while any(x0 < b[2] and b[0] < x0 + width and y0 < b[3] and b[1] < y0 + height for b in placed):
+            y0 -= height
+        placed.append((x0, y0, x0 + width, y0 + height))
+        ax.annotate(label, (p["x"] * 1e-3, p["y"]), xytext=(x0 - x if right else x0 + width - x, y0 - y),
+                    textcoords="offset points", fontsize="x-small", ha="left" if right else "right", va="bottom",
+                    color="black" if p["front"] else "0.35",
+                    arrowprops=None if y0 > y - 2 else {"arrowstyle": "-", "color": "0.7", "linewidth": 0.5})
 
 
 # --------------------------------------------------------------------------- paper figures

@@ -4,7 +4,8 @@
 README's front page and the documentation's results page) between
 ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->`` from the results CSVs in
 ``docs/results/`` (``leaderboard.csv``: the default leaderboard; ``validation.csv``: the
-baselines on the validation scenarios), with the same functions the leaderboard uses.
+baselines on the validation scenarios), with the same functions the leaderboard uses, and
+draws the test set's Pareto plots into ``docs/figures/`` (``pareto_*.png``).
 ``tests/test_readme.py`` checks that the pages hold exactly what this generates, and
 re-runs a few committed rows to check that the CSVs still match the code.
 """
@@ -19,9 +20,10 @@ from pathlib import Path
 from typing import Any
 
 from ..safeio import write_atomic
-from .results import floors_markdown, paired_markdown, reproduction_markdown, tier_markdown
+from .results import floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
-__all__ = ["BLOCKS", "PAGES", "RESULTS_DIR", "generate", "read_results_csv", "update_pages", "update_readme"]
+__all__ = ["BLOCKS", "FIGURES_DIR", "PAGES", "RESULTS_DIR", "generate", "read_results_csv", "update_pages",
+           "update_readme", "write_figures"]
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS_DIR = REPO / "docs" / "results"
@@ -65,6 +67,15 @@ def _lines(fn: Callable[..., list[str]], csv_name: str, *args: Any) -> Callable[
     return make
 
 
+def _headroom(csv_name: str, group: str) -> Callable[[], str]:
+    def make() -> str:
+        from baselines import BASELINES
+
+        rows = read_results_csv(RESULTS_DIR / csv_name)
+        return "\n".join(headroom_markdown(rows, group, set(BASELINES), privileged=_privileged(rows))).rstrip() + "\n"
+    return make
+
+
 BLOCKS: dict[str, Callable[[], str]] = {
     "tiers-test": _lines(tier_markdown, "leaderboard.csv", "test"),
     "paired-test": _lines(paired_markdown, "leaderboard.csv", "test"),
@@ -72,6 +83,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "reproduction": _lines(reproduction_markdown, "leaderboard.csv"),
     "tiers-validation": _lines(tier_markdown, "validation.csv", "validation"),
     "floors-validation": _lines(floors_markdown, "validation.csv", "validation"),
+    "headroom-test": _headroom("leaderboard.csv", "test"),
+    "headroom-validation": _headroom("validation.csv", "validation"),
 }
 """README block name -> its generator."""
 
@@ -109,7 +122,20 @@ def update_pages(pages: Sequence[str | Path] = PAGES) -> dict[str, list[str]]:
     return {str(Path(p).relative_to(REPO) if Path(p).is_relative_to(REPO) else p): update_readme(p) for p in pages}
 
 
+FIGURES_DIR = REPO / "docs" / "figures"
+
+
+def write_figures(folder: str | Path = FIGURES_DIR) -> list[Path]:
+    """The Pareto plots of the committed test-set results (``pareto_{tier}.png``, ``pareto_overall.png``):
+    what the leaderboard draws into its ``plots/``, from ``docs/results/leaderboard.csv``."""
+    from .leaderboard import write_pareto_plots
+
+    rows = [r for r in read_results_csv(RESULTS_DIR / "leaderboard.csv") if r.get("group") == "test"]
+    return write_pareto_plots(rows, Path(folder), _privileged(rows))
+
+
 if __name__ == "__main__":  # pragma: no cover
     pages = sys.argv[1:] or PAGES
     for page, names in update_pages(pages).items():
         print(f"{page}: rewrote {', '.join(names) or 'nothing'}")
+    print("drew:", ", ".join(p.name for p in write_figures()))

@@ -37,6 +37,11 @@ from ..scoring import GATE_LIMIT_PCT, GATE_METRIC, REFERENCE_POLICY, SCORE_VERSI
 
 __all__ = [
     "BOOTSTRAP_SAMPLES",
+    "CEILING_POLICY",
+    "PARETO_AXES",
+    "headroom_markdown",
+    "headroom_table",
+    "pareto_points",
     "ROW_KEYS",
     "RUN_KEYS",
     "add_scores",
@@ -308,10 +313,109 @@ def reproduction_markdown(rows: Sequence[Mapping[str, Any]], privileged: Collect
     return _table(["policy", *scenarios], body, "l" + "r" * len(scenarios))
 
 
+CEILING_POLICY = "search"
+"""The privileged search (``baselines.search``): the task's measured ceiling, read by the headroom table."""
+
+
+def _tier_means(rows: Sequence[Mapping[str, Any]], group: str, policies: Collection[str]) -> dict[str, dict[str, float]]:
+    """``{tier or "overall": {policy: mean score}}`` of the policies with an entry there (:func:`tier_table`)."""
+    table = tier_table([r for r in rows if r["policy"] in policies], group)
+    out: dict[str, dict[str, float]] = {}
+    for p, tiers in table.items():
+        for tier, (mean, _, _) in tiers.items():
+            out.setdefault(tier, {})[p] = mean
+    return out
+
+
+def _paired_in(rows: Sequence[Mapping[str, Any]], group: str, policy: str, other: str, tier: str):
+    """(mean, low, high) of ``policy`` minus ``other`` on the same scenario and seed, over a tier (or
+    overall) of a group, stratified bootstrap 95 % CI (:func:`paired_table`); None if not comparable."""
+    mine = [r for r in rows if r["policy"] in (policy, other)]
+    return paired_table(mine, group, reference=other).get(policy, {}).get(tier)
+
+
+def headroom_table(rows: Sequence[Mapping[str, Any]], group: str, baselines: Collection[str],
+                   privileged: Collection[str] = (), ceiling: str = CEILING_POLICY) -> list[dict[str, Any]]:
+    """Per tier of a group (and overall): the best non-learned baseline (the non-privileged policy of
+    ``baselines`` with the highest mean score there), the ceiling minus it and the best agent (a policy
+    not in ``baselines``) minus it, each paired on the same scenario and seed with a stratified
+    bootstrap 95 % CI; None where there is no such policy or it has no entry in the tier."""
+    scoped = [r for r in rows if r.get("group") == group and r.get("score") is not None]
+    names = set(dict.fromkeys(r["policy"] for r in scoped))
+    fair = {p for p in names if p in baselines and p not in privileged}
+    learned = {p for p in names if p not in baselines and p not in privileged}
+    best_fair, best_agent = _tier_means(scoped, group, fair), _tier_means(scoped, group, learned)
+    out = []
+    for tier in [*[t for t in TIERS if t in best_fair], "overall"]:
+        if tier not in best_fair:
+            continue
+        base = max(best_fair[tier], key=lambda p: (best_fair[tier][p], p))
+        agents = best_agent.get(tier, {})
+        agent = max(agents, key=lambda p: (agents[p], p)) if agents else None
+        out.append({
+            "tier": tier, "best": base, "best_score": best_fair[tier][base],
+            "ceiling": _paired_in(scoped, group, ceiling, base, tier) if ceiling in names else None,
+            "agent": agent, "agent_gain": None if agent is None else _paired_in(scoped, group, agent, base, tier),
+        })
+    return out
+
+
+def headroom_markdown(rows: Sequence[Mapping[str, Any]], group: str = "test", baselines: Collection[str] = (),
+                      privileged: Collection[str] = (), ceiling: str = CEILING_POLICY) -> list[str]:
+    """The headroom table of a group: per tier, the ceiling and the best agent against the best non-learned
+    baseline (paired score differences, stratified bootstrap 95 % CI), and the share of the headroom the
+    agent takes (its mean gain over the ceiling's)."""
+    def ci(v) -> str:
+        return "—" if v is None else f"{v[0]:+.1f} [{v[1]:+.1f}, {v[2]:+.1f}]"
+
+    body = []
+    for e in headroom_table(rows, group, baselines, privileged, ceiling):
+        room, gain = e["ceiling"], e["agent_gain"]
+        share = f"{100.0 * gain[0] / room[0]:.0f} %" if room is not None and gain is not None and room[0] > 0 else "—"
+        body.append([e["tier"], f"`{e['best']}` ({e['best_score']:.1f})", ci(room),
+                     "—" if e["agent"] is None else f"`{e['agent']}`", ci(gain), share])
+    header = ["tier", "best non-learned (score)", f"ceiling `{ceiling}` − it", "best agent", "agent − it",
+              "agent's share"]
+    return _table(header, body, "llrlrr")
+
+
+PARETO_AXES: tuple[str, str] = ("tracking_rmse_w", "thrust_spread_kn")
+"""The benchmark's two axes: tracking RMSE (lower is better) against thrust spread (lower is better)."""
+
+
+def pareto_points(rows: Sequence[Mapping[str, Any]], group: str = "test") -> dict[str, list[dict[str, Any]]]:
+    """``{tier or "overall": [{"policy", "x", "y", "front"}]}``: each policy's mean of the two axes
+    (:data:`PARETO_AXES`) over a tier's scenarios and seeds (only policies with a run on every scenario
+    of the tier, as :func:`tier_table`), and whether it is on the Pareto front (no other policy is at
+    least as good on both axes and better on one)."""
+    scoped = [r for r in rows if r.get("group") == group]
+    scenarios_of: dict[str, set[str]] = {}
+    for r in scoped:
+        scenarios_of.setdefault(r["tier"], set()).add(r["scenario"])
+    out: dict[str, list[dict[str, Any]]] = {}
+    for tier in [t for t in TIERS if t in scenarios_of] + ["overall"]:
+        wanted = set().union(*scenarios_of.values()) if tier == "overall" else scenarios_of[tier]
+        points = []
+        for p in dict.fromkeys(r["policy"] for r in scoped):
+            runs = [r for r in scoped if r["policy"] == p and r["scenario"] in wanted]
+            if {r["scenario"] for r in runs} != wanted:
+                continue
+            x, y = (float(np.mean(_values(runs, k))) for k in PARETO_AXES)
+            points.append({"policy": p, "x": x, "y": y})
+        for pt in points:
+            pt["front"] = not any(q["x"] <= pt["x"] and q["y"] <= pt["y"] and (q["x"] < pt["x"] or q["y"] < pt["y"])
+                                  for q in points)
+        if points:
+            out[tier] = points
+    return out
+
+
 def leaderboard_markdown(
-    rows: Sequence[Mapping[str, Any]], seeds: Sequence[int] | None = None, privileged: Collection[str] = ()
+    rows: Sequence[Mapping[str, Any]], seeds: Sequence[int] | None = None, privileged: Collection[str] = (),
+    baselines: Collection[str] | None = None,
 ) -> str:
-    """The text of ``leaderboard.md``: per-tier scores on the test set, the reproduction group, each scenario."""
+    """The text of ``leaderboard.md``: per-tier scores on the test set, the reproduction group, each scenario;
+    with ``baselines`` (the non-learned policies' names) and the ceiling's runs, the headroom table too."""
     summary = summarize(rows)
     scenarios = list(dict.fromkeys(s["scenario"] for s in summary))
     policies = list(dict.fromkeys(s["policy"] for s in summary))
@@ -350,6 +454,15 @@ def leaderboard_markdown(
                 "",
                 *floors_markdown(rows, group, privileged),
             ]
+            if baselines is not None and any(r["policy"] == CEILING_POLICY and r.get("group") == group for r in rows):
+                lines += [
+                    f"The headroom on {title}: per tier, the ceiling (`{CEILING_POLICY}`, privileged) and the best "
+                    "agent against the best non-learned baseline, paired on the same scenario and seed "
+                    "(stratified bootstrap 95 % CI):",
+                    "",
+                    *headroom_markdown(rows, group, baselines, privileged),
+                    "",
+                ]
     if any(r.get("group") == "reproduction" for r in rows):
         lines += ["## The paper's scenarios (the reproduction group, reported apart)", "",
                   *reproduction_markdown(rows, privileged=privileged), ""]
