@@ -163,6 +163,9 @@ class SearchPolicy(BaselinePolicy):
 
     name = "search"
     privileged = True
+    on_request = True
+    """Left out of the default leaderboard (its rollouts cost many times the other baselines together);
+    ``apc-bench leaderboard --policies search`` runs it."""
     params = SearchParams()
 
     def __init__(self, layout, params: SearchParams | None = None) -> None:

@@ -88,11 +88,12 @@ def _parse_override(text: str) -> tuple[str, Any]:
     return key.strip(), _checked(parse_yaml, value, excerpt(key.strip(), 40), prefix="--set: ")
 
 
-def _baseline_names() -> list[str]:
-    """The baselines' names, from their one owner (``baselines.BASELINES``)."""
+def _baseline_names(on_request: bool = True) -> list[str]:
+    """The baselines' names, from their one owner (``baselines.BASELINES``); ``on_request=False`` leaves out
+    those the default leaderboard does not run."""
     from baselines import BASELINES
 
-    return list(BASELINES)
+    return [n for n, cls in BASELINES.items() if on_request or not getattr(cls, "on_request", False)]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -141,8 +142,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scenarios (default: paper_12.25 paper_12.75 paper_13 paper_14 and every test_* scenario)")
     p.add_argument("--seeds", type=int, nargs="+", metavar="SEED", help="seeds (default: 0 1 2 3 4)")
     p.add_argument("--policies", nargs="+", metavar="NAME|PATH",
-                   help=f"policies (default: every baseline, {' '.join(_baseline_names())}, then the shipped agents "
-                        "listed in models/agents.txt)")
+                   help=f"policies (default: every baseline, {' '.join(_baseline_names(on_request=False))}, then the "
+                        "shipped agents listed in models/agents.txt; the privileged search runs only when named: "
+                        "--policies search)")
     p.add_argument("--agents", nargs="+", default=[], metavar="[NAME=]PATH",
                    help="saved agents (run folders, or their model/) to add to the policies; NAME=PATH names one "
                         "(default: the run folder's name; a name must be plain: letters, digits, _, -, .)")

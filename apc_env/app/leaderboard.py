@@ -110,11 +110,13 @@ def default_scenarios() -> list[str]:
 
 
 def default_policies() -> list[str]:
-    """Every baseline, the privileged reference included (it is ranked apart), then the shipped agents
-    (:func:`shipped_agents`)."""
+    """Every baseline, the privileged oracle included (it is ranked apart), then the shipped agents
+    (:func:`shipped_agents`); not the baselines that run on request only (``on_request``: the privileged
+    ``search``, many times slower than the rest together; ``--policies search`` runs it, and its
+    committed rows are read beside the others, :func:`apc_env.app.readme.committed_rows`)."""
     from baselines import BASELINES
 
-    return [*BASELINES, *shipped_agents()]
+    return [*(n for n, cls in BASELINES.items() if not getattr(cls, "on_request", False)), *shipped_agents()]
 
 
 SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"

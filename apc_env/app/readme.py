@@ -4,7 +4,9 @@
 README's front page and the documentation's results page) between
 ``<!-- table:NAME -->`` and ``<!-- /table:NAME -->`` from the results CSVs in
 ``docs/results/`` (``leaderboard.csv``: the default leaderboard; ``validation.csv``: the
-baselines on the validation scenarios), with the same functions the leaderboard uses, and
+baselines on the validation scenarios; ``ceiling.csv`` and ``ceiling_validation.csv``: the
+privileged search on the same scenarios and seeds, run on request and read beside them,
+:func:`committed_rows`), with the same functions the leaderboard uses, and
 draws the test set's Pareto plots into ``docs/figures/`` (``pareto_*.png``).
 ``tests/test_readme.py`` checks that the pages hold exactly what this generates, and
 re-runs a few committed rows to check that the CSVs still match the code.
@@ -22,7 +24,8 @@ from typing import Any
 from ..safeio import write_atomic
 from .results import floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
-__all__ = ["BLOCKS", "FIGURES_DIR", "PAGES", "RESULTS_DIR", "generate", "read_results_csv", "update_pages",
+__all__ = ["BLOCKS", "FIGURES_DIR", "ON_REQUEST_CSVS", "PAGES", "RESULTS_DIR", "committed_rows", "generate",
+           "read_results_csv", "update_pages",
            "update_readme", "write_figures"]
 
 REPO = Path(__file__).resolve().parents[2]
@@ -54,6 +57,37 @@ def read_results_csv(path: str | Path) -> list[dict[str, Any]]:
     return out
 
 
+ON_REQUEST_CSVS: dict[str, str] = {"leaderboard.csv": "ceiling.csv", "validation.csv": "ceiling_validation.csv"}
+"""The committed rows of the policies the default leaderboard leaves out (the privileged ``search``, run on
+request: ``apc-bench leaderboard --policies search``), read beside each results CSV."""
+
+
+def committed_rows(csv_name: str, folder: str | Path | None = None) -> list[dict[str, Any]]:
+    """The rows of a committed results CSV and of its on-request companion (:data:`ON_REQUEST_CSVS`), if
+    there is one. The companion's own reference runs (a leaderboard always runs ``ccl_tcl``) must equal the
+    main CSV's, run for run, and are dropped: every score stays paired with the same reference runs."""
+    folder = Path(RESULTS_DIR if folder is None else folder)
+    rows = read_results_csv(folder / csv_name)
+    extra = ON_REQUEST_CSVS.get(csv_name)
+    if extra is None or not (folder / extra).is_file():
+        return rows
+    from ..scoring import REFERENCE_POLICY
+
+    ref = {(r["scenario"], r["seed"]): r for r in rows if r["policy"] == REFERENCE_POLICY}
+    have = {(r["policy"], r["scenario"], r["seed"]) for r in rows}
+    for r in read_results_csv(folder / extra):
+        key = (r["scenario"], r["seed"])
+        if r["policy"] == REFERENCE_POLICY:
+            mine = ref.get(key)
+            if mine is None or any(mine[k] != r[k] for k in ("scenario_hash", "score", "tracking_mae_pct",
+                                                               "thrust_spread_kn", "thrust_del_kn")):
+                raise ValueError(f"{extra}: its {REFERENCE_POLICY} run on {key[0]} seed {key[1]} is not {csv_name}'s: "
+                                 "regenerate both with the same code, scenarios and seeds")
+        elif (r["policy"], *key) not in have:
+            rows.append(r)
+    return rows
+
+
 def _privileged(rows: Sequence[dict[str, Any]]) -> set[str]:
     from baselines import BASELINES
 
@@ -62,7 +96,7 @@ def _privileged(rows: Sequence[dict[str, Any]]) -> set[str]:
 
 def _lines(fn: Callable[..., list[str]], csv_name: str, *args: Any) -> Callable[[], str]:
     def make() -> str:
-        rows = read_results_csv(RESULTS_DIR / csv_name)
+        rows = committed_rows(csv_name)
         return "\n".join(fn(rows, *args, privileged=_privileged(rows))).rstrip() + "\n"
     return make
 
@@ -71,7 +105,7 @@ def _headroom(csv_name: str, group: str) -> Callable[[], str]:
     def make() -> str:
         from baselines import BASELINES
 
-        rows = read_results_csv(RESULTS_DIR / csv_name)
+        rows = committed_rows(csv_name)
         return "\n".join(headroom_markdown(rows, group, set(BASELINES), privileged=_privileged(rows))).rstrip() + "\n"
     return make
 
@@ -130,7 +164,7 @@ def write_figures(folder: str | Path = FIGURES_DIR) -> list[Path]:
     what the leaderboard draws into its ``plots/``, from ``docs/results/leaderboard.csv``."""
     from .leaderboard import write_pareto_plots
 
-    rows = [r for r in read_results_csv(RESULTS_DIR / "leaderboard.csv") if r.get("group") == "test"]
+    rows = [r for r in committed_rows("leaderboard.csv") if r.get("group") == "test"]
     return write_pareto_plots(rows, Path(folder), _privileged(rows))
 
 

@@ -1,0 +1,69 @@
+"""The headroom table, the Pareto points and the committed on-request rows (apc_env.app.results, apc_env.app.readme)."""
+
+from __future__ import annotations
+
+import pytest
+
+from apc_env.app.readme import committed_rows, read_results_csv
+from apc_env.app.results import headroom_markdown, headroom_table, pareto_points, write_results_csv
+
+TIERS = {"s_easy": "easy", "s_field": "field"}
+BASELINES = {"ccl_tcl", "teq", "prop", "search"}
+
+
+def _rows(offsets: dict[str, float]) -> list[dict]:
+    """Runs of each policy on two scenarios x 3 seeds: the score is teq's plus the policy's offset."""
+    rows = []
+    for sc, tier in TIERS.items():
+        for seed in range(3):
+            base = 150.0 + 3.0 * seed + (10.0 if tier == "field" else 0.0)
+            for policy, off in offsets.items():
+                rows.append({"policy": policy, "scenario": sc, "seed": seed, "tier": tier, "group": "test",
+                             "score": base + off, "tracking_rmse_w": 1e3 * (1 + off % 7), "thrust_spread_kn": 20.0 - off})
+    return rows
+
+
+def test_headroom_pairs_the_ceiling_and_the_best_agent_with_the_best_baseline():
+    rows = _rows({"ccl_tcl": -50.0, "prop": -20.0, "teq": 0.0, "search": 6.0, "agent_a": 1.5, "agent_b": -3.0})
+    table = {e["tier"]: e for e in headroom_table(rows, "test", BASELINES, privileged={"search"})}
+    assert list(table) == ["easy", "field", "overall"]
+    for e in table.values():
+        assert e["best"] == "teq" and e["agent"] == "agent_a"
+        assert e["ceiling"] == pytest.approx((6.0, 6.0, 6.0)) and e["agent_gain"] == pytest.approx((1.5, 1.5, 1.5))
+    text = "\n".join(headroom_markdown(rows, "test", BASELINES, privileged={"search"}))
+    assert "| easy | `teq` (153.0) | +6.0 [+6.0, +6.0] | `agent_a` | +1.5 [+1.5, +1.5] | 25 % |" in text
+
+
+def test_headroom_without_a_ceiling_or_agents_says_so():
+    rows = _rows({"ccl_tcl": -50.0, "teq": 0.0})
+    e = headroom_table(rows, "test", BASELINES)[0]
+    assert e["ceiling"] is None and e["agent"] is None
+    assert "| easy | `teq` (153.0) | — | — | — | — |" in "\n".join(headroom_markdown(rows, "test", BASELINES))
+
+
+def test_pareto_front_is_the_policies_no_other_beats_on_both_axes():
+    rows = []
+    for policy, (x, y) in {"a": (1.0, 10.0), "b": (2.0, 5.0), "c": (3.0, 6.0), "d": (0.5, 20.0), "e": (1.0, 12.0)}.items():
+        rows.append({"policy": policy, "scenario": "s", "seed": 0, "tier": "easy", "group": "test",
+                     "tracking_rmse_w": x, "thrust_spread_kn": y})
+    points = pareto_points(rows)
+    assert set(points) == {"easy", "overall"}
+    front = {p["policy"] for p in points["easy"] if p["front"]}
+    assert front == {"a", "b", "d"}  # c is beaten by b on both, e by a on both
+
+
+def test_on_request_rows_are_read_beside_the_committed_ones(tmp_path):
+    main = _rows({"ccl_tcl": -50.0, "teq": 0.0})
+    extra = _rows({"ccl_tcl": -50.0, "search": 6.0})
+    for r in main + extra:
+        r.update({"scenario_hash": "h", "tracking_mae_pct": 0.01, "thrust_del_kn": 30.0})
+    write_results_csv(main, tmp_path / "leaderboard.csv")
+    write_results_csv(extra, tmp_path / "ceiling.csv")
+    rows = committed_rows("leaderboard.csv", tmp_path)
+    assert sorted({r["policy"] for r in rows}) == ["ccl_tcl", "search", "teq"]
+    assert len(rows) == len(main) + len(extra) // 2  # the companion's reference runs are the main CSV's
+    extra[0]["score"] += 1e-9  # another reference run: the scores would not be paired with the same runs
+    write_results_csv(extra, tmp_path / "ceiling.csv")
+    with pytest.raises(ValueError, match="ceiling.csv: its ccl_tcl run on s_easy seed 0 is not leaderboard.csv's"):
+        committed_rows("leaderboard.csv", tmp_path)
+    assert len(read_results_csv(tmp_path / "leaderboard.csv")) == len(main)
