@@ -46,6 +46,7 @@ nav:
   - Baselines: baselines.md
   - RL agents and training: agents.md
   - Results: leaderboard.md
+  - The ceiling: ceiling.md
   - Physics:
       - The physics: physics.md
       - The paper's results: paper.md

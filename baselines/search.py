@@ -85,13 +85,13 @@ class SearchParams:
 
     base: str = "teq_ccl_ff"
     """The base policy, a baseline's name: the search's residuals act on its demands."""
-    horizon_s: float = 3.0
+    horizon_s: float = 5.0
     """How far each candidate is rolled forward (clipped at the episode's end)."""
     replan_s: float = 1.0
     """How often a new plan is made; the chosen candidate acts in between."""
-    gains_w_per_n: tuple[float, ...] = (0.0, 20.0, 40.0)
+    gains_w_per_n: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)
     """The thrust-feedback gains of the candidates (W of demand per N of thrust deviation)."""
-    offsets: int = 0
+    offsets: int = 8
     """Random-shooting candidates per plan besides the gain grid: a gain of the grid and a zero-sum offset."""
     offset_std_w: float = 50e3
     """Standard deviation of the offsets' per-turbine draws (W)."""
@@ -99,7 +99,7 @@ class SearchParams:
     """Cross-entropy refinements per plan after the first round of candidates."""
     elites: int = 4
     """Candidates kept per farm in each cross-entropy iteration."""
-    objective: str = "reward"
+    objective: str = "score"
     """What a candidate's rollout is scored by: ``"reward"``, the sum of the env's reward (the primary
     score's per-step form, :func:`apc_env.scoring.step_reward`); or ``"score"``, the same terms weighted
     by the primary score's own marginal rates at the base policy's episode (:func:`score_weights`)."""

@@ -19,7 +19,8 @@ SHORT = {"episode_s": 40.0, "signal_start_s": 5.0, "eval_start_s": 5.0}
 def test_a_plan_is_the_future_it_predicted(scenario):
     """With the plan held for its whole horizon, the rewards the env then gives add up, to the bit, to what the
     rollout of the chosen candidate predicted (the rollouts are the true future: SCADA noise, held set points)."""
-    policy_cls = search_policy(gains_w_per_n=(0.0, 20.0, 60.0), horizon_s=2.0, replan_s=2.0)
+    policy_cls = search_policy(gains_w_per_n=(0.0, 20.0, 60.0), horizon_s=2.0, replan_s=2.0, offsets=2,
+                               objective="reward")
     env = WakedFarmVectorEnv(2, scenario=scenario, privileged=True, **SHORT)
     policy = policy_cls(env.obs_layout)
     policy.bind([env])
@@ -42,7 +43,7 @@ def test_a_plan_is_the_future_it_predicted(scenario):
 
 def test_only_the_base_is_the_base_bitwise():
     """A search with no candidate but the base acts as the base policy, run for run."""
-    only_base = search_policy(gains_w_per_n=(0.0,))
+    only_base = search_policy(gains_w_per_n=(0.0,), offsets=0)
     kw = {**SHORT, "privileged": True}
     a = evaluate(only_base, "val_easy", [10000], env_kwargs=kw)[0]
     b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
@@ -51,7 +52,7 @@ def test_only_the_base_is_the_base_bitwise():
 
 def test_the_search_beats_its_base_through_the_evaluation_path():
     kw = {**SHORT, "privileged": True}
-    a = evaluate(search_policy(objective="score"), "val_easy", [10000], env_kwargs=kw)[0]
+    a = evaluate(SearchPolicy, "val_easy", [10000], env_kwargs=kw)[0]  # the shipped settings
     b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
     assert a.metrics["thrust_spread_kn"] < b.metrics["thrust_spread_kn"]
 
