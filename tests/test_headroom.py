@@ -56,14 +56,15 @@ def test_on_request_rows_are_read_beside_the_committed_ones(tmp_path):
     main = _rows({"ccl_tcl": -50.0, "teq": 0.0})
     extra = _rows({"ccl_tcl": -50.0, "search": 6.0})
     for r in main + extra:
-        r.update({"scenario_hash": "h", "tracking_mae_pct": 0.01, "thrust_del_kn": 30.0})
+        r.update({"scenario_hash": "h", "suite": "s", "env_id": "e", "score_version": "v", "tracking_mae_pct": 0.01,
+                  "thrust_del_kn": 30.0, "pitch_travel_deg_s": 0.1, "tracking_1min_max_pct": 0.1})
     write_results_csv(main, tmp_path / "leaderboard.csv")
     write_results_csv(extra, tmp_path / "ceiling.csv")
     rows = committed_rows("leaderboard.csv", tmp_path)
     assert sorted({r["policy"] for r in rows}) == ["ccl_tcl", "search", "teq"]
     assert len(rows) == len(main) + len(extra) // 2  # the companion's reference runs are the main CSV's
-    extra[0]["score"] += 1e-9  # another reference run: the scores would not be paired with the same runs
+    extra[0]["scenario_hash"] = "other"  # another scenario: not the same experiment
     write_results_csv(extra, tmp_path / "ceiling.csv")
-    with pytest.raises(ValueError, match="ceiling.csv: its ccl_tcl run on s_easy seed 0 is not leaderboard.csv's"):
+    with pytest.raises(ValueError, match="ceiling.csv: its ccl_tcl run on s_easy seed 0 is not of leaderboard.csv's"):
         committed_rows("leaderboard.csv", tmp_path)
     assert len(read_results_csv(tmp_path / "leaderboard.csv")) == len(main)

@@ -64,28 +64,38 @@ request: ``apc-bench leaderboard --policies search``), read beside each results 
 
 def committed_rows(csv_name: str, folder: str | Path | None = None) -> list[dict[str, Any]]:
     """The rows of a committed results CSV and of its on-request companion (:data:`ON_REQUEST_CSVS`), if
-    there is one. The companion's own reference runs (a leaderboard always runs ``ccl_tcl``) must equal the
-    main CSV's, run for run, and are dropped: every score stays paired with the same reference runs."""
+    there is one.
+
+    The companion must be of the same experiment: its reference runs (a leaderboard always runs
+    ``ccl_tcl``) on the same scenarios, seeds, scenario hashes, suite, env and score versions as the
+    main CSV's (ValueError otherwise). They are dropped and the companion's rows scored again against
+    the main CSV's reference runs, so that every score is paired with the same runs. (A run repeated on
+    another CPU can differ in the last bits where turbines saturate, so the two are not compared number
+    by number.)"""
     folder = Path(RESULTS_DIR if folder is None else folder)
     rows = read_results_csv(folder / csv_name)
     extra = ON_REQUEST_CSVS.get(csv_name)
     if extra is None or not (folder / extra).is_file():
         return rows
     from ..scoring import REFERENCE_POLICY
+    from .results import add_scores
 
     ref = {(r["scenario"], r["seed"]): r for r in rows if r["policy"] == REFERENCE_POLICY}
     have = {(r["policy"], r["scenario"], r["seed"]) for r in rows}
+    added = []
     for r in read_results_csv(folder / extra):
         key = (r["scenario"], r["seed"])
         if r["policy"] == REFERENCE_POLICY:
             mine = ref.get(key)
-            if mine is None or any(mine[k] != r[k] for k in ("scenario_hash", "score", "tracking_mae_pct",
-                                                               "thrust_spread_kn", "thrust_del_kn")):
-                raise ValueError(f"{extra}: its {REFERENCE_POLICY} run on {key[0]} seed {key[1]} is not {csv_name}'s: "
-                                 "regenerate both with the same code, scenarios and seeds")
+            if mine is None or any(mine[k] != r[k] for k in ("scenario_hash", "suite", "env_id", "score_version")):
+                raise ValueError(f"{extra}: its {REFERENCE_POLICY} run on {key[0]} seed {key[1]} is not of {csv_name}'s "
+                                 "experiment (scenario, seed, suite, env or score version): regenerate it with the "
+                                 "same code, scenarios and seeds")
         elif (r["policy"], *key) not in have:
-            rows.append(r)
-    return rows
+            added.append(r)
+    scenarios = {r["scenario"] for r in added}
+    scored = add_scores([*(r for r in rows if r["policy"] == REFERENCE_POLICY and r["scenario"] in scenarios), *added])
+    return rows + [r for r in scored if r["policy"] != REFERENCE_POLICY]
 
 
 def _privileged(rows: Sequence[dict[str, Any]]) -> set[str]:
