@@ -18,7 +18,7 @@ from typing import Any
 import numpy as np
 from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
-from matplotlib.ticker import FuncFormatter
+from matplotlib.ticker import FuncFormatter, NullFormatter
 
 from ..safeio import atomic_output
 
@@ -131,7 +131,8 @@ def pareto_plot(points: Sequence[Mapping[str, Any]], path: str | Path, title: st
     ax.margins(x=0.08, y=0.08)
     plain = FuncFormatter(lambda v, _: f"{v:g}")
     ax.xaxis.set_major_formatter(plain)
-    ax.xaxis.set_minor_formatter(plain)
+    lo, hi = ax.get_xlim()
+    ax.xaxis.set_minor_formatter(plain if hi / lo < 30 else NullFormatter())  # minor labels only where they fit
     ax.tick_params(axis="x", which="both", labelsize="small")
     ax.set_xlabel("tracking RMSE (kW, log scale; lower is better)")
     ax.set_ylabel("thrust spread (kN; lower is better)")
