@@ -192,6 +192,10 @@ class SearchPolicy(BaselinePolicy):
     # ------------------------------------------------------------------ the planner hook
     def bind(self, envs: list[Any]) -> None:
         """Take the vector envs whose sub-envs, in order, are the rows of the observations to come."""
+        modes = {getattr(env, "action_mode", "demand") for env in envs}
+        if modes - {"demand"}:
+            raise ValueError(f"search: acts in the demand action mode (its base's and residuals' demands), "
+                             f"the envs have {sorted(modes)}")
         for r in self._rollouts:
             r.close()
         calibrate = self.params.objective == "score"
