@@ -3,17 +3,19 @@
 Every ``replan_s`` it takes the env's exact state (:meth:`WakedFarmVectorEnv.snapshot` of
 each farm, replicated once per candidate), rolls every candidate of every farm forward
 ``horizon_s`` in **one** batch of the native vector env (the true future reference, inflow,
-wakes, events and SCADA noise: everything the simulator would do), scores each by the sum
-of the env's own reward (:func:`apc_env.scoring.step_reward`, the primary score's per-step
-form) and keeps, per farm, the best; that candidate then acts until the next plan
-(receding horizon). A candidate is a residual on a base policy (a non-learned baseline,
-given by name):
+wakes, events and SCADA noise: everything the simulator would do), scores each by the env's
+own per-step reward terms (:func:`apc_env.scoring.step_reward`, the primary score's per-step
+form) summed over the horizon, weighted by the score's marginal rates at the base's episode
+(``objective="score"``, the shipped setting, :func:`score_weights`) or not (``"reward"``),
+and keeps, per farm, the best; that candidate then acts until the next plan (receding
+horizon). A candidate is a residual on a base policy (a non-learned baseline, given by name):
 
-    demand_i = base_i + g (mean_on F - F_i) + delta_i,   capped at c x available power
+    demand_i = base_i + g (mean_on F - F_i) + delta_i,   at most c x available power
 
 with F the **exact** thrusts (no SCADA delay or noise: the search may read the true state),
 g a thrust-feedback gain in W/N and delta a zero-sum per-turbine offset, both summing to
-zero over the turbines in service, so the farm total is the base's. The base itself
+zero over the turbines in service, so the farm total is the base's (where no cap binds; the
+cap never cuts below the base's own demand). The base itself
 (g = 0, delta = 0) is always candidate 0 and wins ties, so a plan never scores below the
 base over its horizon. The gains are a fixed grid; the offsets are random shooting
 (``offsets`` draws per plan, from the policy's own seeded generator), refined by
@@ -43,7 +45,7 @@ from apc_env.scoring import LOAD_TERMS
 
 from .base import BaselinePolicy
 
-__all__ = ["SearchParams", "SearchPolicy"]
+__all__ = ["OBJECTIVES", "SearchParams", "SearchPolicy", "score_weights", "search_policy"]
 
 
 OBJECTIVES = ("reward", "score")
