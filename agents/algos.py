@@ -7,13 +7,19 @@ script is imported when it is needed (:func:`script`).
 A script module provides:
 
 - ``Args``: its hyperparameters, a dataclass extending :class:`agents.common.BaseArgs`
-  (every field required in a config file);
+  (every field required in a config file); its ``validate()`` reads no file (it also checks
+  a saved model's config), its ``check_scenarios()`` the checks that need the scenario files
+  (run before training only);
 - ``main(args, out_dir, resume=False, progress=True, callbacks=None) -> Path``: train into a
   run folder (:mod:`agents.runner`) and return the saved model folder;
 - ``build_network(args, observation_space, action_space)``: the policy network, built from
   the config alone (an object with SB3's ``predict(obs, deterministic=...)``, an
   ``observation_space`` and torch's ``state_dict``/``load_state_dict``), into which a saved
   model's tensors are loaded (:mod:`agents.loading`): no SB3 ``load``, nothing unpickled;
+- ``parameter_count(args, observation_shape, action_shape)``: the number of parameters
+  ``build_network`` will allocate, computed from the config alone, so that a saved model's
+  declared sizes are checked before anything is built (:data:`agents.limits.MAX_PARAMETERS`;
+  ``tests/test_model_files.py`` holds each script's count to its built network);
 - ``make_policy(args, network, layout, normalizer, positions=None, name="agent")``: the
   benchmark policy around a network (features, normalisation, residual composition).
 

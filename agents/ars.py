@@ -47,11 +47,12 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from .common import EVAL_SEED_MIN, BaseArgs
+from .common import EVAL_SEED_MIN, BaseArgs, mlp_parameters
 from .normalization import NORM_EPSILON, ObsNormalizer, merge_moments, observation_stats
 from .ppo_ma import eval_policy, make_policy  # the shared network acts for each turbine as ppo-ma's does
 
-__all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy"]
+__all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy",
+           "parameter_count"]
 """The script protocol of agents.algos."""
 
 @dataclass
@@ -161,6 +162,11 @@ class SharedNetwork(nn.Module):
 def build_network(args: Args, observation_space, action_space) -> SharedNetwork:
     """The shared network as the config describes it (its hidden layers drawn from torch's generator)."""
     return SharedNetwork(observation_space, args.net_arch)
+
+
+def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:
+    """The parameters of :func:`build_network`'s network, from the config and the spaces alone."""
+    return mlp_parameters([int(np.prod(observation_shape)), *args.net_arch, 1])
 
 
 # ---------------------------------------------------------------------------- training
@@ -303,9 +309,24 @@ class Trainer:
                 "num_timesteps": self.num_timesteps, "rng": self.rng}
 
     def load_state(self, saved: dict[str, Any]) -> None:
-        self.stats.mean, self.stats.var = np.asarray(saved["mean"], np.float64), np.asarray(saved["var"], np.float64)
-        self.stats.count = float(saved["count"])
-        self.iterations, self.num_timesteps = int(saved["iterations"]), int(saved["num_timesteps"])
+        """Set :meth:`state`'s values back; ValueError unless they fit (statistics of the features' size,
+        finite, variances and counts non-negative; counters non-negative integers)."""
+        size = self.stats.mean.shape
+        for key in ("mean", "var"):
+            value = saved[key]
+            if not isinstance(value, np.ndarray) or value.shape != size or value.dtype != np.float64:
+                raise ValueError(f"model.{key}: expected float64 statistics of shape {size}")
+            if not np.isfinite(value).all() or (key == "var" and (value < 0).any()):
+                raise ValueError(f"model.{key}: non-finite values or a negative variance")
+        count = saved["count"]
+        if isinstance(count, bool) or not isinstance(count, (int, float)) or not 0 <= count < float("inf"):
+            raise ValueError("model.count: expected a non-negative number")
+        for key in ("iterations", "num_timesteps"):
+            if type(saved[key]) is not int or saved[key] < 0:
+                raise ValueError(f"model.{key}: expected a non-negative integer")
+        self.stats.mean, self.stats.var = saved["mean"].copy(), saved["var"].copy()
+        self.stats.count = float(count)
+        self.iterations, self.num_timesteps = saved["iterations"], saved["num_timesteps"]
 
     def save_model(self, path: Path, algo: str = "ars") -> Path:
         from .modelfile import save_model
@@ -326,7 +347,11 @@ class Trainer:
         from .modelfile import load_tensors_into
 
         load_tensors_into(self.network, ckpt.policy, ckpt.model.policy_file)
-        self.load_state(ckpt_format.plain_state(ckpt, self.state()))
+        state = ckpt_format.plain_state(ckpt, self.state())
+        try:
+            self.load_state(state)
+        except ValueError as err:
+            raise ckpt_format.ModelFileError(f"{ckpt.path / ckpt_format.STATE_FILE}: does not fit the run ({err})") from None
 
     def close(self) -> None:
         for venv in self.venvs:

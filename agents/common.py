@@ -14,6 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from apc_env.safeio import excerpt
+
+from . import limits
 from .features import check_frame_stack, check_obs_features
 from .wrappers import ACTION_MODES, check_action_mode, check_reward_transform
 
@@ -80,7 +83,8 @@ class BaseArgs:
     """how many of the latest checkpoints to keep (older ones are deleted)"""
 
     def validate(self) -> None:
-        """Range checks (the config loader calls this and names the file on error)."""
+        """Range checks (the config loader calls this and names the file on error). They read no file: a saved
+        model's config is validated by them too, and loading a model reads nothing outside its folder."""
         check_action_mode(self.action_mode)
         check_obs_features(self.obs_features)
         check_frame_stack(self.frame_stack)
@@ -102,10 +106,13 @@ class BaseArgs:
             raise ValueError(f"seed: training farms are seeded seed .. seed + num_envs - 1, which must lie in [0, {EVAL_SEED_MIN})")
         if not self.eval_seeds or min(self.eval_seeds) < EVAL_SEED_MIN:
             raise ValueError(f"eval_seeds: need at least one, all >= {EVAL_SEED_MIN} (held out from training)")
-        if min(self.net_arch, default=1) < 1:
-            raise ValueError(f"net_arch: hidden layer sizes must be positive ([] is a linear policy), got {self.net_arch}")
+        check_net_arch(self.net_arch)
         if self.clip_obs <= 0:
             raise ValueError("clip_obs must be > 0")
+
+    def check_scenarios(self) -> None:
+        """The checks that need the training or evaluation scenarios' files (ValueError, one line): run before
+        training (:func:`agents.train.resolve_args`), never when a saved model is loaded. None here."""
 
     def scenarios(self) -> list[str]:
         """The training scenarios as a list."""
@@ -114,6 +121,18 @@ class BaseArgs:
     def env_kwargs(self, scenario: str | None = None) -> dict[str, Any]:
         """Keywords of a training env (env version, scenario, overrides): of ``scenario``, or of the first."""
         return {"version": env_version(), "scenario": scenario or self.scenarios()[0], **self.scenario_overrides}
+
+
+def check_net_arch(net_arch: list[int], key: str = "net_arch") -> None:
+    """ValueError unless ``net_arch`` is at most MAX_LAYERS hidden layers of 1 to MAX_LAYER_WIDTH units."""
+    if len(net_arch) > limits.MAX_LAYERS or not all(1 <= w <= limits.MAX_LAYER_WIDTH for w in net_arch):
+        raise ValueError(f"{key}: at most {limits.MAX_LAYERS} hidden layers of 1 to {limits.MAX_LAYER_WIDTH:,} units "
+                         f"([] is a linear policy), got {excerpt(net_arch, 60)}")
+
+
+def mlp_parameters(sizes: list[int]) -> int:
+    """The weights and biases of a chain of linear layers of these sizes (input, hidden ..., output)."""
+    return sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
 
 
 def env_version() -> int:
@@ -125,7 +144,8 @@ def env_version() -> int:
     return version(ENV_ID)
 
 
-__all__ = ["ACTION_MODES", "BaseArgs", "EVAL_SEED_MIN", "eval_policy", "make_env", "make_policy", "seed_everything"]
+__all__ = ["ACTION_MODES", "BaseArgs", "EVAL_SEED_MIN", "check_net_arch", "eval_policy", "make_env", "make_policy",
+           "mlp_parameters", "seed_everything"]
 
 
 def seed_everything(seed: int, torch_threads: int = 1, deterministic: bool = True) -> None:

@@ -19,6 +19,7 @@ settings (action mode, normalisation) that :mod:`agents.loading` needs.
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
 from pathlib import Path
@@ -26,6 +27,7 @@ from typing import Any, TypeVar
 
 import yaml
 
+from apc_env.safeio import excerpt
 from apc_env.strict import read_yaml as _read_yaml
 
 from .algos import ALGORITHMS
@@ -77,14 +79,14 @@ def load_config(path: str | Path, args_cls: type[T], algo: str | None = None) ->
                          f"load (its observation and reward differ): retrain on {ENV_ID!r}")
     unknown = sorted(set(data) - {"version", "algo", ENV_ID})
     if unknown:
-        raise ValueError(f"{where}: unknown key {unknown[0]!r} (expected version, algo and {ENV_ID!r})")
+        raise ValueError(f"{where}: unknown key {_q(unknown[0])} (expected version, algo and {ENV_ID!r})")
     for key in ("version", "algo", ENV_ID):
         if key not in data:
             raise ValueError(f"{where}: missing key {key!r}")
-    if data["version"] != CONFIG_VERSION:
-        raise ValueError(f"{where}: version: expected {CONFIG_VERSION}, got {data['version']!r}")
-    if data["algo"] not in ALGORITHMS:
-        raise ValueError(f"{where}: algo: expected one of {', '.join(ALGORITHMS)}, got {data['algo']!r}")
+    if type(data["version"]) is not int or data["version"] != CONFIG_VERSION:
+        raise ValueError(f"{where}: version: expected {CONFIG_VERSION}, got {excerpt(data['version'], 40)}")
+    if not isinstance(data["algo"], str) or data["algo"] not in ALGORITHMS:
+        raise ValueError(f"{where}: algo: expected one of {', '.join(ALGORITHMS)}, got {excerpt(data['algo'], 40)}")
     if algo is not None and data["algo"] != algo:
         raise ValueError(f"{where}: algo: the file is for {data['algo']!r}, not {algo!r}")
     return data["algo"], from_dict(args_cls, data[ENV_ID], where=f"{where}: {ENV_ID}")
@@ -97,7 +99,7 @@ def from_dict(args_cls: type[T], data: Any, where: str = "config") -> T:
     fields = {f.name: f for f in dataclasses.fields(args_cls)}
     for key in data:
         if key not in fields:
-            raise ValueError(f"{where}: unknown key {key!r}")
+            raise ValueError(f"{where}: unknown key {_q(key)}")
     for key in fields:
         if key not in data:
             raise ValueError(f"{where}: missing key {key!r}")
@@ -109,8 +111,17 @@ def from_dict(args_cls: type[T], data: Any, where: str = "config") -> T:
         try:
             check()
         except ValueError as err:
-            raise ValueError(f"{where}: {err}") from None
+            raise ValueError(f"{where}: {excerpt(str(err), 300)}") from None
     return args
+
+
+def _is_algo(value: Any) -> bool:
+    return isinstance(value, str) and value in ALGORITHMS
+
+
+def _q(key: Any) -> str:
+    """A key read from a file, quoted and bounded for a message."""
+    return f"'{excerpt(key, 60)}'" if isinstance(key, str) else excerpt(key, 60)
 
 
 def _check_type(where: str, value: Any, hint: Any) -> Any:
@@ -128,23 +139,23 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
                 return _check_type(where, value, option)
             except ValueError as err:
                 errors.append(str(err))
-        raise ValueError(errors[0] if len(errors) == 1 else f"{where}: {value!r} matches none of {hint}")
+        raise ValueError(errors[0] if len(errors) == 1 else f"{where}: {excerpt(value, 60)} matches none of {hint}")
     if origin is list:
         if not isinstance(value, list):
-            raise ValueError(f"{where}: expected a list, got {value!r}")
+            raise ValueError(f"{where}: expected a list, got {excerpt(value, 60)}")
         (item,) = typing.get_args(hint)
         return [_check_type(f"{where}[{i}]", v, item) for i, v in enumerate(value)]
     if origin is dict or hint is dict:
         if not isinstance(value, dict):
-            raise ValueError(f"{where}: expected a mapping, got {value!r}")
+            raise ValueError(f"{where}: expected a mapping, got {excerpt(value, 60)}")
         return dict(value)
     if hint is bool:
         if not isinstance(value, bool):
-            raise ValueError(f"{where}: expected true or false, got {value!r}")
+            raise ValueError(f"{where}: expected true or false, got {excerpt(value, 60)}")
         return value
     if hint is int:
         if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: expected an integer, got {value!r}")
+            raise ValueError(f"{where}: expected an integer, got {excerpt(value, 60)}")
         return value
     if hint is float:
         if isinstance(value, bool) or not isinstance(value, (int, float)):
@@ -155,11 +166,17 @@ def _check_type(where: str, value: Any, hint: Any) -> Any:
                     hint = " (YAML 1.1 reads 1e-4 as a string: write 0.0001 or 1.0e-4)"
                 except ValueError:
                     pass
-            raise ValueError(f"{where}: expected a number, got {value!r}{hint}")
-        return float(value)
+            raise ValueError(f"{where}: expected a number, got {excerpt(value, 60)}{hint}")
+        try:
+            number = float(value)
+        except OverflowError:
+            number = math.inf
+        if not math.isfinite(number):
+            raise ValueError(f"{where}: expected a finite number, got {excerpt(value, 30)}")
+        return number
     if hint is str:
         if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {value!r}")
+            raise ValueError(f"{where}: expected a string, got {excerpt(value, 60)}")
         return value
     raise TypeError(f"{where}: unsupported field type {hint}")
 
@@ -181,7 +198,7 @@ def read_saved_config(run_dir: str | Path) -> dict[str, Any]:
     if not path.is_file():
         raise ValueError(f"{run_dir}: no config.yaml (a run and a saved model keep their config there)")
     data = read_yaml(path)
-    if not isinstance(data, dict) or data.get("algo") not in ALGORITHMS or not isinstance(data.get(ENV_ID), dict):
+    if not isinstance(data, dict) or not _is_algo(data.get("algo")) or not isinstance(data.get(ENV_ID), dict):
         raise ValueError(f"{path}: not an agent config (needs 'algo' and an {ENV_ID!r} block)")
     return data
 
@@ -199,6 +216,6 @@ def load_agent_config(path: str | Path) -> tuple[str, Any]:
     from .algos import args_class
 
     data = read_yaml(path)
-    if not isinstance(data, dict) or data.get("algo") not in ALGORITHMS:
+    if not isinstance(data, dict) or not _is_algo(data.get("algo")):
         raise ValueError(f"config '{path}': not an agent config (needs 'algo: {' | '.join(ALGORITHMS)}')")
     return load_config(path, args_class(data["algo"]))

@@ -9,7 +9,12 @@ the observation statistics from ``vecnormalize.npz`` (``allow_pickle=False``). N
 
 Everything a file can get wrong is a one-line :class:`~agents.safefiles.ModelFileError`: a
 legacy SB3 zip (with the command that converts it), a missing config, an extra file, a
-tensor that does not fit the network the config describes.
+file that is not a regular file inside the folder, a declared size beyond
+:mod:`agents.limits`, a tensor that does not fit the network the config describes, a NaN
+weight, statistics of the wrong shape or a negative variance. Every size is checked before
+it is allocated: the network's parameter count before it is built, the safetensors header
+before the tensors are read (:func:`agents.modelfile.read_model`, :mod:`agents.safefiles`).
+Nothing outside the folder is read (the config's training scenarios are not opened).
 """
 
 from __future__ import annotations
@@ -24,9 +29,9 @@ from apc_env.envs.observation import ObservationLayout
 
 from .algos import algorithm, script
 from .config import ENV_ID
-from .modelfile import ModelFolder, load_tensors_into, read_model
+from .modelfile import NORM_FILE, ModelFolder, load_tensors_into, read_model, read_policy_tensors
 from .normalization import ObsNormalizer
-from .safefiles import ModelFileError, read_tensors
+from .safefiles import ModelFileError, member
 
 __all__ = ["build_network", "load_network", "load_policy", "policy_info"]
 
@@ -45,7 +50,7 @@ def load_network(path: str | Path) -> tuple[ModelFolder, Any]:
     """``(folder, network)`` of a saved model: checked, rebuilt from its config, its tensors loaded."""
     folder = read_model(path)
     network = build_network(folder)
-    load_tensors_into(network, read_tensors(folder.policy_file), folder.policy_file)
+    load_tensors_into(network, read_policy_tensors(folder, network), folder.policy_file)
     network.set_training_mode(False)
     return folder, network
 
@@ -53,7 +58,7 @@ def load_network(path: str | Path) -> tuple[ModelFolder, Any]:
 def _normalizer(folder: ModelFolder) -> ObsNormalizer | None:
     if folder.norm_file is None:
         return None
-    return ObsNormalizer.from_file(folder.norm_file)
+    return ObsNormalizer.from_file(member(folder.path, NORM_FILE), folder.args, folder.observation_shape)
 
 
 def policy_info(path: str | Path) -> dict[str, Any]:

@@ -12,22 +12,35 @@ To load, the network is rebuilt from ``config.yaml`` by the algorithm's script
 (:mod:`agents.algos`) and the tensors are loaded into it (:mod:`agents.loading`); SB3's
 ``load`` is never called. :func:`read_model` refuses, with a one-line
 :class:`~agents.safefiles.ModelFileError` naming the file, anything the format does not
-hold: a missing or an extra file, an unknown key, a YAML tag, a pickled array, safetensors
-metadata. SB3 zips of earlier versions are converted once by ``apc-bench convert-model``
+hold: a missing or an extra file, a file that is not a regular file inside the folder (a
+FIFO, a device, a link out of it), an unknown key, a YAML tag, a pickled array, safetensors
+metadata, a size beyond :mod:`agents.limits` (the spaces, the layers, the network's
+parameter count, every file), ``model.json`` and ``config.yaml`` that disagree. The tensors
+(:func:`read_policy_tensors`) must then be exactly the rebuilt network's, in name, dtype and
+shape (checked on the safetensors header, before the data are read) and finite; the
+statistics (:func:`agents.normalization.read_stats`) finite, of the observation's shape,
+their settings the config's. Loading reads nothing outside the folder: not even the
+training scenarios its config names. SB3 zips of earlier versions are converted once by ``apc-bench convert-model``
 (:mod:`agents.convert`), which says that it unpickles.
 """
 
 from __future__ import annotations
 
+import math
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from apc_env.safeio import UnsafeFileError, check_path_text, excerpt, open_regular
+
+from . import limits
+from .algos import script
 from .config import read_run_config, save_config
 from .normalization import FILE_NAME as NORM_FILE
 from .normalization import save_vecnormalize
-from .safefiles import ModelFileError, check_entries, read_json, write_json, write_tensors
+from .safefiles import (ModelFileError, check_entries, check_finite, entries, member, quoted, read_json, read_tensors,
+                        write_json, write_tensors)
 
 FORMAT = "apc-bench model"
 FORMAT_VERSION = 1
@@ -73,13 +86,18 @@ def expected_files(args: Any) -> set[str]:
     return {META_FILE, CONFIG_FILE, POLICY_FILE} | ({NORM_FILE} if normalises(args) else set())
 
 
+def _head(path: Path, size: int) -> bytes:
+    """The first ``size`` bytes of a regular file (b"" for anything else: a FIFO is not waited for)."""
+    try:
+        with open_regular(path, 1 << 62, "file") as f:
+            return f.read(size)
+    except (UnsafeFileError, OSError):
+        return b""
+
+
 def is_legacy_zip(path: Path) -> bool:
     """True for a zip file (an SB3 model zip of apc-bench 0.1), judged by its first bytes only."""
-    try:
-        with open(path, "rb") as f:
-            return f.read(4) == _ZIP_MAGIC
-    except OSError:
-        return False
+    return _head(path, 4) == _ZIP_MAGIC
 
 
 def legacy_message(path: Path) -> str:
@@ -89,38 +107,54 @@ def legacy_message(path: Path) -> str:
 
 
 def model_dir(path: str | Path) -> Path:
-    """The model folder of ``path``: a model folder itself, or a run folder holding ``model/``."""
+    """The model folder of ``path``: a model folder itself, or a run folder holding ``model/`` (not a link out)."""
     path = Path(path)
+    try:
+        check_path_text(str(path), "model folder")
+    except UnsafeFileError as err:
+        raise ModelFileError(str(err)) from None
     if path.is_file():
         if is_legacy_zip(path):
             raise ModelFileError(legacy_message(path))
         raise ModelFileError(f"{path}: not a model folder (a saved agent is a folder with {META_FILE}, "
                              f"{CONFIG_FILE} and {POLICY_FILE})")
     if not path.is_dir():
-        raise ModelFileError(f"{path}: no such model folder")
-    if (path / MODEL_DIR).is_dir() and not (path / META_FILE).exists():
+        kind = "no such model folder" if not path.exists() else "not a model folder (not a folder at all)"
+        raise ModelFileError(f"{path}: {kind}")
+    has_meta = (path / META_FILE).exists() or (path / META_FILE).is_symlink()
+    if (path / MODEL_DIR).is_dir() and not has_meta:
+        member(path, MODEL_DIR)  # a run folder's model/ may not be a link out of it
         return path / MODEL_DIR
-    zips = sorted(p for p in path.glob("*.zip") if is_legacy_zip(p))
-    if zips and not (path / META_FILE).exists():
+    names = entries(path)
+    zips = sorted(path / n for n in names if n.endswith(".zip") and is_legacy_zip(member(path, n)))
+    if zips and not has_meta:
         raise ModelFileError(legacy_message(zips[0]))
-    if (path / "checkpoints").is_dir() and not (path / META_FILE).exists():
+    if (path / "checkpoints").is_dir() and not has_meta:
         raise ModelFileError(f"{path}: a run folder without its final model (training has not finished); "
                              f"a checkpoint's model is {path / 'checkpoints' / 'step_*' / MODEL_DIR}")
     return path
 
 
 def read_model(path: str | Path) -> ModelFolder:
-    """Check a model folder (see the module docstring) and read its metadata and config."""
+    """Check a model folder (see the module docstring) and read its metadata and config; nothing is built yet.
+
+    Every file is a regular file inside the folder; ``model.json`` and ``config.yaml`` must
+    agree and their sizes be within :mod:`agents.limits`, including the parameter count of
+    the network the config describes (so that building it allocates a bounded amount).
+    """
     folder = model_dir(path)
+    names = entries(folder)
     for name in (META_FILE, CONFIG_FILE):
-        if not (folder / name).is_file():
+        if name not in names:
             hint = " (the run's config.yaml must be saved with the model)" if name == CONFIG_FILE else ""
             raise ModelFileError(f"{folder}: not a model folder: {name} is missing{hint}")
-    meta = read_json(folder / META_FILE, META_KEYS)
     where = folder / META_FILE
-    if meta["format"] != FORMAT or meta["format_version"] != FORMAT_VERSION:
-        raise ModelFileError(f"{where}: format {meta['format']!r} version {meta['format_version']!r}; "
+    meta = read_json(member(folder, META_FILE), META_KEYS)
+    fmt, version = meta["format"], meta["format_version"]
+    if fmt != FORMAT or type(version) is not int or version != FORMAT_VERSION:
+        raise ModelFileError(f"{where}: format {quoted(fmt)} version {excerpt(version, 20)}; "
                              f"this apc-bench reads {FORMAT!r} version {FORMAT_VERSION}")
+    member(folder, CONFIG_FILE)
     try:
         algo, args = read_run_config(folder)
     except ModelFileError:
@@ -128,40 +162,69 @@ def read_model(path: str | Path) -> ModelFolder:
     except ValueError as err:
         raise ModelFileError(str(err)) from None
     if meta["algo"] != algo:
-        raise ModelFileError(f"{where}: algo {meta['algo']!r}, but {folder / CONFIG_FILE} is for {algo!r}")
-    obs_shape = _shape(where, "observation_shape", meta["observation_shape"])
-    act_shape = _shape(where, "action_shape", meta["action_shape"])
+        raise ModelFileError(f"{where}: algo {quoted(meta['algo'])}, but {folder / CONFIG_FILE} is for {algo!r}")
+    obs_shape = _shape(where, "observation_shape", meta["observation_shape"], limits.MAX_OBSERVATION_SIZE)
+    act_shape = _shape(where, "action_shape", meta["action_shape"], limits.MAX_ACTION_SIZE)
     if meta["action_bounds"] != ACTION_BOUNDS:
-        raise ModelFileError(f"{where}: action_bounds must be {ACTION_BOUNDS}, got {meta['action_bounds']!r}")
+        raise ModelFileError(f"{where}: action_bounds must be {ACTION_BOUNDS}, got {excerpt(meta['action_bounds'], 40)}")
     steps = meta["num_timesteps"]
-    if isinstance(steps, bool) or not isinstance(steps, int) or steps < 0:
-        raise ModelFileError(f"{where}: num_timesteps must be a non-negative integer, got {steps!r}")
+    if type(steps) is not int or not 0 <= steps <= limits.MAX_TIMESTEPS:
+        raise ModelFileError(f"{where}: num_timesteps must be an integer in 0..{limits.MAX_TIMESTEPS:.0e}, "
+                             f"got {excerpt(steps, 30)}")
     written = meta["written_by"]
-    if not isinstance(written, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in written.items()):
-        raise ModelFileError(f"{where}: written_by must map names to version strings")
-    check_entries(folder, (p.name for p in folder.iterdir()), expected_files(args), "file")
+    if (not isinstance(written, dict) or len(written) > 16
+            or not all(isinstance(k, str) and isinstance(v, str) and len(k) + len(v) < 200 for k, v in written.items())):
+        raise ModelFileError(f"{where}: written_by must map a few names to version strings")
+    check_entries(folder, names, expected_files(args), "file")
+    for name in expected_files(args):
+        member(folder, name)
+    count = script(algo).parameter_count(args, obs_shape, act_shape)
+    if count > limits.MAX_PARAMETERS:
+        raise ModelFileError(f"{folder / CONFIG_FILE}: net_arch {excerpt(args.net_arch, 40)} on model.json's "
+                             f"observation_shape {excerpt(list(obs_shape), 30)} makes a network of {count:,} "
+                             f"parameters (at most {limits.MAX_PARAMETERS:,})")
     return ModelFolder(folder, algo, args, obs_shape, act_shape, steps)
 
 
+def tensor_specs(module: Any) -> dict[str, tuple[str, tuple[int, ...]]]:
+    """``{name: (torch dtype name, shape)}`` of a torch module's state_dict: what its saved tensors must be."""
+    return {name: (str(value.dtype).removeprefix("torch."), tuple(value.shape))
+            for name, value in module.state_dict().items()}
+
+
+def read_policy_tensors(folder: ModelFolder, network: Any) -> dict[str, Any]:
+    """The tensors of ``policy.safetensors``, checked against ``network`` (built from the config) before
+    they are read: exactly its names, dtypes and shapes, finite."""
+    return read_tensors(member(folder.path, POLICY_FILE), max_bytes=limits.MAX_POLICY_BYTES,
+                        expected=tensor_specs(network))
+
+
 def load_tensors_into(module: Any, tensors: dict[str, Any], where: Path) -> None:
-    """Load ``tensors`` into a torch module, refusing any missing, extra or misshapen one (ModelFileError)."""
-    expected = module.state_dict()
+    """Load ``tensors`` into a torch module, refusing any missing, extra, misshapen or non-finite one (ModelFileError)."""
+    expected = tensor_specs(module)
     missing = sorted(set(expected) - set(tensors))
     extra = sorted(set(tensors) - set(expected))
     if missing or extra:
-        what = f"lacks {missing[0]!r}" if missing else f"has the unexpected tensor {extra[0]!r}"
+        what = f"lacks {quoted(missing[0])}" if missing else f"has the unexpected tensor {quoted(extra[0])}"
         raise ModelFileError(f"{where}: {what}: it does not fit the network its config describes")
     for name, value in tensors.items():
-        if tuple(value.shape) != tuple(expected[name].shape) or value.dtype != expected[name].dtype:
-            raise ModelFileError(f"{where}: tensor {name!r} is {value.dtype} {tuple(value.shape)}, the network's "
-                                 f"{expected[name].dtype} {tuple(expected[name].shape)}")
+        dtype, shape = str(value.dtype).removeprefix("torch."), tuple(value.shape)
+        if (dtype, shape) != expected[name]:
+            raise ModelFileError(f"{where}: tensor {quoted(name)} is {dtype} {excerpt(shape, 60)}, the network's "
+                                 f"{expected[name][0]} {expected[name][1]}")
+        check_finite(value, f"{where}: tensor {quoted(name)}")
     module.load_state_dict(tensors, strict=True)
 
 
-def _shape(where: Path, key: str, value: Any) -> tuple[int, ...]:
-    ok = isinstance(value, list) and value and all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in value)
+def _shape(where: Path, key: str, value: Any, most: int) -> tuple[int, ...]:
+    ok = (isinstance(value, list) and 0 < len(value) <= limits.MAX_SHAPE_DIMS
+          and all(type(v) is int and v > 0 for v in value))
     if not ok:
-        raise ModelFileError(f"{where}: {key} must be a list of positive integers, got {value!r}")
+        raise ModelFileError(f"{where}: {key} must be a list of 1 to {limits.MAX_SHAPE_DIMS} positive integers, "
+                             f"got {excerpt(value, 40)}")
+    if math.prod(value) > most:
+        raise ModelFileError(f"{where}: {key} {excerpt(value, 40)} has {math.prod(value):,} elements "
+                             f"(at most {most:,})")
     return tuple(value)
 
 

@@ -2,20 +2,27 @@
 
 SB3's ``VecNormalize.save`` pickles the whole wrapper, and unpickling a file runs code. A
 saved model holds ``vecnormalize.npz`` instead: the running mean, variance and count of the
-observations and of the discounted returns, and the clipping settings. It is read with
-``np.load(allow_pickle=False)`` and exactly these keys (:func:`agents.safefiles.read_arrays`),
-and rebuilt into an :class:`ObsNormalizer` to act (:mod:`agents.policies`), with SB3's exact
-formula. A training checkpoint keeps the whole wrapper state (:mod:`agents.checkpoint`).
+observations and of the discounted returns, and the clipping settings. It is read as plain
+arrays with exactly these keys, each member's size checked before it is read
+(:func:`agents.safefiles.read_arrays`); :func:`read_stats` then checks the values: float64
+statistics, finite, variances and counts non-negative, the observation statistics of the
+model's observation shape, and the settings those of the model's ``config.yaml``
+(``norm_obs``, ``norm_reward`` and ``clip_obs`` must agree with it: a file never overrides
+the config). It is rebuilt into an :class:`ObsNormalizer` to act (:mod:`agents.policies`),
+with SB3's exact formula. A training checkpoint keeps the whole wrapper state
+(:mod:`agents.checkpoint`).
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from stable_baselines3.common.vec_env import VecNormalize
 
-from .safefiles import read_arrays
+from . import limits
+from .safefiles import ModelFileError, read_arrays
 
 FILE_NAME = "vecnormalize.npz"
 NORM_EPSILON = 1e-8
@@ -69,9 +76,51 @@ def observation_stats(mean: np.ndarray, var: np.ndarray, count: float, clip_obs:
             "norm_reward": np.bool_(False)}
 
 
-def read_stats(path: str | Path) -> dict[str, np.ndarray]:
-    """The arrays of a ``vecnormalize.npz`` (exactly its keys; pickled objects refused)."""
-    return read_arrays(Path(path), _KEYS)
+_FLAGS = ("norm_obs", "norm_reward")
+_POSITIVE = ("clip_obs", "clip_reward", "epsilon", "gamma")
+_NON_NEGATIVE = ("obs_var", "obs_count", "ret_var", "ret_count")
+
+
+def read_stats(path: str | Path, args: Any = None, observation_shape: tuple[int, ...] | None = None) -> dict[str, np.ndarray]:
+    """The arrays of a ``vecnormalize.npz``, checked (see the module docstring; ModelFileError naming the member).
+
+    ``args`` (the model's config) and ``observation_shape`` (its ``model.json``), when given,
+    are what the statistics must agree with.
+    """
+    path = Path(path)
+    s = read_arrays(path, _KEYS, limits.MAX_NORM_BYTES)
+
+    def refuse(key: str, what: str) -> None:
+        raise ModelFileError(f"{path}: member '{key}': {what}")
+
+    for key, value in s.items():
+        want = np.bool_ if key in _FLAGS else np.float64
+        if value.dtype != want:
+            refuse(key, f"dtype {value.dtype}, the format's {np.dtype(want)}")
+        if key not in ("obs_mean", "obs_var") and value.shape != ():
+            refuse(key, f"shape {value.shape}, expected a scalar")
+    for key in ("obs_mean", "obs_var"):
+        shape = s[key].shape
+        if observation_shape is not None and shape != tuple(observation_shape):
+            refuse(key, f"shape {shape}, but model.json's observation_shape is {tuple(observation_shape)}")
+        if len(shape) != 1 or shape[0] > limits.MAX_OBSERVATION_SIZE:
+            refuse(key, f"shape {shape}, expected one value per observation element")
+    for key in _NON_NEGATIVE:
+        if (s[key] < 0).any():
+            refuse(key, "negative values (a variance or a count)")
+    for key in _POSITIVE:
+        if not float(s[key]) > 0:
+            refuse(key, f"{float(s[key])!r}, must be > 0")
+    if not float(s["epsilon"]) < 1 or not float(s["gamma"]) <= 1:
+        refuse("epsilon" if not float(s["epsilon"]) < 1 else "gamma", "out of range (epsilon < 1, gamma <= 1)")
+    if args is not None:
+        for key in _FLAGS:
+            if bool(s[key]) != bool(getattr(args, key)):
+                refuse(key, f"{bool(s[key])}, but config.yaml says {key}: {str(getattr(args, key)).lower()} "
+                            "(the statistics must agree with the config)")
+        if args.norm_obs and float(s["clip_obs"]) != float(args.clip_obs):
+            refuse("clip_obs", f"{float(s['clip_obs'])!r}, but config.yaml says clip_obs: {args.clip_obs!r}")
+    return s
 
 
 class ObsNormalizer:
@@ -84,9 +133,11 @@ class ObsNormalizer:
         self.epsilon = float(epsilon)
 
     @classmethod
-    def from_file(cls, path: str | Path) -> ObsNormalizer | None:
-        """The normaliser of a saved run, or None when the run did not normalise observations."""
-        s = read_stats(path)
+    def from_file(cls, path: str | Path, args: Any = None,
+                  observation_shape: tuple[int, ...] | None = None) -> ObsNormalizer | None:
+        """The normaliser of a saved run, or None when the run did not normalise observations
+        (checked against the run's config and observation shape, when given: :func:`read_stats`)."""
+        s = read_stats(path, args, observation_shape)
         if not bool(s["norm_obs"]):
             return None
         return cls(s["obs_mean"], s["obs_var"], float(s["clip_obs"]), float(s["epsilon"]))

@@ -10,12 +10,14 @@ configs/agents/ppo.yaml --out DIR`` or ``python -m agents.ppo --config ... --out
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .common import BaseArgs, eval_policy, make_env, make_policy, seed_everything
+from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, seed_everything
 
-__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "policy_kwargs"]
+__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count",
+           "policy_kwargs"]
 """The script protocol of agents.algos; the env and the policy wrapper are agents.common's."""
 
 
@@ -50,12 +52,19 @@ class Args(BaseArgs):
 
     def validate(self) -> None:
         super().validate()
-        rollout = self.n_steps * self.env_slots()
-        if rollout % self.batch_size:
-            raise ValueError(f"batch_size: must divide the rollout size n_steps * env slots = {rollout}")
+        for key in ("n_steps", "batch_size", "n_epochs"):
+            if getattr(self, key) < 1:
+                raise ValueError(f"{key}: must be >= 1, got {getattr(self, key)}")
+        if not 0 < self.learning_rate <= 1:
+            raise ValueError(f"learning_rate: must be in (0, 1], got {self.learning_rate}")
         if not 0 < self.gamma <= 1 or not 0 <= self.gae_lambda <= 1:
             raise ValueError("gamma must be in (0, 1] and gae_lambda in [0, 1]")
 
+    def check_scenarios(self) -> None:
+        super().check_scenarios()
+        rollout = self.n_steps * self.env_slots()
+        if rollout % self.batch_size:
+            raise ValueError(f"batch_size: must divide the rollout size n_steps * env slots = {rollout}")
 
     def env_slots(self) -> int:
         """SB3 envs: one per farm."""
@@ -100,6 +109,14 @@ def build_network(args: Args, observation_space, action_space):
 
     policy_class = PPO.policy_aliases["MlpPolicy"]
     return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+
+
+def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:
+    """The parameters of :func:`build_network`'s network, from the config and the spaces alone (SB3's MlpPolicy:
+    separate policy and value MLPs of ``net_arch``, the action mean, a log-std per action, the value head)."""
+    n_in, n_act = math.prod(observation_shape), math.prod(action_shape)
+    last = args.net_arch[-1] if args.net_arch else n_in
+    return 2 * mlp_parameters([n_in, *args.net_arch]) + mlp_parameters([last, n_act]) + n_act + mlp_parameters([last, 1])
 
 
 def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool = True, callbacks=None) -> Path:

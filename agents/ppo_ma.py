@@ -19,9 +19,9 @@ from pathlib import Path
 
 from .common import finish_env, seed_everything
 from .ppo import Args as PPOArgs
-from .ppo import build_network, make_model
+from .ppo import build_network, make_model, parameter_count
 
-__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy"]
+__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count"]
 """The script protocol of agents.algos; the model and network are PPO's."""
 
 
@@ -36,7 +36,7 @@ class Args(PPOArgs):
     only the observation to act on any layout (positions cannot be recovered from it)"""
 
     def env_slots(self) -> int:
-        """SB3 envs: one per agent of every farm."""
+        """SB3 envs: one per agent of every farm (reads the training scenarios: for training only)."""
         from apc_env.scenario import load_scenario
 
         per = self.num_envs // len(self.scenarios())

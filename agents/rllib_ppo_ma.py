@@ -45,11 +45,11 @@ import torch
 from gymnasium import spaces
 from torch import nn
 
-from .common import BaseArgs
+from .common import BaseArgs, mlp_parameters
 from .normalization import NORM_EPSILON, ObsNormalizer, merge_moments, observation_stats
 
 __all__ = ["Args", "Exported", "TurbineActors", "actor_tensors", "build_algo", "build_network", "check_train",
-           "eval_policy", "export", "main", "make_policy", "observation_space", "trained_turbines"]
+           "eval_policy", "export", "main", "make_policy", "observation_space", "parameter_count", "trained_turbines"]
 """The script protocol of agents.algos (with the optional check_train and trained_turbines)."""
 
 POLICIES = ("shared", "per_turbine")
@@ -111,6 +111,11 @@ class Args(BaseArgs):
         if self.batch_size > self.farm_steps_per_iteration():
             raise ValueError(f"batch_size: RLlib takes at most the farm steps of an iteration, n_steps * num_envs = "
                              f"{self.farm_steps_per_iteration()}, got {self.batch_size}")
+        if not 0 < self.learning_rate <= 1:
+            raise ValueError(f"learning_rate: must be in (0, 1], got {self.learning_rate}")
+
+    def check_scenarios(self) -> None:
+        super().check_scenarios()
         if self.policies == "per_turbine":
             self.n_turbines()
 
@@ -213,6 +218,15 @@ def build_network(args: Args, observation_space, action_space):
     (N,): a per-turbine model's N turbines, as its model.json records them)."""
     n = int(action_space.shape[0]) if args.policies == "per_turbine" else None
     return TurbineActors(observation_space, args.net_arch, n)
+
+
+def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:
+    """The parameters of :func:`build_network`'s actors, from the config and the spaces alone (each: the tanh
+    MLP, the mean head, the free log-std)."""
+    n_in = int(np.prod(observation_shape))
+    last = args.net_arch[-1] if args.net_arch else n_in
+    actors = int(action_shape[0]) if args.policies == "per_turbine" else 1
+    return actors * (mlp_parameters([n_in, *args.net_arch]) + mlp_parameters([last, 1]) + 1)
 
 
 def actor_tensors(rllib_state: dict[str, Any], net_arch: list[int], prefix: str) -> dict[str, Any]:

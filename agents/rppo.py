@@ -12,14 +12,17 @@ Its hidden state travels in ``predict``'s state when the trained agent acts
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .common import make_env, seed_everything
+from . import limits
+from .common import make_env, mlp_parameters, seed_everything
 from .ppo import Args as PPOArgs
 from .ppo import ppo_kwargs
 
-__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "policy_kwargs"]
+__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count",
+           "policy_kwargs"]
 
 
 @dataclass
@@ -31,8 +34,8 @@ class Args(PPOArgs):
 
     def validate(self) -> None:
         super().validate()
-        if self.lstm_hidden_size < 1:
-            raise ValueError(f"lstm_hidden_size: must be >= 1, got {self.lstm_hidden_size}")
+        if not 1 <= self.lstm_hidden_size <= limits.MAX_LAYER_WIDTH:
+            raise ValueError(f"lstm_hidden_size: must be in 1..{limits.MAX_LAYER_WIDTH:,}, got {self.lstm_hidden_size}")
 
 
 def policy_kwargs(args: Args) -> dict:
@@ -52,6 +55,16 @@ def build_network(args: Args, observation_space, action_space):
 
     policy_class = RecurrentPPO.policy_aliases["MlpLstmPolicy"]
     return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+
+
+def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:
+    """The parameters of :func:`build_network`'s network, from the config and the spaces alone (sb3-contrib's
+    MlpLstmPolicy: an LSTM of ``lstm_hidden_size`` for the actor and one for the critic, then PPO's heads)."""
+    n_in, n_act, h = math.prod(observation_shape), math.prod(action_shape), args.lstm_hidden_size
+    lstm = 4 * h * (n_in + h) + 8 * h
+    last = args.net_arch[-1] if args.net_arch else h
+    heads = 2 * mlp_parameters([h, *args.net_arch]) + mlp_parameters([last, n_act]) + n_act + mlp_parameters([last, 1])
+    return 2 * lstm + heads
 
 
 def make_policy(args: Args, network, layout, normalizer, positions=None, name: str = "agent"):

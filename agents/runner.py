@@ -155,9 +155,8 @@ def check_run_dir(algo: str, args: Any, out_dir: str | Path, resume: bool) -> ck
     complete = sorted(p for p in (out / "checkpoints").glob("step_*") if (p / ckpt_format.STATE_FILE).is_file())
     if not complete:
         return None
-    latest = ckpt_format.read(complete[-1])
-    same = {k: v for k, v in to_dict(latest.model.args).items() if k != "total_timesteps"}
-    if latest.state["algo"] != algo or same != {k: v for k, v in to_dict(old).items() if k != "total_timesteps"}:
+    latest = ckpt_format.read(complete[-1], args)  # checked whole, against this config, before any work
+    if latest.state["algo"] != algo:
         raise ValueError(f"--resume: {latest.path} was written by another config than {out / 'config.yaml'}")
     if args.total_timesteps < latest.step:
         raise ValueError(f"--total-steps {args.total_timesteps} is below the {latest.step} steps {out} has already "

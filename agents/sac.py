@@ -9,12 +9,14 @@ resumed run continues with the experience it had.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .common import BaseArgs, eval_policy, make_env, make_policy, seed_everything
+from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, seed_everything
 
-__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "policy_kwargs"]
+__all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count",
+           "policy_kwargs"]
 """The script protocol of agents.algos; the env and the policy wrapper are agents.common's."""
 
 
@@ -47,6 +49,8 @@ class Args(BaseArgs):
             raise ValueError("need buffer_size >= batch_size, train_freq >= 1 and gradient_steps >= 1")
         if not 0 < self.tau <= 1 or not 0 < self.gamma <= 1:
             raise ValueError("tau and gamma must be in (0, 1]")
+        if not 0 < self.learning_rate <= 1:
+            raise ValueError(f"learning_rate: must be in (0, 1], got {self.learning_rate}")
 
 
 def policy_kwargs(args: Args) -> dict:
@@ -83,6 +87,16 @@ def build_network(args: Args, observation_space, action_space):
 
     policy_class = SAC.policy_aliases["MlpPolicy"]
     return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+
+
+def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:
+    """The parameters of :func:`build_network`'s policy, from the config and the spaces alone (SB3's SAC
+    MlpPolicy: the actor's MLP with its mean and log-std heads; two Q networks on observation and action,
+    and their two targets)."""
+    n_in, n_act = math.prod(observation_shape), math.prod(action_shape)
+    last = args.net_arch[-1] if args.net_arch else n_in
+    actor = mlp_parameters([n_in, *args.net_arch]) + 2 * mlp_parameters([last, n_act])
+    return actor + 4 * mlp_parameters([n_in + n_act, *args.net_arch, 1])
 
 
 def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool = True, callbacks=None) -> Path:

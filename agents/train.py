@@ -29,6 +29,7 @@ def resolve_args(algo: str, config_path: str | Path, total_steps: int | None = N
     if changes:
         args = dataclasses.replace(args, **changes)
         args.validate()
+    args.check_scenarios()  # the checks that read scenario files: for training only (a loaded model reads none)
     return args
 
 

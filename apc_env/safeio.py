@@ -2,8 +2,9 @@
 blocking), and writing results whole or not at all.
 
 Every file the package reads on a user's behalf (a scenario YAML, an agent config, a model
-folder's members) goes through :func:`read_regular`: it opens the path non-blocking (so a
-FIFO cannot hang the open), checks on the *opened descriptor* that it is a regular file (so
+folder's members) goes through :func:`read_regular` (or :func:`open_regular`, for a reader of
+part of a file such as a zip's directory): it opens the path non-blocking (so a FIFO cannot
+hang the open), checks on the *opened descriptor* that it is a regular file (so
 FIFOs, sockets and devices such as ``/dev/zero`` are refused, and a swap between a check and
 the open changes nothing), and refuses a file larger than the caller's limit before reading
 a byte of it. :func:`inside` resolves a member of a folder and refuses one that leaves it
@@ -32,11 +33,11 @@ import tempfile
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 __all__ = [
     "MAX_NAME_BYTES", "MAX_PATH_CHARS", "OutputWriteError", "UnsafeFileError", "atomic_output", "check_path_text",
-    "excerpt", "inside", "read_regular", "sha256_regular", "write_atomic",
+    "excerpt", "inside", "open_regular", "read_regular", "sha256_regular", "write_atomic",
 ]
 
 MAX_PATH_CHARS = 1024
@@ -91,13 +92,14 @@ def inside(folder: str | os.PathLike[str], member: str | os.PathLike[str]) -> Pa
     return target
 
 
-def read_regular(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> bytes:
-    """The bytes of the regular file at ``path``, refused (UnsafeFileError) before reading if it is not one
-    or is larger than ``max_bytes``.
+@contextmanager
+def open_regular(path: str | os.PathLike[str], max_bytes: int | None = None, what: str = "file") -> Iterator[BinaryIO]:
+    """The regular file at ``path`` open for binary reading (seekable), refused (UnsafeFileError) before a
+    byte is read if it is not one or is larger than ``max_bytes`` (None: any size).
 
     Opened with ``O_NONBLOCK`` so that a FIFO returns at once, then checked with ``fstat``
-    on the descriptor: what is read is what was checked. A file that grows while it is read
-    is cut at ``max_bytes + 1`` bytes and refused as too large.
+    on the descriptor: what is read is what was checked. The one opening of every reader
+    here, and of a reader of part of a file (a zip's directory and members, agents.safefiles).
     """
     where = f"{what} '{excerpt(str(path), 200)}'"
     check_path_text(str(path), what)
@@ -109,20 +111,27 @@ def read_regular(path: str | os.PathLike[str], max_bytes: int, what: str = "file
         info = os.fstat(fd)
         if not stat.S_ISREG(info.st_mode):
             raise UnsafeFileError(f"{where}: not a regular file ({_kind(info.st_mode)}); refusing to read it")
-        if info.st_size > max_bytes:
+        if max_bytes is not None and info.st_size > max_bytes:
             raise UnsafeFileError(f"{where}: {info.st_size:,} bytes, more than the {max_bytes:,} allowed")
-        chunks, left = [], max_bytes + 1
-        while left > 0:
-            chunk = os.read(fd, min(left, 1 << 20))
-            if not chunk:
-                break
-            chunks.append(chunk)
-            left -= len(chunk)
-        data = b"".join(chunks)
-    except OSError as err:
-        raise UnsafeFileError(f"{where}: cannot read it ({err.strerror})") from None
-    finally:
+        file = os.fdopen(fd, "rb")
+    except BaseException:
         os.close(fd)
+        raise
+    with file:
+        yield file
+
+
+def read_regular(path: str | os.PathLike[str], max_bytes: int, what: str = "file") -> bytes:
+    """The bytes of the regular file at ``path``, refused (UnsafeFileError) before reading if it is not one
+    or is larger than ``max_bytes`` (:func:`open_regular`). A file that grows while it is read is cut at
+    ``max_bytes + 1`` bytes and refused as too large.
+    """
+    where = f"{what} '{excerpt(str(path), 200)}'"
+    with open_regular(path, max_bytes, what) as file:
+        try:
+            data = file.read(max_bytes + 1)
+        except OSError as err:
+            raise UnsafeFileError(f"{where}: cannot read it ({err.strerror})") from None
     if len(data) > max_bytes:
         raise UnsafeFileError(f"{where}: grew past the {max_bytes:,} bytes allowed while it was read")
     return data
@@ -130,24 +139,15 @@ def read_regular(path: str | os.PathLike[str], max_bytes: int, what: str = "file
 
 def sha256_regular(path: str | os.PathLike[str], what: str = "file") -> str:
     """The SHA-256 (hex) of the regular file at ``path``, read a chunk at a time under the checks of
-    :func:`read_regular` (non-blocking open, ``S_ISREG`` on the descriptor); UnsafeFileError otherwise."""
+    :func:`open_regular` (non-blocking open, ``S_ISREG`` on the descriptor); UnsafeFileError otherwise."""
     where = f"{what} '{excerpt(str(path), 200)}'"
-    check_path_text(str(path), what)
     digest = hashlib.sha256()
-    try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
-    except OSError as err:
-        raise UnsafeFileError(f"{where}: cannot read it ({err.strerror})") from None
-    try:
-        info = os.fstat(fd)
-        if not stat.S_ISREG(info.st_mode):
-            raise UnsafeFileError(f"{where}: not a regular file ({_kind(info.st_mode)}); refusing to read it")
-        while chunk := os.read(fd, 1 << 20):
-            digest.update(chunk)
-    except OSError as err:
-        raise UnsafeFileError(f"{where}: cannot read it ({err.strerror})") from None
-    finally:
-        os.close(fd)
+    with open_regular(path, None, what) as file:
+        try:
+            while chunk := file.read(1 << 20):
+                digest.update(chunk)
+        except OSError as err:
+            raise UnsafeFileError(f"{where}: cannot read it ({err.strerror})") from None
     return digest.hexdigest()
 
 
