@@ -447,6 +447,12 @@ def plain_state(ckpt: Checkpoint, template: dict[str, Any]) -> dict[str, Any]:
     return state
 
 
+def is_complete(path: Path) -> bool:
+    """Whether a checkpoint folder was written to the end: its state.json (written last) is there. Anything
+    there counts (a FIFO, a link): :func:`read` refuses what is not a regular file, it is not skipped."""
+    return (path / STATE_FILE).exists() or (path / STATE_FILE).is_symlink()
+
+
 def replay_bytes(model: ModelFolder) -> dict[str, int]:
     """The bytes of each replay-buffer array a checkpoint of ``model``'s run holds (none without a replay
     buffer): SB3's ``ReplayBuffer`` of ``buffer_size`` transitions of the model's spaces, float32, split
@@ -463,8 +469,20 @@ def replay_bytes(model: ModelFolder) -> dict[str, int]:
     return {f"model.replay_buffer.{k}": rows * n * 4 + header for k, n in per.items()}
 
 
-def _check_arrays(arrays: dict[str, np.ndarray], where: Path) -> None:
-    """No NaN in any array; infinities only in the envs' state (the physics marks times not yet reached so)."""
+_OBSERVATION_ARRAYS = {"model._last_obs": 1, "model._last_original_obs": 1, "model.replay_buffer.observations": 2,
+                       "model.replay_buffer.next_observations": 2}
+"""Arrays of observations (after this many leading axes: envs, or rows and envs) in an SB3 checkpoint."""
+
+
+def _check_arrays(arrays: dict[str, np.ndarray], model: ModelFolder, where: Path) -> None:
+    """No NaN in any array; infinities only in the envs' state (the physics marks times not yet reached so);
+    observations and actions of the model's shapes (the rest is compared with the run's objects on restore)."""
+    shapes = {**{k: (n, model.observation_shape) for k, n in _OBSERVATION_ARRAYS.items()},
+              "model.replay_buffer.actions": (2, model.action_shape)}
+    for name, (lead, shape) in shapes.items():
+        if name in arrays and arrays[name].shape[lead:] != tuple(shape):
+            raise ModelFileError(f"{where}: member {quoted(name)}: shape {arrays[name].shape}, but model.json's "
+                                 f"spaces are {tuple(shape)}")
     for name, value in arrays.items():
         if value.dtype.kind != "f":
             continue
@@ -564,7 +582,7 @@ def read(path: str | Path, args: Any = None) -> Checkpoint:
                                      f"{excerpt(mine.get(key), 40)}: the checkpoint was written by another config")
     arrays = read_arrays(member(path, ARRAY_FILE), keys, limits.MAX_CHECKPOINT_ARRAY_BYTES,
                          budget=replay_bytes(model), finite=False)
-    _check_arrays(arrays, path / ARRAY_FILE)
+    _check_arrays(arrays, model, path / ARRAY_FILE)
     tensors = read_tensors(member(path, TENSOR_FILE), tensor_keys, limits.MAX_OPTIMIZER_BYTES)
     _check_generators(trees, arrays, tensors, where)
     network = build_network(model)
@@ -581,8 +599,26 @@ def restore(ckpt: Checkpoint, model: Any) -> None:
 
     Order: the network, optimizers and variables; the algorithm's counters and buffers; the
     VecEnv chain (its base env is reset once first, so that every piece of state exists to
-    be replaced); the generators last.
+    be replaced); the generators last. Every piece must fit the run's own (shapes, dtypes,
+    ranges: ModelFileError otherwise). Then the resumed run's first step is taken once and
+    undone (the checkpoint applied again): a state that cannot be stepped, or steps to
+    non-finite observations or rewards (an absurd but finite pitch, say), is refused here,
+    before anything is printed or trained, instead of failing in the middle of training.
     """
+    _apply(ckpt, model)
+    where = ckpt.path / STATE_FILE
+    try:
+        actions, _ = model.predict(model._last_obs, deterministic=True)
+        obs, rewards, _, _ = model.get_env().step(actions)
+        finite = np.isfinite(actions).all() and np.isfinite(rewards).all() and np.isfinite(obs).all()
+    except (ValueError, ArithmeticError, IndexError) as err:
+        raise ModelFileError(f"{where}: the run it holds cannot be stepped ({excerpt(str(err), 120)})") from None
+    if not finite:
+        raise ModelFileError(f"{where}: the run it holds steps to non-finite actions, observations or rewards")
+    _apply(ckpt, model)
+
+
+def _apply(ckpt: Checkpoint, model: Any) -> None:
     load_tensors_into(model.policy, ckpt.policy, ckpt.model.policy_file)
     trees, where = ckpt.state["trees"], ckpt.path / STATE_FILE
     try:
@@ -602,7 +638,10 @@ def restore(ckpt: Checkpoint, model: Any) -> None:
         chain[-1].reset()
         classes = core_dataclasses()  # for state the core builds on demand (None in a fresh env)
         for i, (layer, entry) in enumerate(zip(chain, layers)):
-            set_layer_state(layer, from_tree(entry["state"], ckpt.arrays, layer_state(layer), f"env[{i}]", classes))
+            template = layer_state(layer)
+            if isinstance(layer, VecNormalize):  # a fresh wrapper's placeholders: set_layer_state checks these
+                template.update(old_obs=None, old_reward=None)
+            set_layer_state(layer, from_tree(entry["state"], ckpt.arrays, template, f"env[{i}]", classes))
         set_rng_state(model, from_tree(trees["rng"], ckpt.arrays, rng_state(model), "rng"))
     except (ValueError, KeyError, TypeError, IndexError, OverflowError) as err:
         if isinstance(err, ModelFileError):

@@ -67,17 +67,18 @@ def read_yaml(path: str | Path) -> Any:
     return _read_yaml(path, "config")
 
 
-def load_config(path: str | Path, args_cls: type[T], algo: str | None = None) -> tuple[str, T]:
-    """``(algo, args)`` from a config file; ``algo`` (if given) must match the file's."""
-    data = read_yaml(path)
+def load_config(path: str | Path, args_cls: type[T], algo: str | None = None, data: Any = None) -> tuple[str, T]:
+    """``(algo, args)`` from a config file; ``algo`` (if given) must match the file's. ``data``: the file's
+    parsed content, when the caller has read it already (the file is then not read again)."""
+    data = read_yaml(path) if data is None else data
     where = f"config '{path}'"
     if not isinstance(data, dict):
         raise ValueError(f"{where}: expected a mapping at the top level")
-    old = sorted(set(data) & set(OLD_ENV_IDS))
+    old = sorted(set(data) & set(OLD_ENV_IDS), key=str)
     if old and ENV_ID not in data:
         raise ValueError(f"{where}: an agent config for {old[0]!r}, which this apc-bench's agents no longer train or "
                          f"load (its observation and reward differ): retrain on {ENV_ID!r}")
-    unknown = sorted(set(data) - {"version", "algo", ENV_ID})
+    unknown = sorted(set(data) - {"version", "algo", ENV_ID}, key=str)
     if unknown:
         raise ValueError(f"{where}: unknown key {_q(unknown[0])} (expected version, algo and {ENV_ID!r})")
     for key in ("version", "algo", ENV_ID):
@@ -206,7 +207,7 @@ def read_saved_config(run_dir: str | Path) -> dict[str, Any]:
 def read_run_config(run_dir: str | Path) -> tuple[str, Any]:
     """``(algo, args)`` of the ``config.yaml`` in a run or model folder, loaded strictly."""
     path = Path(run_dir) / "config.yaml"
-    if not path.is_file():
+    if not (path.exists() or path.is_symlink()):  # anything else there (a FIFO, a folder) is refused by the reader
         raise ValueError(f"{run_dir}: no config.yaml (a run and a saved model keep their config there)")
     return load_agent_config(path)
 
@@ -218,4 +219,4 @@ def load_agent_config(path: str | Path) -> tuple[str, Any]:
     data = read_yaml(path)
     if not isinstance(data, dict) or not _is_algo(data.get("algo")):
         raise ValueError(f"config '{path}': not an agent config (needs 'algo: {' | '.join(ALGORITHMS)}')")
-    return load_config(path, args_class(data["algo"]))
+    return load_config(path, args_class(data["algo"]), data=data)

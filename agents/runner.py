@@ -152,7 +152,7 @@ def check_run_dir(algo: str, args: Any, out_dir: str | Path, resume: bool) -> ck
         if key != "total_timesteps" and new[key] != value:
             raise ValueError(f"--resume: {key} is {value!r} in {out / 'config.yaml'} but {new[key]!r} now; "
                              "only total_timesteps (--total-steps) may change when resuming")
-    complete = sorted(p for p in (out / "checkpoints").glob("step_*") if (p / ckpt_format.STATE_FILE).is_file())
+    complete = sorted(p for p in (out / "checkpoints").glob("step_*") if ckpt_format.is_complete(p))
     if not complete:
         return None
     latest = ckpt_format.read(complete[-1], args)  # checked whole, against this config, before any work
@@ -189,7 +189,7 @@ class Run:
         """Complete checkpoints, oldest first."""
         if not self.ckpt_dir.is_dir():
             return []
-        return sorted(p for p in self.ckpt_dir.glob("step_*") if (p / ckpt_format.STATE_FILE).is_file())
+        return sorted(p for p in self.ckpt_dir.glob("step_*") if ckpt_format.is_complete(p))
 
     def prepare(self, resume: bool) -> ckpt_format.Checkpoint | None:
         """Check the folder (:func:`check_run_dir`), write config.yaml; the checkpoint to resume from (or None)."""

@@ -50,10 +50,10 @@ class ModelFileError(ValueError):
 def check_entries(where: Any, found: Iterable[str], expected: Iterable[str], what: str = "entry") -> None:
     """ModelFileError unless ``found`` is exactly ``expected`` (naming the first missing or unexpected one)."""
     found, expected = set(found), set(expected)
-    missing = sorted(expected - found)
+    missing = sorted(expected - found, key=str)
     if missing:
         raise ModelFileError(f"{where}: missing {what} {quoted(missing[0])}")
-    extra = sorted(found - expected)
+    extra = sorted(found - expected, key=str)
     if extra:
         raise ModelFileError(f"{where}: unexpected {what} {quoted(extra[0])} (refusing what the format does not hold)")
 
@@ -305,9 +305,12 @@ def tensor_header(data: bytes, path: Path) -> dict[str, tuple[str, tuple[int, ..
     if len(data) < 8:
         raise ModelFileError(f"{path}: {len(data)} bytes, shorter than a safetensors header's 8-byte length")
     size = int.from_bytes(data[:8], "little")
-    if size > limits.MAX_SAFETENSORS_HEADER_BYTES or 8 + size > len(data):
-        raise ModelFileError(f"{path}: its header declares {size:,} bytes, the file has {len(data) - 8:,} after the "
-                             f"length (and a header may have at most {limits.MAX_SAFETENSORS_HEADER_BYTES:,})")
+    if size > limits.MAX_SAFETENSORS_HEADER_BYTES:
+        raise ModelFileError(f"{path}: its safetensors header declares {size:,} bytes, more than the "
+                             f"{limits.MAX_SAFETENSORS_HEADER_BYTES:,} allowed")
+    if 8 + size > len(data):
+        raise ModelFileError(f"{path}: its safetensors header declares {size:,} bytes, the file has only "
+                             f"{len(data) - 8:,} after the length")
     header = parse_json(data[8 : 8 + size], f"{path}: safetensors header")
     if not isinstance(header, dict):
         raise ModelFileError(f"{path}: its safetensors header is not a JSON object")

@@ -84,8 +84,11 @@ def check_path_text(text: str, what: str = "") -> None:
 
 def inside(folder: str | os.PathLike[str], member: str | os.PathLike[str]) -> Path:
     """``folder / member`` resolved (symlinks followed), refused unless it stays inside ``folder`` resolved."""
-    root = Path(folder).resolve()
-    target = (root / member).resolve()
+    try:
+        root = Path(folder).resolve()
+        target = (root / member).resolve()
+    except (OSError, RuntimeError) as err:  # a link loop (RuntimeError before Python 3.13)
+        raise UnsafeFileError(f"{Path(folder) / member}: cannot be resolved ({excerpt(str(err), 80)})") from None
     if target != root and root not in target.parents:
         raise UnsafeFileError(f"{Path(folder) / member}: leaves its folder {Path(folder)} (a link or '..' "
                               f"to {excerpt(str(target), 60)}); a folder's files must be inside it")

@@ -14,11 +14,17 @@ convert-model``: refused with one line (exit code 2), and the marker never appea
 from __future__ import annotations
 
 import base64
+import contextlib
 import io
 import json
 import os
 import pickle
 import shutil
+import signal
+import subprocess
+import sys
+import textwrap
+import time
 import zipfile
 from pathlib import Path
 
@@ -30,6 +36,7 @@ pytest.importorskip("stable_baselines3")
 import torch  # noqa: E402
 from safetensors.torch import load_file, save_file  # noqa: E402
 
+import agents as agents_pkg  # noqa: E402
 from _tiny import tiny_config  # noqa: E402
 from agents import checkpoint  # noqa: E402
 from agents.loading import load_policy, policy_info  # noqa: E402
@@ -432,3 +439,445 @@ def test_no_loading_path_calls_an_unpickler(run_dir, tmp_path, monkeypatch, caps
     assert code == 0, err
     resumed = train("ppo", config, copy, total_steps=256, resume=True, progress=False)
     assert json.loads((resumed / "model.json").read_text())["num_timesteps"] == 256
+
+
+# ============================================================================ hostile folders
+# A folder from a stranger may declare any size, hold a FIFO or a link out, or carry values that would
+# fail later: each family below is refused in one line (a ModelFileError naming the file and the member),
+# quickly, before anything is allocated; the messages quote at most a short excerpt of what they read.
+
+ARS = Path(__file__).resolve().parent.parent / "models" / "ars_residual_teq_ccl_ff" / "seed1" / "model"
+PPO_MA = Path(__file__).resolve().parent.parent / "models" / "ppo_ma_residual_teq_ccl" / "seed1" / "model"
+MAX_MESSAGE = 400
+"""The longest refusal a user sees (paths included): a short excerpt of what was read, never the value."""
+
+
+@contextlib.contextmanager
+def _deadline(seconds: float):
+    """Fail (instead of hanging) if the block runs longer than ``seconds`` (a FIFO that blocks, a huge parse)."""
+    def expired(signum, frame):
+        raise TimeoutError(f"still running after {seconds} s")
+
+    previous = signal.signal(signal.SIGALRM, expired)
+    signal.setitimer(signal.ITIMER_REAL, seconds)
+    try:
+        yield
+    finally:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, previous)
+
+
+def _copy(tmp_path: Path, source: Path = ARS, name: str = "m") -> Path:
+    folder = tmp_path / name
+    shutil.copytree(source, folder)
+    return folder
+
+
+def _refused(folder: Path, *fragments: str) -> str:
+    """The one-line ModelFileError of loading ``folder`` (within 5 s), which must contain every fragment."""
+    layout = _layout()
+    with _deadline(5.0), pytest.raises(ModelFileError) as refused:
+        load_policy(folder, layout)
+    message = str(refused.value)
+    assert "\n" not in message and len(message) <= MAX_MESSAGE, message
+    for fragment in fragments:
+        assert fragment in message, (fragment, message)
+    return message
+
+
+_LAYOUT = []
+
+
+def _layout():
+    """The env's observation layout, after loading the shipped folders once: the 5 s bound is on loading a
+    folder, not on importing torch and SB3 (several seconds on a busy machine)."""
+    if not _LAYOUT:
+        _LAYOUT.append(gym.make(ENV_ID, scenario="test_ccl_agc").unwrapped.obs_layout)
+        for folder in (ARS, PPO_MA, SHIPPED):
+            load_policy(folder, _LAYOUT[0])
+    return _LAYOUT[0]
+
+
+def _edit_json(folder: Path, name: str, **changes) -> None:
+    data = json.loads((folder / name).read_text())
+    data.update(changes)
+    (folder / name).write_text(json.dumps(data))
+
+
+def _edit_config(folder: Path, old: str, new: str) -> None:
+    text = (folder / "config.yaml").read_text()
+    assert old in text, old
+    (folder / "config.yaml").write_text(text.replace(old, new))
+
+
+def _stats(folder: Path) -> dict[str, np.ndarray]:
+    with np.load(folder / "vecnormalize.npz", allow_pickle=False) as d:
+        return {k: d[k] for k in d.files}
+
+
+def _npy_bytes(shape, dtype="<f8", data: bytes = b"") -> bytes:
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(buf, {"descr": dtype, "fortran_order": False, "shape": tuple(shape)})
+    return buf.getvalue() + data
+
+
+def _safetensors_bytes(header: dict, data: bytes) -> bytes:
+    raw = json.dumps(header).encode()
+    return len(raw).to_bytes(8, "little") + raw + data
+
+
+def test_declared_sizes_are_checked_before_anything_is_allocated(tmp_path):
+    """Spaces, layers, the parameter count, safetensors and .npz headers, file sizes: refused, none believed."""
+    cases = {
+        "observation 100,000 x 100,000": (lambda f: _edit_json(f, "model.json", observation_shape=[100000, 100000]),
+                                          ("model.json", "observation_shape", "10,000,000,000 elements", "65,536")),
+        "action 10^9": (lambda f: _edit_json(f, "model.json", action_shape=[10**9]), ("action_shape", "1,024")),
+        "net_arch 10^8": (lambda f: _edit_config(f, "net_arch: [16]", "net_arch: [100000000]"),
+                          ("config.yaml", "net_arch", "4,096 units")),
+        "net_arch [10^6, 10^6]": (lambda f: _edit_config(f, "net_arch: [16]", "net_arch: [1000000, 1000000]"),
+                                  ("net_arch", "4,096 units")),
+        "4M parameters": (lambda f: _edit_config(f, "net_arch: [16]", "net_arch: [4096, 4096]"),
+                          ("config.yaml", "16,916,481 parameters", "at most 4,000,000")),
+        "a sparse 12 GB safetensors": (lambda f: os.truncate(f / "policy.safetensors", 12 << 30),
+                                       ("policy.safetensors", "12,884,901,888 bytes", "67,108,864 allowed")),
+        "a 40 GB tensor declared in a small file": (
+            lambda f: (f / "policy.safetensors").write_bytes(_safetensors_bytes(
+                {"w": {"dtype": "F32", "shape": [100000, 100000], "data_offsets": [0, 40_000_000_000]}}, b"\0" * 64)),
+            ("policy.safetensors", "tensor 'w'", "40,000,000,000 bytes")),
+        "a header length of 2^60": (lambda f: (f / "policy.safetensors").write_bytes((1 << 60).to_bytes(8, "little") + b"{}"),
+                                    ("policy.safetensors", "1,152,921,504,606,846,976 bytes, more than")),
+        "a header longer than the file": (lambda f: (f / "policy.safetensors").write_bytes((100).to_bytes(8, "little") + b"{}"),
+                                          ("policy.safetensors", "declares 100 bytes, the file has only 2")),
+        ".npz member declaring 1.5e9 floats": (lambda f: _npz_with(f, obs_mean=_npy_bytes((1_500_000_000,), data=b"\0" * 248)),
+                                               ("vecnormalize.npz", "member 'obs_mean.npy'", "12,000,000,000 bytes")),
+        ".npz member of 100 MB uncompressed (a deflate bomb)": (
+            lambda f: _npz_with(f, obs_mean=_npy_bytes((12_500_000,), data=bytes(100_000_000))),
+            ("vecnormalize.npz", "16,777,216 bytes uncompressed")),
+        "a 200 MB config.yaml": (lambda f: os.truncate(f / "config.yaml", 200 << 20), ("config.yaml", "1,048,576 allowed")),
+        "config nested 10,000 deep": (lambda f: _edit_config(f, "net_arch: [16]", "net_arch: " + "[" * 10000 + "]" * 10000),
+                                      ("config.yaml", "nested")),
+        "a 5,000-digit integer in config.yaml": (lambda f: _edit_config(f, "seed: 1\n", "seed: " + "9" * 5000 + "\n"),
+                                                 ("config.yaml", "cannot be read")),
+        "model.json nested 100,000 deep": (lambda f: (f / "model.json").write_text("[" * 100000 + "]" * 100000),
+                                           ("model.json", "nested")),
+        "a 5,000-digit num_timesteps": (lambda f: (f / "model.json").write_text(
+            (f / "model.json").read_text().replace('"num_timesteps": 16640000', '"num_timesteps": ' + "9" * 5000)),
+            ("model.json", "4300 digits")),
+    }
+    for name, (craft, fragments) in cases.items():
+        folder = _copy(tmp_path, name=name.replace(" ", "_").replace("/", "_"))
+        craft(folder)
+        t0 = time.perf_counter()
+        _refused(folder, *fragments)
+        assert time.perf_counter() - t0 < 5.0, name
+
+
+def _npz_with(folder: Path, **members: bytes) -> None:
+    """Rewrite vecnormalize.npz with some members' raw .npy bytes replaced (deflated)."""
+    stats = _stats(folder)
+    with zipfile.ZipFile(folder / "vecnormalize.npz", "w", zipfile.ZIP_DEFLATED) as z:
+        for key, value in stats.items():
+            if key in members:
+                z.writestr(f"{key}.npy", members[key])
+            else:
+                buf = io.BytesIO()
+                np.lib.format.write_array(buf, value)
+                z.writestr(f"{key}.npy", buf.getvalue())
+
+
+def test_only_regular_files_inside_the_folder_are_read(tmp_path):
+    """FIFOs (directly or through a link), devices, folders and links out of the folder are refused at once."""
+    outside = tmp_path / "outside"
+    outside.mkdir()
+    os.mkfifo(outside / "fifo")
+    shutil.copy(ARS / "policy.safetensors", outside / "policy.safetensors")
+
+    def fifo(name):
+        def craft(f):
+            (f / name).unlink()
+            os.mkfifo(f / name)
+        return craft
+
+    def link(name, target):
+        def craft(f):
+            (f / name).unlink()
+            (f / name).symlink_to(target)
+        return craft
+
+    def folder_instead(f):
+        (f / "policy.safetensors").unlink()
+        (f / "policy.safetensors").mkdir()
+
+    cases = {
+        "FIFO policy.safetensors": (fifo("policy.safetensors"), ("policy.safetensors", "not a regular file (a FIFO)")),
+        "FIFO vecnormalize.npz": (fifo("vecnormalize.npz"), ("vecnormalize.npz", "a FIFO")),
+        "FIFO config.yaml": (fifo("config.yaml"), ("config.yaml", "a FIFO")),
+        "FIFO model.json": (fifo("model.json"), ("model.json", "a FIFO")),
+        "a link to a FIFO inside": (lambda f: (fifo("policy.safetensors")(f), link("vecnormalize.npz", "policy.safetensors")(f)),
+                                    ("not a regular file (a FIFO)",)),
+        "a link to a FIFO outside": (link("policy.safetensors", outside / "fifo"), ("leaves its folder",)),
+        "a link to a valid file outside": (link("policy.safetensors", outside / "policy.safetensors"),
+                                           ("policy.safetensors", "leaves its folder")),
+        "a link to /dev/zero": (link("vecnormalize.npz", "/dev/zero"), ("vecnormalize.npz", "leaves its folder")),
+        "a link through ..": (link("config.yaml", "../m/../outside/policy.safetensors"), ("config.yaml", "leaves its folder")),
+        "a link loop": (link("config.yaml", "config.yaml"), ("config.yaml", "cannot be resolved")),
+        "a folder as policy.safetensors": (folder_instead, ("policy.safetensors", "not a regular file (a folder)")),
+    }
+    for name, (craft, fragments) in cases.items():
+        shutil.rmtree(tmp_path / "m", ignore_errors=True)
+        folder = _copy(tmp_path)
+        craft(folder)
+        _refused(folder, *fragments)
+    run = tmp_path / "run"  # a run folder whose model/ is a link out of it
+    run.mkdir()
+    (run / "model").symlink_to(_copy(tmp_path, name="elsewhere"))
+    _refused(run, "leaves its folder")
+
+
+def test_values_are_checked_at_load(tmp_path):
+    """Non-finite weights and statistics, negative variances, shapes that disagree with model.json or the
+    network, settings that disagree with config.yaml, a .npy for an .npz, format_version: true."""
+    def tensors(fn):
+        def craft(f):
+            t = load_file(f / "policy.safetensors")
+            fn(t)
+            save_file(t, str(f / "policy.safetensors"))
+        return craft
+
+    def stats(**changes):
+        def craft(f):
+            s = _stats(f)
+            s.update({k: (v(s) if callable(v) else v) for k, v in changes.items()})
+            np.savez(f / "vecnormalize.npz", **s)
+        return craft
+
+    first = "layers.0.weight"
+    cases = {
+        "a NaN weight": (tensors(lambda t: t[first].view(-1).__setitem__(0, float("nan"))),
+                         ("policy.safetensors", f"tensor '{first}'", "NaN or infinite")),
+        "an infinite weight": (tensors(lambda t: t[first].view(-1).__setitem__(3, float("inf"))), ("NaN or infinite",)),
+        "a tensor of another shape": (tensors(lambda t: t.update({first: torch.zeros(16, 30)})),
+                                      (f"tensor '{first}' is float32 (16, 30)", "(16, 31)")),
+        "a float64 tensor": (tensors(lambda t: t.update({first: t[first].double()})), ("float64", "float32")),
+        "a NaN variance": (stats(obs_var=lambda s: np.where(np.arange(31) == 2, np.nan, s["obs_var"])),
+                           ("vecnormalize.npz", "member 'obs_var.npy'", "NaN or infinite")),
+        "a negative variance": (stats(obs_var=lambda s: -s["obs_var"]), ("member 'obs_var'", "negative")),
+        "an infinite mean": (stats(obs_mean=lambda s: s["obs_mean"] + np.inf), ("obs_mean", "NaN or infinite")),
+        "statistics of 30 features": (stats(obs_mean=lambda s: s["obs_mean"][:30]),
+                                      ("member 'obs_mean'", "shape (30,)", "observation_shape is (31,)")),
+        "a float32 variance": (stats(obs_var=lambda s: s["obs_var"].astype(np.float32)), ("obs_var", "float32")),
+        "norm_obs: false against the config's true": (stats(norm_obs=np.bool_(False)),
+                                                      ("member 'norm_obs'", "config.yaml says norm_obs: true")),
+        "another clip_obs": (stats(clip_obs=np.float64(5.0)), ("member 'clip_obs'", "clip_obs: 10.0")),
+        "a .npy for the .npz": (lambda f: np.save(open(f / "vecnormalize.npz", "wb"), np.zeros(31)),
+                                ("vecnormalize.npz", "a .npy file where an .npz archive")),
+        "format_version: true": (lambda f: _edit_json(f, "model.json", format_version=True),
+                                 ("model.json", "version True")),
+        "NaN in model.json": (lambda f: (f / "model.json").write_text(
+            (f / "model.json").read_text().replace("16640000", "NaN")), ("model.json", "NaN")),
+        "a NaN clip_obs in config.yaml": (lambda f: _edit_config(f, "clip_obs: 10.0", "clip_obs: .nan"),
+                                          ("config.yaml", "clip_obs", "finite")),
+    }
+    for name, (craft, fragments) in cases.items():
+        shutil.rmtree(tmp_path / "m", ignore_errors=True)
+        folder = _copy(tmp_path)
+        craft(folder)
+        _refused(folder, *fragments)
+
+
+def test_messages_quote_only_a_short_excerpt(tmp_path, capsys):
+    """Nested aliases are never expanded into a message; a 10,000-key safetensors metadata, a 1 MB scenario
+    name or a huge value are cut; every CLI refusal is one line with exit code 2."""
+    folder = _copy(tmp_path, name="aliases")  # 140 bytes of YAML that expand to 31,250 list items (under the node limit)
+    nested = "&a0 [x, x, x, x, x, x, x, x, x, x]"
+    for i in range(1, 6):
+        nested = f"&a{i} [{nested}, {', '.join([f'*a{i - 1}'] * 4)}]"
+    _edit_config(folder, "net_arch: [16]", f"net_arch: {nested}")
+    _refused(folder, "config.yaml", "net_arch")
+    bigger = _copy(tmp_path, name="bomb")  # nested aliases past strict YAML's 100,000-node limit
+    (bigger / "config.yaml").write_text("a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n" + "".join(
+        f"a{i}: &a{i} [{', '.join([f'*a{i - 1}'] * 10)}]\n" for i in range(1, 9)) + "b: *a8\n")
+    _refused(bigger, "config.yaml", "expands to more than 100,000 values")
+    long_name = _copy(tmp_path, name="long")
+    _edit_json(long_name, "model.json", format="x" * 1_000_000)
+    assert len(_refused(long_name, "model.json")) < MAX_MESSAGE
+    meta = _copy(tmp_path, name="meta")
+    save_file(load_file(meta / "policy.safetensors"), str(meta / "policy.safetensors"),
+              metadata={f"k{i}" * 50: "v" * 1000 for i in range(500)})
+    _refused(meta, "policy.safetensors", "unexpected metadata")
+    save_file(load_file(meta / "policy.safetensors"), str(meta / "policy.safetensors"),
+              metadata={f"k{i}" * 50: "v" * 1000 for i in range(10_000)})
+    _refused(meta, "policy.safetensors", "header declares 12,504,808 bytes, more than the 1,048,576 allowed")
+    for crafted in (folder, bigger, long_name, meta):
+        code, err = _cli(["evaluate", "--policy", crafted, "--scenario", "test_ccl_agc"], capsys)
+        assert code == 2 and err.count("\n") == 1 and len(err) < MAX_MESSAGE + 50 and "Traceback" not in err, err
+
+
+def _opened_while_loading(folder: Path) -> list[str]:
+    """The files a fresh Python process opens while it loads ``folder`` (an audit hook, after the imports)."""
+    script = textwrap.dedent(f"""
+        import os, sys
+        import gymnasium as gym
+        from agents.loading import load_policy, policy_info
+        from apc_env.evaluation import ENV_ID
+        layout = gym.make(ENV_ID, scenario="test_ccl_agc").unwrapped.obs_layout
+        opened = []
+        sys.addaudithook(lambda event, args: opened.append(os.fsdecode(args[0]))
+                         if event == "open" and isinstance(args[0], (str, bytes, os.PathLike)) else None)
+        load_policy({str(folder)!r}, layout)
+        policy_info({str(folder)!r})
+        print("\\n".join(opened))
+    """)
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    return done.stdout.splitlines()
+
+
+def test_loading_reads_nothing_outside_the_folder(tmp_path):
+    """A ppo-ma model's config names its training scenarios; loading it opens none of them (it used to load
+    each, so that a scenario path of /etc/passwd put that file into the error, and /dev/zero exhausted memory)."""
+    folder = _copy(tmp_path, PPO_MA)
+    secret = tmp_path / "secret.yaml"
+    secret.write_text("root:x:0:0:root:/root:/bin/bash\n")
+    os.mkfifo(tmp_path / "fifo.yaml")
+    _edit_config(folder, "scenario: [train_3x3_short, train_field]",
+                 f"scenario: [{secret}, /dev/zero, {tmp_path / 'fifo.yaml'}, /etc/passwd]")
+    _edit_config(folder, "num_envs: 16", "num_envs: 16")
+    with _deadline(20.0):
+        policy = load_policy(folder, _layout())
+    assert np.isfinite(policy.predict(np.zeros((1, _layout().size), np.float32))[0]).all()
+    assert [p for p in _opened_while_loading(folder) if not _code_or_inside(p, folder)] == []
+
+
+def _code_or_inside(path: str, folder: Path) -> bool:
+    """A file of ``folder``, or code: the interpreter's and its packages', our packages' modules and caches,
+    package metadata. (Data such as configs/scenarios/*.yaml, /etc/passwd or a FIFO are neither.)"""
+    repo = Path(agents_pkg.__file__).resolve().parent.parent
+    ours = tuple(str(repo / name) + os.sep for name in ("agents", "apc_env", "baselines"))
+    code = Path(path).suffix in (".py", ".pyc", ".so", ".sources", ".nbi", ".nbc") or path.endswith("__pycache__")
+    return (Path(path).resolve().is_relative_to(folder.resolve()) or path.startswith((sys.prefix, sys.base_prefix))
+            or (path.startswith(ours) and code) or "egg-info" in path or path.startswith("__editable__"))
+
+
+def test_training_still_checks_its_scenarios(tmp_path):
+    """The checks that need scenario files moved from validate() to check_scenarios(), which training runs."""
+    from agents.train import resolve_args
+
+    config = tiny_config("ppo-ma", tmp_path, batch_size=100)
+    with pytest.raises(ValueError, match="batch_size: must divide the rollout size n_steps \\* env slots = 576"):
+        resolve_args("ppo-ma", config)
+    bad = tiny_config("ppo-ma", tmp_path, name="devzero", scenario="/dev/zero")
+    with _deadline(10.0), pytest.raises(ValueError) as refused:
+        resolve_args("ppo-ma", bad)
+    assert "/dev/zero" in str(refused.value) and "\n" not in str(refused.value)
+
+
+@pytest.mark.parametrize("algo", ["ppo", "sac", "rppo", "ppo-ma", "ars", "rllib-ppo-ma"])
+def test_parameter_count_is_the_built_networks(algo):
+    """Each script's parameter_count (checked against MAX_PARAMETERS before a network is built) is exact."""
+    from gymnasium import spaces
+
+    from agents.algos import ALGORITHMS, script
+    from agents.config import agents_config_dir, load_agent_config
+
+    _, args = load_agent_config(agents_config_dir() / ALGORITHMS[algo].config)
+    module = script(algo)
+    for net_arch, obs, act in (([], 7, 1), ([5, 3], 11, 4), ([16], 31, 9)):
+        args.net_arch = net_arch
+        if algo == "rllib-ppo-ma":
+            args.policies = "per_turbine" if act > 1 else "shared"
+        network = module.build_network(args, spaces.Box(-np.inf, np.inf, (obs,), np.float32),
+                                       spaces.Box(-1.0, 1.0, (act,), np.float32))
+        built = sum(t.numel() for t in network.state_dict().values())
+        assert module.parameter_count(args, (obs,), (act,)) == built, (algo, net_arch)
+
+
+def _arrays_edit(fn):
+    def craft(ckpt: Path) -> None:
+        with np.load(ckpt / "arrays.npz", allow_pickle=False) as d:
+            arrays = {k: d[k] for k in d.files}
+        fn(arrays)
+        np.savez(ckpt / "arrays.npz", **arrays)
+    return craft
+
+
+def _tensors_edit(fn):
+    def craft(ckpt: Path) -> None:
+        t = load_file(ckpt / "optimizers.safetensors")
+        fn(t)
+        save_file(t, str(ckpt / "optimizers.safetensors"))
+    return craft
+
+
+def _group_edit(**changes):
+    def craft(ckpt: Path) -> None:
+        state = json.loads((ckpt / "state.json").read_text())
+        state["torch"]["optimizers"]["policy.optimizer"]["param_groups"][0].update(changes)
+        (ckpt / "state.json").write_text(json.dumps(state))
+    return craft
+
+
+def _fifo_for(name: str):
+    def craft(ckpt: Path) -> None:
+        (ckpt / name).unlink()
+        os.mkfifo(ckpt / name)
+    return craft
+
+
+def _python_rng(ckpt: Path) -> None:
+    state = json.loads((ckpt / "state.json").read_text())
+    state["trees"]["rng"]["~dict"]["python"]["~tuple"][1]["~tuple"] = [1, 2, 3]
+    (ckpt / "state.json").write_text(json.dumps(state))
+
+
+def test_checkpoints_are_validated_whole_before_a_resume_works(run_dir, tmp_path, capsys):
+    """A corrupt checkpoint is refused in one line by ``train --resume`` (exit code 2) before "resuming ..." is
+    printed or anything trains: its settings (a learning rate of "abc", 1e30, NaN), its tensors and arrays
+    (NaN, the wrong shape), its generators, truncated or FIFO files."""
+    config, run = run_dir
+    (ckpt_name,) = [p.name for p in (run / "checkpoints").iterdir()]
+    exp_avg = "policy.optimizer/state/0/exp_avg"
+    cases = {
+        "a learning rate of 'abc'": (_group_edit(lr="abc"), "lr is abc, expected a number in (0, 1]"),
+        "a learning rate of 1e30": (_group_edit(lr=1e30), "lr is 1e+30"),
+        "a negative learning rate": (_group_edit(lr=-0.1), "lr is -0.1"),
+        "a NaN learning rate": (lambda c: (c / "state.json").write_text(
+            (c / "state.json").read_text().replace('"lr": 0.0003', '"lr": NaN')), "NaN is not a number the format holds"),
+        "betas of three": (_group_edit(betas=[0.9, 0.99, 0.5]), "betas is"),
+        "an Adam moment of another shape": (_tensors_edit(lambda t: t.update({exp_avg: torch.zeros(3)})),
+                                            "state 'exp_avg' of parameter 0"),
+        "a NaN Adam moment": (_tensors_edit(lambda t: t[exp_avg].view(-1).__setitem__(0, float("nan"))),
+                              f"tensor '{exp_avg}': holds NaN or infinite values"),
+        "a torch generator of 10 bytes": (_tensors_edit(lambda t: t.update({"rng/torch": torch.zeros(10, dtype=torch.uint8)})),
+                                          "tensor 'rng/torch' is not a torch generator state"),
+        "a broken Python generator": (_python_rng, "a saved generator is not valid"),
+        "NaN last observations": (_arrays_edit(lambda a: a["model._last_obs"].__setitem__((0, 0), np.nan)),
+                                  "member 'model._last_obs': holds NaN or infinite values"),
+        "last observations of another width": (_arrays_edit(lambda a: a.update({"model._last_obs": a["model._last_obs"][:, :5]})),
+                                               "member 'model._last_obs': shape (2, 5)"),
+        "last observations of three envs": (_arrays_edit(lambda a: a.update({"model._last_obs": np.concatenate(
+            [a["model._last_obs"], a["model._last_obs"][:1]])})), "model._last_obs is float32 (3,"),
+        "a truncated arrays.npz": (lambda c: os.truncate(c / "arrays.npz", 1000), "arrays.npz: not a readable .npz archive"),
+        "a FIFO arrays.npz": (_fifo_for("arrays.npz"), "arrays.npz': not a regular file (a FIFO)"),
+        "a FIFO optimizers.safetensors": (_fifo_for("optimizers.safetensors"), "not a regular file (a FIFO)"),
+        "a FIFO state.json": (_fifo_for("state.json"), "not a regular file (a FIFO)"),
+        "a NaN weight in its model": (lambda c: _nan_weight(c / "model"), "holds NaN or infinite values"),
+    }
+    for name, (craft, fragment) in cases.items():
+        copy = tmp_path / name.replace(" ", "_").replace("'", "")
+        shutil.copytree(run, copy, ignore=shutil.ignore_patterns("tb"))
+        craft(copy / "checkpoints" / ckpt_name)
+        with _deadline(60.0):
+            code = main([str(a) for a in ["train", "--algo", "ppo", "--config", config, "--out", copy, "--resume",
+                                          "--total-steps", "256"]])
+        out, err = capsys.readouterr()
+        assert code == 2 and err.count("\n") == 1 and fragment in err and len(err) < MAX_MESSAGE + 50, (name, err)
+        assert "resuming" not in out and "Traceback" not in err, (name, out)
+        assert not (copy / "checkpoints" / "step_000000256").exists(), name
+
+
+def _nan_weight(model: Path) -> None:
+    t = load_file(model / "policy.safetensors")
+    first = sorted(t)[0]
+    t[first].view(-1)[0] = float("nan")
+    save_file(t, str(model / "policy.safetensors"))

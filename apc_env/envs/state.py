@@ -124,6 +124,8 @@ def core_dataclasses() -> dict[str, type]:
 def from_tree(tree: Any, arrays: Any, template: Any = None, path: str = "state",
               classes: dict[str, type] | None = None) -> Any:
     """The value that :func:`to_tree` described; ``template`` supplies the classes (ValueError if it does not fit).
+    Where the template holds an array, the saved one must have its dtype and number of axes (its
+    sizes may differ: a wake history's length depends on the drawn scenario).
 
     ``arrays`` maps array keys to arrays (a dict or an open ``NpzFile``). Dataclasses are
     rebuilt with :func:`dataclasses.replace` on the template's instance (so its
@@ -137,7 +139,11 @@ def from_tree(tree: Any, arrays: Any, template: Any = None, path: str = "state",
     if kind == "~array":
         if not isinstance(body, str) or body not in arrays:
             raise ValueError(f"{path}: the array {body!r} is missing")
-        return np.array(arrays[body])
+        value = np.array(arrays[body])
+        if isinstance(template, np.ndarray) and (value.ndim != template.ndim or value.dtype != template.dtype):
+            raise ValueError(f"{path}: the saved array is {value.dtype} with {value.ndim} axes, the env's "
+                             f"{template.dtype} with {template.ndim}")
+        return value
     if kind == "~scalar":
         try:
             dtype = np.dtype(body) if isinstance(body, str) else None
