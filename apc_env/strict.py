@@ -41,7 +41,16 @@ class _TooLarge(ValueError):
 
 
 class StrictLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key given twice in one mapping."""
+    """``yaml.SafeLoader`` that refuses a key given twice in one mapping, and flow collections (``[``, ``{``)
+    nested more than MAX_YAML_DEPTH deep as soon as it scans them: PyYAML's scanner keeps a possible key per
+    open flow level and rescans them all at every token, so deep flow nesting costs quadratic time (2.5 s
+    for 1,500 levels) before the parser's recursion would stop it."""
+
+    def fetch_flow_collection_start(self, TokenClass: type) -> None:  # noqa: N803 - PyYAML's signature
+        if self.flow_level >= MAX_YAML_DEPTH:
+            raise yaml.scanner.ScannerError(None, None, f"nested more than {MAX_YAML_DEPTH} levels deep",
+                                            self.get_mark())
+        super().fetch_flow_collection_start(TokenClass)
 
 
 def _mapping(loader: StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
