@@ -18,6 +18,14 @@ episodes mid-way (:mod:`apc_env.envs.state`); the Python, numpy, torch and actio
 generators. Restored onto a model built afresh from the run's config, training continues
 bitwise as if it had never stopped (``tests/test_resume.py``).
 
+A checkpoint may come from elsewhere (a shared run folder), so it is checked whole before a
+resume starts any work: :func:`read` checks every file, size and value it can alone (the
+limits of :mod:`agents.limits`, the optimizers' settings, the generators, the tensors and
+arrays finite, the replay buffer bounded by the run's config), and :func:`restore` the rest
+against the run's live objects, then takes the resumed run's first step once and undoes it;
+every refusal is one :class:`~agents.safefiles.ModelFileError` line, before ``resuming
+...`` is printed. ``docs/model_format.md`` lists the checks.
+
 A VecEnv layer must be stateless or say what its state is: SB3's ``VecNormalize`` and
 ``VecMonitor`` are known here; every other layer has ``state_dict()`` /
 ``load_state_dict()``. A layer with neither is a ``TypeError`` (an exact resume would be
@@ -28,6 +36,7 @@ from __future__ import annotations
 
 import math
 import random
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -492,7 +501,8 @@ def _check_arrays(arrays: dict[str, np.ndarray], model: ModelFolder, where: Path
                                  "values")
 
 
-def _check_generators(trees: dict[str, Any], arrays: dict[str, np.ndarray], tensors: dict[str, Any], where: Path) -> None:
+def _check_generators(trees: dict[str, Any], arrays: dict[str, np.ndarray], tensors: dict[str, Any], where: Path,
+                      tensor_file: Path) -> None:
     """The saved generators (Python's, numpy's, an action space's, torch's) are valid states: each is set on
     a fresh generator of its kind here, so that a resume cannot fail on one after work has started."""
     import torch
@@ -512,7 +522,7 @@ def _check_generators(trees: dict[str, Any], arrays: dict[str, np.ndarray], tens
             raise RuntimeError("not a 1-D uint8 tensor")
         torch.Generator().set_state(state)
     except RuntimeError as err:
-        raise ModelFileError(f"{where}: tensor 'rng/torch' is not a torch generator state "
+        raise ModelFileError(f"{tensor_file}: tensor 'rng/torch' is not a torch generator state "
                              f"({excerpt(str(err), 80)})") from None
 
 
@@ -584,7 +594,7 @@ def read(path: str | Path, args: Any = None) -> Checkpoint:
                          budget=replay_bytes(model), finite=False)
     _check_arrays(arrays, model, path / ARRAY_FILE)
     tensors = read_tensors(member(path, TENSOR_FILE), tensor_keys, limits.MAX_OPTIMIZER_BYTES)
-    _check_generators(trees, arrays, tensors, where)
+    _check_generators(trees, arrays, tensors, where, path / TENSOR_FILE)
     network = build_network(model)
     policy = read_policy_tensors(model, network)
     load_tensors_into(network, policy, model.policy_file)  # the tensors fit the config's network
@@ -608,9 +618,11 @@ def restore(ckpt: Checkpoint, model: Any) -> None:
     _apply(ckpt, model)
     where = ckpt.path / STATE_FILE
     try:
-        actions, _ = model.predict(model._last_obs, deterministic=True)
-        obs, rewards, _, _ = model.get_env().step(actions)
-        finite = np.isfinite(actions).all() and np.isfinite(rewards).all() and np.isfinite(obs).all()
+        with warnings.catch_warnings(), np.errstate(all="ignore"):  # an overflow here is refused in one line
+            warnings.simplefilter("ignore")
+            actions, _ = model.predict(model._last_obs, deterministic=True)
+            obs, rewards, _, _ = model.get_env().step(actions)
+            finite = np.isfinite(actions).all() and np.isfinite(rewards).all() and np.isfinite(obs).all()
     except (ValueError, ArithmeticError, IndexError) as err:
         raise ModelFileError(f"{where}: the run it holds cannot be stepped ({excerpt(str(err), 120)})") from None
     if not finite:

@@ -18,7 +18,7 @@ MiB = 1 << 20
 # ---------------------------------------------------------------- what a model declares
 MAX_OBSERVATION_SIZE = 65_536
 """The most elements of a model's observation (its network input, after features and frame stacking);
-the shipped agents take 31 to 131."""
+the shipped agents take 25 to 103."""
 MAX_ACTION_SIZE = 1_024
 """The most elements of a model's action (one per turbine for a single-agent network, 1 for a shared one)."""
 MAX_SHAPE_DIMS = 4
@@ -29,7 +29,7 @@ MAX_LAYER_WIDTH = 4_096
 """The widest hidden layer of ``net_arch`` (and an LSTM's ``lstm_hidden_size``)."""
 MAX_PARAMETERS = 4_000_000
 """The most parameters of a model's network (float32: 16 MB), computed from the config before it is built;
-the shipped agents have 529 to 23,000, SB3's default SAC ([256, 256]) on 100 inputs about 350,000.
+the shipped agents have 529 to 22,291, SB3's default SAC ([256, 256]) on 100 inputs and 9 actions 473,110.
 It also bounds the time to build one: PPO's orthogonal initialisation is cubic in the width."""
 MAX_TIMESTEPS = 10**15
 """The largest step count a model or checkpoint may record."""
@@ -40,7 +40,7 @@ MAX_JSON_BYTES = 1 * MiB
 MAX_STATE_JSON_BYTES = 16 * MiB
 """A checkpoint's ``state.json`` (Python's generator and the trees of the envs: 30 kB for a 2-farm run)."""
 MAX_JSON_DEPTH = 64
-"""The deepest nesting of a JSON file (a checkpoint's trees nest about 12 deep)."""
+"""The deepest nesting of a JSON file (a checkpoint's state.json nests 22 deep)."""
 MAX_POLICY_BYTES = 64 * MiB
 """``policy.safetensors`` (MAX_PARAMETERS float32 tensors are 16 MB)."""
 MAX_OPTIMIZER_BYTES = 128 * MiB
@@ -48,7 +48,7 @@ MAX_OPTIMIZER_BYTES = 128 * MiB
 MAX_SAFETENSORS_HEADER_BYTES = 1 * MiB
 """A safetensors file's JSON header (100 bytes per tensor; safetensors' own limit is 100 MB)."""
 MAX_TENSORS = 4_096
-"""The most tensors in one safetensors file (the shipped policies hold 6 to 12)."""
+"""The most tensors in one safetensors file (the shipped policies hold 4 to 13)."""
 MAX_NORM_BYTES = 16 * MiB
 """``vecnormalize.npz``, compressed and uncompressed (two float64 arrays of the observation's size)."""
 MAX_CHECKPOINT_ARRAY_BYTES = 64 * MiB

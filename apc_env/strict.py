@@ -123,7 +123,8 @@ def parse_yaml(text: str, where: str) -> Any:
     except _TooLarge:
         raise
     except ValueError as err:  # a scalar the resolver matched but Python refuses, e.g. a 5,000-digit integer
-        raise ValueError(f"{where}: a value that cannot be read: {excerpt(str(err).splitlines()[0], 100)}") from None
+        detail = str(err).splitlines()[0].split("; use sys.set_int_max_str_digits")[0]  # not Python's way around it
+        raise ValueError(f"{where}: a value that cannot be read: {excerpt(detail, 100)}") from None
 
 
 def read_yaml(path: str | Path, what: str) -> Any:

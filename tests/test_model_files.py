@@ -9,6 +9,15 @@ new key, a non-JSON ``data``, each ``.pth`` member and an extra member. Each goe
 ``agents.loading.load_policy`` and ``policy_info``, ``apc-bench evaluate --policy``,
 ``apc-bench leaderboard --agents``, ``apc-bench train --resume`` and ``apc-bench
 convert-model``: refused with one line (exit code 2), and the marker never appears.
+
+The second half holds the format to its bounds (``docs/model_format.md``), one test per family
+of hostile folder: declared sizes (spaces, layers, parameter counts, safetensors and ``.npz``
+headers, file sizes, nesting), file types (FIFOs, devices, folders, links out of the folder or
+in a loop), values (NaN weights and statistics, negative variances, shapes and settings that
+disagree with ``model.json`` and ``config.yaml``), checkpoints (settings, tensors, arrays,
+generators, truncated and FIFO files, refused by ``train --resume`` before ``resuming ...``),
+messages (bounded, never an expanded alias), and that a model reads nothing outside its folder.
+``tests/test_model_fuzz.py`` adds seeded random mutations.
 """
 
 from __future__ import annotations
