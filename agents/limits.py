@@ -31,6 +31,10 @@ MAX_PARAMETERS = 4_000_000
 """The most parameters of a model's network (float32: 16 MB), computed from the config before it is built;
 the shipped agents have 529 to 22,291, SB3's default SAC ([256, 256]) on 100 inputs and 9 actions 473,110.
 It also bounds the time to build one: PPO's orthogonal initialisation is cubic in the width."""
+MAX_STATISTIC = 1e12
+"""The largest magnitude of a normalisation mean, and of a standard deviation (a variance up to its square):
+the env's observation features are of order one (the shipped means are below 1.01, the variances below 0.4),
+and a mean of 1e308 would overflow the normaliser's arithmetic."""
 MAX_TIMESTEPS = 10**15
 """The largest step count a model or checkpoint may record."""
 

@@ -175,6 +175,10 @@ def read_model(path: str | Path) -> ModelFolder:
     if (not isinstance(written, dict) or len(written) > 16
             or not all(isinstance(k, str) and isinstance(v, str) and len(k) + len(v) < 200 for k, v in written.items())):
         raise ModelFileError(f"{where}: written_by must map a few names to version strings")
+    inputs = network_inputs(algo, args, act_shape)
+    if math.prod(obs_shape) != inputs:
+        raise ModelFileError(f"{where}: observation_shape {list(obs_shape)}, but {CONFIG_FILE}'s obs_features "
+                             f"{args.obs_features} and frame_stack {args.frame_stack} make {inputs} network inputs")
     check_entries(folder, names, expected_files(args), "file")
     for name in expected_files(args):
         member(folder, name)
@@ -184,6 +188,25 @@ def read_model(path: str | Path) -> ModelFolder:
                              f"observation_shape {excerpt(list(obs_shape), 30)} makes a network of {count:,} "
                              f"parameters (at most {limits.MAX_PARAMETERS:,})")
     return ModelFolder(folder, algo, args, obs_shape, act_shape, steps)
+
+
+def network_inputs(algo: str, args: Any, action_shape: tuple[int, ...]) -> int:
+    """The network inputs a config describes on the env its agents train on: one turbine's local features
+    for a shared network, the farm's for a single-agent one (of ``action_shape[0]`` turbines), times
+    ``frame_stack``."""
+    from apc_env.envs.observation import ObservationLayout
+    from apc_env.envs.registration import env_version
+
+    from .algos import algorithm
+    from .config import ENV_ID
+    from .features import global_size, local_feature_size
+
+    version = env_version(ENV_ID)
+    if algorithm(algo).shared:
+        per_frame = local_feature_size(ObservationLayout(1, version=version), args.obs_features)
+    else:
+        per_frame = global_size(ObservationLayout(action_shape[0], version=version), args.obs_features)
+    return per_frame * args.frame_stack
 
 
 def tensor_specs(module: Any) -> dict[str, tuple[str, tuple[int, ...]]]:

@@ -108,6 +108,10 @@ def read_stats(path: str | Path, args: Any = None, observation_shape: tuple[int,
     for key in _NON_NEGATIVE:
         if (s[key] < 0).any():
             refuse(key, "negative values (a variance or a count)")
+    for key, most in (("obs_mean", limits.MAX_STATISTIC), ("ret_mean", limits.MAX_STATISTIC),
+                      ("obs_var", limits.MAX_STATISTIC**2), ("ret_var", limits.MAX_STATISTIC**2)):
+        if (np.abs(s[key]) > most).any():
+            refuse(key, f"values beyond {most:.0e} (observation features are of order one)")
     for key in _POSITIVE:
         if not float(s[key]) > 0:
             refuse(key, f"{float(s[key])!r}, must be > 0")

@@ -675,6 +675,10 @@ def test_values_are_checked_at_load(tmp_path):
         "statistics of 30 features": (stats(obs_mean=lambda s: s["obs_mean"][:30]),
                                       ("member 'obs_mean'", "shape (30,)", "observation_shape is (31,)")),
         "a float32 variance": (stats(obs_var=lambda s: s["obs_var"].astype(np.float32)), ("obs_var", "float32")),
+        "a mean of 1e300": (stats(obs_mean=lambda s: s["obs_mean"] + 1e300), ("member 'obs_mean'", "beyond 1e+12")),
+        "an observation shape the config does not make": (
+            lambda f: _edit_json(f, "model.json", observation_shape=[32]),
+            ("model.json", "observation_shape [32]", "obs_features relative and frame_stack 1 make 31 network inputs")),
         "norm_obs: false against the config's true": (stats(norm_obs=np.bool_(False)),
                                                       ("member 'norm_obs'", "config.yaml says norm_obs: true")),
         "another clip_obs": (stats(clip_obs=np.float64(5.0)), ("member 'clip_obs'", "clip_obs: 10.0")),
