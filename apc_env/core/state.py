@@ -126,9 +126,10 @@ class FarmState:
         """Blocks for the next control step's outputs: the spares if no one else holds them."""
         ctl, flags = self.spare, self.spare_flags
         # references: the attribute, the local name and getrefcount's argument
-        if ctl is None or sys.getrefcount(ctl) > 3 or ctl.shape != self.ctl.shape:
+        if ctl is None or sys.getrefcount(ctl) > 3 or ctl.shape != self.ctl.shape or ctl.dtype != self.ctl.dtype:
             ctl = np.empty_like(self.ctl)
-        if flags is None or sys.getrefcount(flags) > 3 or flags.shape != self.flags.shape:
+        if (flags is None or sys.getrefcount(flags) > 3 or flags.shape != self.flags.shape
+                or flags.dtype != self.flags.dtype):  # a restored state's spares may be anything
             flags = np.empty_like(self.flags)
         return ctl, flags
 
