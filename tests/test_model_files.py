@@ -307,6 +307,7 @@ def legacy(tmp_path_factory):
     from agents.train import resolve_args
 
     tmp = tmp_path_factory.mktemp("legacy")
+    torch.set_num_threads(1)  # the recorded actions and the converted network's are computed alike (test below)
     out = {}
     for algo, script in (("ppo", ppo), ("sac", sac)):
         args = resolve_args(algo, tiny_config(algo, tmp, scenario_overrides=QUICK, eval_overrides=QUICK))
@@ -402,6 +403,7 @@ def test_convert_model_keeps_the_network_exactly(legacy, algo, tmp_path, capsys)
     from agents.loading import load_network
 
     _, network = load_network(tmp_path / "model")
+    torch.set_num_threads(1)  # as the fixture: torch's kernels may round differently with another thread count
     np.testing.assert_array_equal(network.predict(obs, deterministic=True)[0], actions)
     code, err = _cli(["convert-model", run / "model.zip", "--out", tmp_path / "model"], capsys)
     assert code == 2 and "not an empty folder" in err  # never overwrites

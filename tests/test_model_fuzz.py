@@ -420,8 +420,12 @@ def tiny_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("fuzz_run")
     config = tiny_config("ppo", tmp, total_timesteps=128, eval_every=10**6, checkpoint_every=10**6,
                          eval_seeds=[10000], scenario_overrides=quick, eval_overrides=quick)
-    torch.set_num_threads(1)
-    return train("ppo", config, tmp / "run", progress=False).parent
+    threads = torch.get_num_threads()
+    try:
+        return train("ppo", config, tmp / "run", progress=False).parent
+    finally:  # training sets torch's threads and determinism for the process: leave them as they were
+        torch.set_num_threads(threads)
+        torch.use_deterministic_algorithms(False)
 
 
 @pytest.mark.skipif(not SHIPPED.is_dir(), reason="no shipped model")
