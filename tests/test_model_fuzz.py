@@ -369,7 +369,7 @@ def run_fuzz(n_models: int, n_checkpoints: int, seed: int, run: Path | None) -> 
         results = []
         limit = None
         if n_models:
-            results += fuzz_models(1, seed, work)  # warm-up, then the limit
+            fuzz_models(1, seed, work)  # warm-up (first-call costs), then the limit
         if hasattr(resource, "RLIMIT_AS"):
             limit = _vm_bytes() + ADDRESS_MARGIN
             resource.setrlimit(resource.RLIMIT_AS, (limit, resource.getrlimit(resource.RLIMIT_AS)[1]))
