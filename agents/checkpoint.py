@@ -285,7 +285,7 @@ def _setting(name: str, key: str, value: Any, where: Path) -> None:
     elif not (value is None or type(value) is bool or (type(value) in (int, float) and abs(value) < 1e12)):
         bad = "true, false, null or a number"
     if bad is not None:
-        raise ModelFileError(f"{where}: optimizer {quoted(name)}: {key} is {excerpt(value, 30)}, expected {bad}")
+        raise ModelFileError(f"{where}: optimizer {quoted(name)}: {key} is {quoted(value, 30)}, expected {bad}")
 
 
 def check_torch_entry(desc: Any, where: Path) -> set[str]:

@@ -853,7 +853,7 @@ def test_checkpoints_are_validated_whole_before_a_resume_works(run_dir, tmp_path
     (ckpt_name,) = [p.name for p in (run / "checkpoints").iterdir()]
     exp_avg = "policy.optimizer/state/0/exp_avg"
     cases = {
-        "a learning rate of 'abc'": (_group_edit(lr="abc"), "lr is abc, expected a number in (0, 1]"),
+        "a learning rate of 'abc'": (_group_edit(lr="abc"), "lr is 'abc', expected a number in (0, 1]"),
         "a learning rate of 1e30": (_group_edit(lr=1e30), "lr is 1e+30"),
         "a negative learning rate": (_group_edit(lr=-0.1), "lr is -0.1"),
         "a NaN learning rate": (lambda c: (c / "state.json").write_text(
