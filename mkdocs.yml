@@ -44,7 +44,9 @@ nav:
       - Results format: results.md
   - Environments: environments.md
   - Baselines: baselines.md
-  - RL agents and training: agents.md
+  - RL agents and training:
+      - Training and the shipped agents: agents.md
+      - Model files and checkpoints: model_format.md
   - Results: leaderboard.md
   - The ceiling: ceiling.md
   - Physics:
