@@ -2,8 +2,9 @@
 
 ``make_baseline(name, layout)`` builds one from its name: ``uniform``, ``proportional``,
 ``ccl`` (the paper's setting case 1) and ``ccl_tcl`` (setting case 2), and the stronger ones
-that bound the benchmark's question: ``prop_ccl``, ``teq_ccl``, ``teq_ccl_ff``, ``ccl_tcl_ff``, the
-decentralised ``dec_ccl``, and the privileged references ``oracle`` and ``search`` (ranked apart; the
+that bound the benchmark's question: ``prop_ccl``, ``teq_ccl``, ``teq_ccl_ff``, ``teq_ccl_aw`` (with an
+anti-windup that knows the torque rate limit), ``teq_tfb`` (with fast zero-sum thrust feedback), ``ccl_tcl_ff``,
+the decentralised ``dec_ccl``, and the privileged references ``oracle`` and ``search`` (ranked apart; the
 search is the task's ceiling).
 """
 
@@ -21,6 +22,8 @@ from .prop_ccl import PropCCLPolicy
 from .proportional import ProportionalPolicy
 from .search import SearchPolicy
 from .teq_ccl import TeqCCLFFPolicy, TeqCCLPolicy
+from .teq_ccl_aw import TeqCCLAWPolicy
+from .teq_tfb import TeqTFBPolicy
 from .uniform import UniformPolicy
 
 BASELINES: dict[str, type[BaselinePolicy]] = {
@@ -31,6 +34,8 @@ BASELINES: dict[str, type[BaselinePolicy]] = {
     "prop_ccl": PropCCLPolicy,
     "teq_ccl": TeqCCLPolicy,
     "teq_ccl_ff": TeqCCLFFPolicy,
+    "teq_ccl_aw": TeqCCLAWPolicy,
+    "teq_tfb": TeqTFBPolicy,
     "ccl_tcl_ff": CCLTCLFFPolicy,
     "dec_ccl": DecCCLPolicy,
     "oracle": OraclePolicy,

@@ -285,3 +285,144 @@ def test_equal_thrust_split_kernel_equals_numpy_bitwise():
         fast = equal_thrust_split(total, wind, cap, tmap, on)
         assert np.array_equal(fast, equal_thrust_split_numpy(total, wind, cap, tmap, on)), n
         assert np.array_equal(equal_thrust_split(total, wind, cap, tmap), equal_thrust_split_numpy(total, wind, cap, tmap))
+
+
+# --------------------------------------------------------------------------- teq_ccl_aw and teq_tfb
+
+
+def short_field_scenario(delay_s=0.0, hold_s=4.0, signal=None):
+    """paper_13 shortened to 40 s (loops from 10 s), set points held ``hold_s``, turbine measurements ``delay_s`` late."""
+    from apc_env.scenario import Scenario
+
+    data = load_scenario("paper_13", episode_s=40, eval_start_s=10, signal_start_s=10, signal=signal).to_dict()
+    data["measurement"] = {"setpoint_period_s": hold_s, "scada_delay_s": delay_s, "scada_noise": 0.0}
+    return Scenario.from_dict(data, source="short_field_scenario")
+
+
+def test_teq_ccl_aw_integrates_only_what_the_rate_limit_does_not_explain(layout):
+    """u_P(k) = u_P(k-1) + [e(k) - (C(k-1) - sum_i p_i(k))] / N, p_i the torque-rate-limited power; off the limit the
+    first step is teq_ccl_ff's."""
+    from apc_env.core import SimParams
+
+    aw, ff = make_baseline("teq_ccl_aw", layout), make_baseline("teq_ccl_ff", layout)
+    obs = crafted_obs(layout, reference_w=30e6, farm_power_w=29.1e6)
+    meas = layout.decode(obs)
+    np.testing.assert_array_equal(aw.predict(obs)[0], ff.predict(obs)[0])  # fresh: no previous demand, no shortfall
+    sim = SimParams()
+    r = sim.controller.max_torque_rate_nm_s * DT * sim.turbine.gearbox_ratio * sim.turbine.generator_efficiency \
+        * meas["rotor_speed_rad_s"]
+    power, demand_prev = np.full(N, 2.5e6), np.full(N, 3.5e6)  # last step asked 1 MW more than the model's power
+    state = np.concatenate([[0.2e6, 1.0], power, demand_prev])[None]
+    _, new = aw.predict(obs, state=state, episode_start=np.array([False]))
+    p_next = power + np.minimum(demand_prev - power, r)
+    np.testing.assert_allclose(new[0, 2 : 2 + N], p_next, rtol=1e-12)
+    shortfall = demand_prev.sum() - p_next.sum()
+    np.testing.assert_allclose(new[0, 0], 0.2e6 + (meas["farm_error_w"] - shortfall) / N, rtol=1e-12)
+    assert shortfall > 5e6 and new[0, 0] < 0.2e6, "the rate-limited shortfall is not wound into the integrator"
+
+
+def test_teq_ccl_aw_does_not_wind_up_in_a_set_point_step():
+    """One 7.2 MW set-point step (the issue's): the turbines ramp at the torque rate limit for five steps either way;
+    teq_ccl_ff's integrator winds the ramp's shortfall up and overshoots by MW, teq_ccl_aw's does not."""
+    sc = short_field_scenario(signal={"kind": "steps", "times_s": [0.0, 10.0], "levels": [0.0, 0.8]})
+    out = {}
+    for name in ("teq_ccl_ff", "teq_ccl_aw"):
+        r = evaluate(name, sc, [0], record=True)[0]
+        error = r.record["farm_reference_w"] - r.record["farm_power_w"]
+        out[name] = (error[200:].min(), r.metrics["tracking_mae_pct"])  # after the step at 20 s
+    assert np.ptp(r.record["farm_reference_w"]) > 7e6
+    assert out["teq_ccl_ff"][0] < -3e6 and out["teq_ccl_aw"][0] > -0.5e6, out
+    assert out["teq_ccl_aw"][1] < 0.5 * out["teq_ccl_ff"][1], out
+
+
+def test_zero_sum_and_within_band():
+    from baselines.teq_tfb import within_band, zero_sum
+
+    rng = np.random.default_rng(3)
+    move = rng.normal(0, 1e5, (50, 9))
+    low, high = -rng.uniform(0, 2e5, (50, 9)), rng.uniform(0, 2e5, (50, 9))
+    high[:5] = 0.0  # rows that cannot go up: nothing moves
+    z = zero_sum(move, low, high)
+    np.testing.assert_allclose(z.sum(axis=1), 0.0, atol=1e-6)
+    assert np.all(z >= low - 1e-9) and np.all(z <= high + 1e-9) and np.all(z[:5] == 0.0)
+    assert np.all(np.sign(z) * np.sign(move) >= 0), "a move is scaled, never reversed"
+    demand = rng.uniform(0, 5e6, (50, 9))
+    lo, hi = demand - rng.uniform(0, 3e5, (50, 9)), demand + rng.uniform(0, 3e5, (50, 9))
+    wanted = demand + rng.normal(0, 2e5, (50, 9)) * (rng.random((50, 9)) < 0.3)
+    movable = np.ones((50, 9), bool)
+    got = within_band(wanted, lo, hi, movable)
+    assert np.all(got >= lo - 1e-6) and np.all(got <= hi + 1e-6)
+    room = np.where(wanted.sum(1) > np.clip(wanted, lo, hi).sum(1), hi.sum(1), lo.sum(1))
+    feasible = (wanted.sum(1) <= hi.sum(1)) & (wanted.sum(1) >= lo.sum(1))
+    np.testing.assert_allclose(got.sum(1)[feasible], wanted.sum(1)[feasible], rtol=1e-9)
+    np.testing.assert_allclose(got.sum(1)[~feasible], room[~feasible], rtol=1e-9)
+
+
+def test_teq_tfb_moves_demands_zero_sum_towards_the_mean_thrust(layout):
+    """Fresh state (lead filter at rest): demand = teq_ccl_aw's share + g_i (F_mean - F_i) made zero-sum, the
+    low-thrust turbines given more, the saturated ones left alone, and no raised demand above 0.97 P_avail."""
+    tfb, aw = make_baseline("teq_tfb", layout), make_baseline("teq_ccl_aw", layout)
+    sat = np.zeros(N, bool)
+    sat[8] = True
+    thrust = np.array([300, 320, 340, 420, 380, 400, 520, 500, 560], float) * 1e3
+    obs = crafted_obs(layout, reference_w=30e6, farm_power_w=30e6, saturated=sat, thrust_n=thrust,
+                      available_w=np.full(N, 4.5e6))
+    share, move = demand_of(aw.predict(obs)[0]), demand_of(tfb.predict(obs)[0]) - demand_of(aw.predict(obs)[0])
+    np.testing.assert_allclose(move.sum(), 0.0, atol=50.0)  # float32 actions
+    assert abs(move[8]) < 5.0, "a saturated turbine is not moved"
+    free = ~sat
+    error = thrust[free].mean() - thrust[free]
+    assert np.corrcoef(move[free], error)[0, 1] > 0.9 and np.abs(move).max() > 1e4
+    assert np.all(share + move <= np.maximum(0.97 * 4.5e6, share) + 5.0)
+
+
+def test_teq_tfb_is_teq_ccl_aw_before_the_signal(layout):
+    tfb, aw = make_baseline("teq_tfb", layout), make_baseline("teq_ccl_aw", layout)
+    obs = crafted_obs(layout, signal_started=False)
+    np.testing.assert_array_equal(tfb.predict(obs)[0], aw.predict(obs)[0])
+
+
+@pytest.mark.parametrize("delay_s, expected_steps", [(0.0, 0), (0.5, 5), (1.0, 10)])
+def test_teq_tfb_identifies_the_scada_delay_from_the_echo_of_its_demands(delay_s, expected_steps):
+    """The identified delay is the SCADA delay; at 1 s (the delay margin) the feedback is off and teq_tfb's demands
+    are teq_ccl_aw's to the bit, below it they are not."""
+    from apc_env.envs import WakedFarmVectorEnv
+
+    sc = short_field_scenario(delay_s=delay_s)
+    env = WakedFarmVectorEnv(1, scenario=sc)
+    tfb, aw = make_baseline("teq_tfb", env.obs_layout), make_baseline("teq_ccl_aw", env.obs_layout)
+    obs, _ = env.reset(seed=[0])
+    s_tfb = s_aw = None
+    same = True
+    for k in range(200):  # through the signal start at 10 s
+        a, s_tfb = tfb.predict(obs, state=s_tfb)
+        b, s_aw = aw.predict(obs, state=s_aw)
+        same &= bool(np.array_equal(a, b))
+        obs, *_ = env.step(a)
+    env.close()
+    assert s_tfb[0, tfb.slices["delay"]][0] == expected_steps
+    assert same == (delay_s >= tfb.delay_margin_s)
+
+
+def test_thrust_slope_map_is_the_steady_maps_derivative():
+    """dF/dP at a point is the central difference of the steady solver's thrust; 0 past the greedy power."""
+    from apc_env.core import FarmModel, SimParams
+    from baselines.teq_tfb import thrust_slope_map
+
+    slopes, model = thrust_slope_map(), FarmModel(SimParams())
+    v, p = np.array([15.0, 12.0]), np.array([2.5e6, 3.0e6])
+    f = model.steady_operating_point(np.stack([v, v]), np.stack([p - 5e4, p + 5e4]))["thrust_n"]
+    np.testing.assert_allclose(slopes.at(v, p), (f[1] - f[0]) / 1e5, rtol=0.02)
+    assert slopes.at(np.array([8.0]), np.array([4e6]))[0] == 0.0, "above the greedy power the thrust does not follow"
+    assert 0.06 < slopes.at(np.array([15.0]), np.array([2.5e6]))[0] < 0.09
+
+
+def test_teq_tfb_refuses_bad_parameters(layout):
+    from baselines.teq_tfb import TeqTFBPolicy
+
+    with pytest.raises(ValueError, match="unknown parameter 'gain'"):
+        TeqTFBPolicy(layout, gain=2.0)
+    with pytest.raises(ValueError, match="cap_fraction must be at most 1"):
+        TeqTFBPolicy(layout, cap_fraction=1.2)
+    with pytest.raises(ValueError, match="lead_zero_rad_s must be positive"):
+        TeqTFBPolicy(layout, lead_zero_rad_s=0.0)
