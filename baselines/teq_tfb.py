@@ -166,21 +166,21 @@ class TeqTFBPolicy(TeqCCLFFPolicy):
     """``teq_ccl_aw`` plus lead-compensated zero-sum thrust feedback, scheduled on dF/dP and headroom."""
 
     name = "teq_tfb"
-    loop_gain = 2.0
+    loop_gain = 1.5
     """kappa: the thrust loop's gain, g_i (dF/dP)_i, dimensionless."""
-    lead_zero_rad_s = 0.5
+    lead_zero_rad_s = 0.25
     """w_z of the lead (1 + s / w_z) / (1 + s / w_p)."""
-    lead_pole_rad_s = 3.0
+    lead_pole_rad_s = 8.0
     """w_p of the lead."""
-    rate_fraction = 0.9
+    rate_fraction = 1.0
     """The demand band: this fraction of the one-step power change the torque rate limit allows."""
-    cap_fraction = 0.97
+    cap_fraction = 1.0
     """No move takes a demand above this fraction of the turbine's estimated available power."""
     headroom_w = 0.0
     """The gain falls linearly to zero as the headroom to the cap falls below this (0: no taper)."""
     min_slope_n_per_w = 0.05
     """Below this dF/dP the gain kappa dF/dP / max(dF/dP, this)^2 tapers to zero."""
-    delay_margin_s = 1.0
+    delay_margin_s = 0.8
     """The loop gain falls linearly with the identified SCADA delay, to zero at this delay (s)."""
     tunable = ("loop_gain", "lead_zero_rad_s", "lead_pole_rad_s", "rate_fraction", "cap_fraction", "headroom_w",
                "min_slope_n_per_w", "delay_margin_s")

@@ -360,7 +360,7 @@ def test_zero_sum_and_within_band():
 
 def test_teq_tfb_moves_demands_zero_sum_towards_the_mean_thrust(layout):
     """Fresh state (lead filter at rest): demand = teq_ccl_aw's share + g_i (F_mean - F_i) made zero-sum, the
-    low-thrust turbines given more, the saturated ones left alone, and no raised demand above 0.97 P_avail."""
+    low-thrust turbines given more, the saturated ones left alone, and no raised demand above the cap on P_avail."""
     tfb, aw = make_baseline("teq_tfb", layout), make_baseline("teq_ccl_aw", layout)
     sat = np.zeros(N, bool)
     sat[8] = True
@@ -373,7 +373,8 @@ def test_teq_tfb_moves_demands_zero_sum_towards_the_mean_thrust(layout):
     free = ~sat
     error = thrust[free].mean() - thrust[free]
     assert np.corrcoef(move[free], error)[0, 1] > 0.9 and np.abs(move).max() > 1e4
-    assert np.all(share + move <= np.maximum(0.97 * 4.5e6, share) + 5.0)
+    assert tfb.cap_fraction <= 1.0
+    assert np.all(share + move <= np.maximum(tfb.cap_fraction * 4.5e6, share) + 5.0)
 
 
 def test_teq_tfb_is_teq_ccl_aw_before_the_signal(layout):
@@ -384,7 +385,7 @@ def test_teq_tfb_is_teq_ccl_aw_before_the_signal(layout):
 
 @pytest.mark.parametrize("delay_s, expected_steps", [(0.0, 0), (0.5, 5), (1.0, 10)])
 def test_teq_tfb_identifies_the_scada_delay_from_the_echo_of_its_demands(delay_s, expected_steps):
-    """The identified delay is the SCADA delay; at 1 s (the delay margin) the feedback is off and teq_tfb's demands
+    """The identified delay is the SCADA delay; at 1 s (beyond the delay margin) the feedback is off and teq_tfb's demands
     are teq_ccl_aw's to the bit, below it they are not."""
     from apc_env.envs import WakedFarmVectorEnv
 
