@@ -30,6 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from apc_env.core import SimParams
+from apc_env.envs.allocation import ccl_gain, ccl_update
 
 from .base import cannot_follow, in_service
 from .teq_ccl import TeqCCLFFPolicy
@@ -38,6 +39,9 @@ from .teq_ccl import TeqCCLFFPolicy
 class RateLimitedCompensationLoop:
     """The CCL integrator (gain 1 / (T_s N_t)) with back-calculation on the torque-rate-limited one-step response.
 
+    The integrator's law, its gain and its all-saturated anti-windup are
+    :func:`apc_env.envs.allocation.ccl_update`'s (their one owner); this class changes only its input.
+
     State per farm: ``u_P`` and, per turbine, the modelled electrical power ``p`` (W). The
     caller passes the demands it applied at the previous step and the farm command they were
     to deliver (their sum, or more when a demand band cut them, see ``teq_tfb``).
@@ -45,7 +49,7 @@ class RateLimitedCompensationLoop:
 
     def __init__(self, n_turbines: int, control_dt_s: float, rated_power_w: float) -> None:
         sim = SimParams(control_dt_s=control_dt_s)
-        self.gain = 1.0 / (control_dt_s * n_turbines)
+        self.gain = ccl_gain(n_turbines, control_dt_s)
         self.dt = control_dt_s
         self.rated_power_w = rated_power_w
         self.torque_step_nm = sim.controller.max_torque_rate_nm_s * control_dt_s
@@ -67,10 +71,8 @@ class RateLimitedCompensationLoop:
         power = power_w + np.clip(demand_prev_w - power_w, -r, r)
         shortfall = command_prev_w - np.where(in_service(meas), power, 0.0).sum(axis=1)
         error = meas["farm_error_w"] - np.where(fresh, 0.0, shortfall)
-        step = self.gain * error * self.dt
         all_saturated = cannot_follow(meas, self.rated_power_w).all(axis=1)
-        step = np.where(all_saturated & (step > 0), 0.0, step)
-        return np.where(meas["signal_started"], u_p + step, u_p), power
+        return ccl_update(u_p, error, all_saturated, meas["signal_started"], self.gain, self.dt), power
 
 
 class TeqCCLAWPolicy(TeqCCLFFPolicy):
