@@ -427,3 +427,42 @@ def test_teq_tfb_refuses_bad_parameters(layout):
         TeqTFBPolicy(layout, cap_fraction=1.2)
     with pytest.raises(ValueError, match="lead_zero_rad_s must be positive"):
         TeqTFBPolicy(layout, lead_zero_rad_s=0.0)
+
+
+# --------------------------------------------------------------------------- the tuning script
+
+
+def test_tuning_grid_refuses_test_scenarios_unknown_keys_and_parameters(tmp_path):
+    from apc_env.app.tune_baselines import load_grid
+
+    good = ("version: 1\nbaseline: teq_tfb\nreference: teq_ccl_ff\nseeds: [10000]\nscenarios: [val_easy]\n"
+            "base: {loop_gain: 1.5}\nstages:\n  - params: {loop_gain: [1.0, 2.0]}\n")
+    path = tmp_path / "grid.yaml"
+    path.write_text(good)
+    grid = load_grid(path)
+    assert grid.scenarios[0].name == "val_easy" and grid.stages[0][0] == {"loop_gain": (1.0, 2.0)}
+    for bad, message in [
+        (good.replace("[val_easy]", "[test_easy_deep]"), "tune on validation scenarios only"),
+        (good.replace("seeds:", "sedes:"), "unknown key 'sedes'"),
+        (good.replace("{loop_gain: [1.0, 2.0]}", "{gain: [1.0, 2.0]}"), "unknown key 'gain'"),
+        (good.replace("baseline: teq_tfb", "baseline: teq_ccl_ff"), "has no tunable parameters"),
+        (good.replace("[val_easy]", "[{scenario: test_field_scada, name: x, measurement: {}}]"), "validation scenarios only"),
+    ]:
+        path.write_text(bad)
+        with pytest.raises(ValueError, match=message):
+            load_grid(path)
+
+
+def test_tuning_runs_candidates_in_one_batch_as_they_run_alone():
+    """The tuning script's batch of candidates (rows per candidate, one predict per step) gives each candidate
+    the metrics it has when evaluated alone."""
+    from apc_env.app.tune_baselines import _evaluate
+    from baselines.teq_tfb import TeqTFBPolicy
+
+    sc = load_scenario("paper_13", episode_s=30, eval_start_s=10, signal_start_s=10)
+    params = [{"loop_gain": 0.0}, {"loop_gain": 1.5}, {"loop_gain": 3.0, "lead_pole_rad_s": 4.0}]
+    together = _evaluate([lambda lay, p=p: TeqTFBPolicy(lay, **p) for p in params], (sc,), (0, 1), batch=3)
+    for p, got in zip(params, together):
+        alone = _evaluate([lambda lay, p=p: TeqTFBPolicy(lay, **p)], (sc,), (0, 1), batch=1)[0]
+        assert got == alone, p
+    assert together[0] != together[1]
