@@ -133,7 +133,8 @@ class EchoDelay:
 
     The observation's applied demand (``power_demand_w``) is the demand the policy sent,
     clipped to [0, rated], D steps late (float32: equal to well under 2 W). Each step the
-    demands of the last ``window`` steps are compared with it over the turbines in service:
+    demands of the last ``window`` steps (newest first: row L holds the demand of L + 1 steps
+    ago) are compared with it over the turbines in service:
     a lag at which at least half of them match, and no other lag with half as many, is the
     delay; while the demands do not move (every lag matches) the last estimate stands; when
     no lag in the window matches, the delay is longer than the window (``window``).
@@ -145,17 +146,18 @@ class EchoDelay:
         self.window = int(window)
 
     def update(self, delay: np.ndarray, history_w: np.ndarray, step: np.ndarray, meas: dict[str, np.ndarray]) -> np.ndarray:
-        """(B,) delays. ``history_w`` (B, W, N): the applied demand of step j at row j mod W; ``step`` (B,) this step."""
+        """(B,) delays. ``history_w`` (B, W, N): the applied demands, row L from L + 1 steps ago; ``step`` (B,) this step."""
         w = self.window
         lags = np.arange(w)
-        rows = (step[:, None] - 1 - lags[None]) % w
-        past = np.take_along_axis(history_w, rows[:, :, None], axis=1)
         on = in_service(meas)
-        match = (np.abs(past - meas["power_demand_w"][:, None, :]) < self.TOLERANCE_W) & on[:, None, :]
+        match = (np.abs(history_w - meas["power_demand_w"][:, None, :]) < self.TOLERANCE_W) & on[:, None, :]
         count = np.where(lags[None] <= step[:, None] - 1, match.sum(axis=2), 0)
         best = np.argmax(count, axis=1)
-        top = np.take_along_axis(count, best[:, None], axis=1)[:, 0]
-        runner_up = np.sort(count, axis=1)[:, -2]
+        rows = np.arange(count.shape[0])
+        top = count[rows, best]
+        others = count.copy()
+        others[rows, best] = -1
+        runner_up = others.max(axis=1)
         enough = top >= np.maximum(1, 0.5 * on.sum(axis=1))
         unique = enough & (runner_up < 0.5 * top)
         none = ~enough & (step >= w + 1)
@@ -230,7 +232,7 @@ class TeqTFBPolicy(TeqCCLFFPolicy):
         on = in_service(meas)
         command_prev = np.where(on, s["intended"], 0.0).sum(axis=1)  # what last step's demands were to deliver
         u_p, power = self.loop.update(s["u_p"][:, 0], s["power"], s["applied"], command_prev, fresh, meas)
-        history = s["history"].reshape(b, w, n).copy()
+        history = s["history"].reshape(b, w, n)
         delay = self.echo.update(s["delay"][:, 0].astype(np.int64), history, step, meas)
         command = meas["farm_reference_next_w"] + n * u_p
         share = self.split(command, meas)
@@ -263,17 +265,10 @@ class TeqTFBPolicy(TeqCCLFFPolicy):
         banded = within_band(np.where(on, target, 0.0), low, high, on & free)
         demand = np.where(enabled & on, banded, target)
         applied = np.clip(demand, 0.0, self.rated_power_w)  # what the env applies
-        history[np.arange(b), step % w] = applied
-        out = state.copy()
-        out[:, self.slices["u_p"]] = u_p[:, None]
-        out[:, self.slices["started"]] = 1.0
-        out[:, self.slices["step"]] = (step + 1)[:, None]
-        out[:, self.slices["delay"]] = delay[:, None]
-        out[:, self.slices["intended"]] = np.clip(target, 0.0, self.rated_power_w)
-        out[:, self.slices["power"]] = np.where(fresh[:, None], applied, power)
-        out[:, self.slices["applied"]] = applied
-        out[:, self.slices["error"]] = error
-        out[:, self.slices["lead"]] = lead
-        out[:, self.slices["history"]] = history.reshape(b, -1)
+        out = np.concatenate([
+            u_p[:, None], np.ones((b, 1)), (step + 1)[:, None], delay[:, None], np.where(fresh[:, None], applied, power),
+            np.clip(target, 0.0, self.rated_power_w), applied, error, lead,
+            applied, s["history"][:, : (w - 1) * n],  # the history shifted by one step, newest first
+        ], axis=1)
         return demand, out
 
