@@ -1,4 +1,4 @@
-"""PPO on ``apc_env/WakedFarm-v0``: one agent dispatches all turbines (stable-baselines3).
+"""PPO on ``apc_env/WakedFarm-v1``: one agent dispatches all turbines (stable-baselines3).
 
 The farms run in one native batched vector env, handed to SB3 through the bridge
 ``agents.sb3_bridge`` (no subprocesses: one core call steps every farm; the env and the

@@ -1,4 +1,4 @@
-"""SAC on ``apc_env/WakedFarm-v0``: one agent dispatches all turbines (stable-baselines3).
+"""SAC on ``apc_env/WakedFarm-v1``: one agent dispatches all turbines (stable-baselines3).
 
 Off-policy, so a few farms suffice (``num_envs``); each env step adds ``num_envs``
 transitions to the replay buffer and ``gradient_steps`` updates follow every

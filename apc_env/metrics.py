@@ -494,7 +494,8 @@ def _thrust_del_kn_per_turbine(w: Window) -> list[float]:
 
 
 @metric("thrust_del_cycles_kn", "thrust DEL, closed cycles", "kN",
-        "the thrust DEL of the closed rainflow cycles only, without the residue's half cycles (the score's load term)",
+        "the thrust DEL of the closed rainflow cycles only, without the residue's half cycles (reported beside the "
+        "score's load term thrust_del_kn, to separate the slow reference swing from the cycles balancing removes)",
         fmt=".1f")
 def _thrust_del_cycles_kn(w: Window) -> float:
     return float(np.mean(_dels(w, False)))

@@ -3,8 +3,9 @@
 :func:`run_leaderboard` runs one :func:`~apc_env.evaluation.evaluate` call per (policy,
 scenario) pair, all seeds of the pair batched in one vector env, and spreads the pairs over
 worker processes. The reference policy (``ccl_tcl``) always runs: every run's primary score
-is paired with the reference's run on the same scenario and seed
-(:mod:`apc_env.app.results`). It writes into ``out_dir``:
+is taken against the reference's anchor, its mean over its runs on the same scenario and
+seeds (:class:`apc_env.scoring.Anchor`, :mod:`apc_env.app.results`); the paired tables then
+take each policy's score minus the reference's on the same scenario and seed. It writes into ``out_dir``:
 
 - ``leaderboard.md``: the primary score per tier on the held-out test set (mean and
   stratified bootstrap 95 % CI), the reproduction group (the paper's scenarios) apart, then
