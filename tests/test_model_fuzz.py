@@ -15,8 +15,10 @@ finitely). Any other exception, a hang or a large allocation fails the test.
 
 The mutations run in a subprocess whose address space is limited to its size after the
 imports plus 1 GiB (``RLIMIT_AS``), so an allocation the limits should have stopped ends as
-a MemoryError, which fails the test; it reports each load's time and the process's peak
-resident memory, which must stay under 5 s and 1 GB. ``python tests/test_model_fuzz.py
+a MemoryError, which fails the test; it reports each load's time and how far the mutations
+raised the process's peak resident memory above its level after the warm-up, which must
+stay under 5 s and 512 MiB (the level itself, imports included, differs between machines:
+0.5 GB here, 1.08 GB on the CI machine). ``python tests/test_model_fuzz.py
 --models N --checkpoints M --seed S --run RUN`` runs it by hand (RUN: a finished tiny PPO run).
 """
 
@@ -46,7 +48,7 @@ SEED = 20251224
 MAX_MESSAGE = 400
 """The longest one-line refusal accepted."""
 MAX_SECONDS = 5.0
-MAX_RSS_BYTES = 1 << 30
+MAX_RSS_GROWTH_BYTES = 1 << 29
 ADDRESS_MARGIN = 1 << 30
 """The address space the fuzz process may add to what its imports and a first load took."""
 
@@ -402,7 +404,8 @@ def _check(summary: dict[str, Any]) -> None:
     assert not summary["failures"], summary["failures"][:5]
     assert summary["counts"]["refused"] > 0 and summary["counts"]["loaded"] > 0, summary["counts"]
     assert summary["worst_seconds"] < MAX_SECONDS, summary["worst"]
-    assert summary["peak_rss_bytes"] < MAX_RSS_BYTES, summary["peak_rss_bytes"]
+    growth = summary["peak_rss_bytes"] - summary["rss_before_bytes"]
+    assert growth < MAX_RSS_GROWTH_BYTES, (growth, summary["peak_rss_bytes"], summary["rss_before_bytes"])
 
 
 # ---------------------------------------------------------------------------- the tests
