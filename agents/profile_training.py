@@ -109,8 +109,9 @@ def _kernel_clock() -> Iterator[dict[str, float]]:
 
 
 def env_split(config: str = "ppo", steps: int = 65_536) -> dict[str, float]:
-    """:func:`env_share` (``"env"``) and the share of training wall time inside the env's compiled
-    kernels (``"kernels"``), from one training run without the profiler.
+    """:func:`env_share` (``"env"``), the share of training wall time inside the env's compiled
+    kernels (``"kernels"``) and the farm steps per second of training (``"env_steps_per_s"``,
+    ``timing.json``'s), from one training run without the profiler.
 
     The training env is built and stepped once before, so that numba's one-time start-up and
     the kernels' loads from its disk cache (about a second in a fresh process) fall outside
@@ -129,7 +130,8 @@ def env_split(config: str = "ppo", steps: int = 65_536) -> dict[str, float]:
         ppo.main(args, Path(tmp) / "run", progress=False)
         timing = json.loads((Path(tmp) / "run" / "timing.json").read_text())
     train_wall = timing["sim_seconds"] / max(timing["sim_share"], 1e-12)
-    return {"env": float(timing["sim_share"]), "kernels": clock["kernels_s"] / train_wall}
+    return {"env": float(timing["sim_share"]), "kernels": clock["kernels_s"] / train_wall,
+            "env_steps_per_s": float(timing["env_steps_per_s"])}
 
 
 def profile(config: str = "ppo", steps: int = 200_000) -> dict[str, float]:

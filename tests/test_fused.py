@@ -9,6 +9,7 @@ noise, outages and turns, the privileged observation, several layouts.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 import pytest
 
@@ -81,13 +82,12 @@ def test_threaded_kernels_equal_numpy_bitwise(scenario):
     from apc_env.core import SimParams
     from apc_env.core.kernels import threads_allowed
 
-    if not threads_allowed():
+    if not threads_allowed() or numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba's threads are not available in this process")
-    sim = SimParams(parallel_min_farms=1)
-    fused, _ = _pair(scenario, 70, sim=sim, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
-    assert fused.model.parallel_kernels(70)
+    fused, _ = _pair(scenario, 70, num_threads=2, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
+    assert fused.model.threads(70) == 2
     reference = WakedFarmVectorEnv(70, scenario, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0,
-                                   sim=SimParams(parallel_min_farms=0))
+                                   sim=SimParams(num_threads=1))
     reference._batch.fused = False
     rng = np.random.default_rng(2)
     _same(fused.reset(seed=3), reference.reset(seed=3), f"{scenario} reset")

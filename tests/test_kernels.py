@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 
+import numba
 import numpy as np
 import pytest
 
@@ -158,13 +159,13 @@ def test_closed_loop_baselines_agree():
             np.testing.assert_allclose(got.metrics[key], value, rtol=1e-6, atol=1e-9, err_msg=key)
 
 
-def _hash_run(parallel_min_farms: int, n_farms: int = 24) -> str:
+def _hash_run(num_threads: int, n_farms: int = 24) -> str:
     import hashlib
 
     xy = np.broadcast_to(grid_layout(3, 3, 5.0), (n_farms, 9, 2))
     speeds = np.linspace(10.0, 15.0, n_farms)
     cond = FarmConditions(xy, speeds, np.linspace(260.0, 280.0, n_farms), np.full(n_farms, 0.08), np.zeros(n_farms))
-    model = FarmModel(SimParams(parallel_min_farms=parallel_min_farms))
+    model = FarmModel(SimParams(num_threads=num_threads))
     state = model.reset(cond, np.full((n_farms, 9), 2.5e6), [np.random.default_rng(b) for b in range(n_farms)], 60.0)
     demands = np.random.default_rng(0).uniform(1e6, 5e6, (300, n_farms, 9))
     h = hashlib.sha256()
@@ -176,14 +177,18 @@ def _hash_run(parallel_min_farms: int, n_farms: int = 24) -> str:
 
 
 def _child_hash(queue) -> None:
-    queue.put((kernels.threads_allowed(), _hash_run(1)))
+    queue.put((kernels.threads_allowed(), _hash_run(2)))
 
 
+_POOL = numba.config.NUMBA_NUM_THREADS
+
+
+@pytest.mark.skipif(_POOL < 2, reason="numba has one thread here")
 def test_parallel_kernels_equal_serial_bitwise_and_forked_children_run_serial():
     """prange over farms changes nothing, bit for bit; a child forked after numba started its
     threads (the workqueue layer is not fork-safe) runs the serial kernels and still agrees."""
-    serial = _hash_run(0)
-    assert _hash_run(1) == serial
+    serial = _hash_run(1)
+    assert _hash_run(2) == serial
     ctx = mp.get_context("fork")
     queue = ctx.Queue()
     child = ctx.Process(target=_child_hash, args=(queue,))
@@ -192,6 +197,42 @@ def test_parallel_kernels_equal_serial_bitwise_and_forked_children_run_serial():
     child.join(timeout=60)
     assert child.exitcode == 0
     assert not allowed and child_hash == serial
+
+
+def test_threads_only_when_asked():
+    """Serial by default at any batch size; threads only on request, within numba's pool; a bad
+    request is refused before any work."""
+    assert SimParams().num_threads == 1 and FarmModel().threads(100_000) == 1
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="num_threads"):
+            SimParams(num_threads=bad)
+    with pytest.raises(ValueError, match="numpy backend runs serial"):
+        SimParams(num_threads=2, backend="numpy")
+    with pytest.raises(ValueError, match=f"numba has {_POOL} thread"):
+        FarmModel(SimParams(num_threads=_POOL + 1))
+    if _POOL >= 2:
+        model = FarmModel(SimParams(num_threads=2))
+        assert model.threads(1) == 1 and model.threads(2) == 2  # fewer farms than threads: serial
+
+
+@numba.njit(parallel=True)
+def _threads_inside(out):  # pragma: no cover - compiled; not cached: it asks numba for its count
+    for i in numba.prange(out.size):
+        out[i] = numba.get_num_threads()
+
+
+@pytest.mark.skipif(_POOL < 2, reason="numba has one thread here")
+def test_call_threaded_sets_the_count_for_the_call_only():
+    from apc_env.core.slabs import call_threaded
+
+    saved = numba.get_num_threads()
+    try:
+        numba.set_num_threads(1)
+        out = np.zeros(8)
+        call_threaded(2, _threads_inside, out)
+        assert np.all(out == 2) and numba.get_num_threads() == 1  # the caller's count is put back
+    finally:
+        numba.set_num_threads(saved)
 
 
 def test_compiled_by_default_and_cached_on_disk():

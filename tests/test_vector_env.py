@@ -37,6 +37,19 @@ def test_make_vec_vector_entry_point():
     assert reward.shape == terminated.shape == truncated.shape == (4,)
     assert reward.dtype == np.float64 and terminated.dtype == bool and truncated.dtype == bool
     assert [s.name for s in env.unwrapped.scenarios] == ["paper_12.75"] * 4
+    assert env.unwrapped.model.threads(4) == 1  # serial unless asked
+    env.close()
+
+
+def test_make_vec_takes_num_threads():
+    """``num_threads`` passes through make_vec into the core (threads only on request)."""
+    import numba
+
+    threads = min(2, numba.config.NUMBA_NUM_THREADS)
+    env = gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", num_threads=threads, **SHORT)
+    assert env.unwrapped.model.sim.num_threads == threads
+    with pytest.raises(ValueError, match="num_threads"):
+        gym.make_vec(ENV_ID, num_envs=4, vectorization_mode="vector_entry_point", num_threads=0, **SHORT)
     env.close()
 
 

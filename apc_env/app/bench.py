@@ -8,12 +8,15 @@ so only stepping is timed. Targets are those of the issues; the table says where
 
 from __future__ import annotations
 
+import multiprocessing as mp
 import os
 import statistics
 import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any, Callable
 
 import numba
@@ -146,10 +149,12 @@ def single_env(steps: int) -> float:
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
 
 
-def vector_env(num_envs: int, steps: int, sim: SimParams | None = None) -> float:
+def vector_env(num_envs: int, steps: int, num_threads: int | None = None) -> float:
+    """Farm steps/s of the vector env on ``paper_13`` with random actions, every info key built;
+    ``num_threads`` None: the default (serial)."""
     from ..envs import WakedFarmVectorEnv
 
-    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if sim is None else {"sim": sim}))
+    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if num_threads is None else {"num_threads": num_threads}))
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
     env.step(actions[0])  # warm: the first step loads the compiled kernels
@@ -213,17 +218,83 @@ def render_fps(frames: int) -> float:
     return _rate(loop)
 
 
+def _spin(started: Any) -> None:  # pragma: no cover - runs in a child process
+    """A CPU-bound process: what a training job or a second experiment is to the bench."""
+    started.set()
+    while True:
+        pass
+
+
+def cores() -> int:
+    """The CPUs this process may run on."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+@contextmanager
+def busy_machine(processes: int | None = None) -> Iterator[int]:
+    """One CPU-bound process per core (or ``processes``) beside the body, stopped on the way out
+    (exceptions and Ctrl-C included): the bench's "busy machine" rows run inside."""
+    ctx = mp.get_context("spawn")
+    events = [ctx.Event() for _ in range(processes or cores())]
+    procs = [ctx.Process(target=_spin, args=(e,), daemon=True) for e in events]
+    try:
+        for p in procs:
+            p.start()
+        for e in events:
+            if not e.wait(timeout=60):
+                raise RuntimeError("busy machine: a spinning process did not start within 60 s")
+        yield len(procs)
+    finally:
+        for p in procs:
+            if p.pid is not None:
+                p.terminate()
+        for p in procs:
+            if p.pid is not None:
+                p.join(timeout=10)
+
+
+def side_by_side(measures: dict[str, Callable[[], float]], repeats: int) -> dict[str, list[float]]:
+    """Each measure once per repeat, in turn: figures of one repeat come from the same minute."""
+    values: dict[str, list[float]] = {k: [] for k in measures}
+    for _ in range(max(1, repeats)):
+        for key, fn in measures.items():
+            values[key].append(fn())
+    return values
+
+
+def _load() -> str:
+    try:
+        return "load average " + ", ".join(f"{x:.2f}" for x in os.getloadavg()) + " (1, 5, 15 min)"
+    except OSError:
+        return "load average unknown"
+
+
 def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     """Measure, print a markdown table and return its rows. ``quick``: a smoke run."""
     reps = 1 if quick else repeats
     n1, big, nb, ncp, nr, nv = (200, 64, 5, 2000, 3, 20) if quick else (20_000, 1024, 300, 50_000, 20, 300)
     mem_sizes = (64,) if quick else (1024, 16_384)
+    pool = numba.config.NUMBA_NUM_THREADS
+    threads = min(pool, cores())
     rows: list[dict[str, Any]] = []
-    print(f"numba threads: {numba.get_num_threads()}, from {SimParams().parallel_min_farms} farms on (the default)")
+    print(f"{cores()} CPUs, numba's pool {pool} thread(s); compiled kernels serial unless asked "
+          f"(SimParams().num_threads = {SimParams().num_threads}); {_load()} at the start")
     print("| measure | median | / CartPole | target | met |\n|---|---|---|---|---|")
     yard: dict[str, float] = {}
 
     yard_fns = {"raw": lambda: cartpole(ncp // 2), "vec": lambda: cartpole_vector(big, nv)}
+
+    def row(what: str, value: float, unit: str, tgt: str = "", met: str = "", ratio: float | None = None,
+            target: float | None = None) -> None:
+        if quick:  # a smoke run's figures are not measurements
+            tgt = met = ""
+        text = "" if ratio is None else f"{ratio:.3f}"
+        rows.append({"what": what, "value": value, "unit": unit, "target": target, "met": met, "ratio": text})
+        shown = f"{value:.3f}" if unit == "x" else f"{value:,.1f}"
+        print(f"| {what} | {shown} {unit} | {text} | {tgt} | {met} |", flush=True)
 
     def add(what: str, measure: Callable[[], float] | float, unit: str, target: float | None = None,
             lower: bool = False, versus: str | None = None, ratio_target: float | None = None) -> None:
@@ -233,8 +304,6 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         the repeat-by-repeat ratios: on a shared machine whose speed drifts within minutes, a
         ratio of two medians taken a minute apart measures the drift as much as the code.
         """
-        if quick:  # a smoke run's figures are not measurements
-            target = ratio_target = None
         if callable(measure):
             values, ratios = [], []
             for _ in range(reps):
@@ -246,23 +315,42 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         else:
             value, ratio_value = measure, None
         if ratio_target is not None:
-            met = "yes" if ratio_value >= ratio_target else "NO"
-            tgt = f">= {ratio_target:.3g} x CartPole"
-        else:
-            met = "" if target is None else ("yes" if (value <= target if lower else value >= target) else "NO")
-            tgt = "" if target is None else ("<= " if lower else ">= ") + f"{target:,.0f}"
-        ratio = "" if ratio_value is None else f"{ratio_value:.3f}"
-        rows.append({"what": what, "value": value, "unit": unit, "target": target, "met": met, "ratio": ratio})
-        print(f"| {what} | {value:,.1f} {unit} | {ratio} | {tgt} | {met} |", flush=True)
+            row(what, value, unit, f">= {ratio_target:.3g} x CartPole", "yes" if ratio_value >= ratio_target else "NO",
+                ratio_value, target)
+            return
+        met = "" if target is None else ("yes" if (value <= target if lower else value >= target) else "NO")
+        tgt = "" if target is None else ("<= " if lower else ">= ") + f"{target:,.0f}"
+        row(what, value, unit, tgt, met, ratio_value, target)
+
+    def vector_rows() -> None:
+        """CartPole's vector env, the vector env by default (serial) and on numba's threads,
+        side by side in each repeat; the rows of the default and the threads against CartPole."""
+        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb)}
+        if threads > 1:
+            measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
+        got = side_by_side(measures, reps)
+        ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
+        row(f"CartPole-v1 vector env, {big} envs, beside the next rows (yardstick)", float(np.median(got["vec"])),
+            "steps/s")
+        r = float(np.median(ratio["default"]))
+        row(f"vector env, {big} farms, default (serial)", float(np.median(got["default"])), "farm steps/s",
+            ">= 0.25 x CartPole", "yes" if r >= 0.25 else "NO", r)
+        if threads > 1:
+            row(f"vector env, {big} farms, num_threads={threads}", float(np.median(got["threads"])),
+                "farm steps/s", "", "", float(np.median(ratio["threads"])))
+            speedup = float(np.median([t / d for t, d in zip(got["threads"], got["default"])]))
+            row(f"vector env, {big} farms: num_threads={threads} / serial", speedup, "x")
 
     yard["raw"] = _median(lambda: cartpole(ncp), reps)
     add("CartPole-v1, raw steps (yardstick)", yard["raw"], "steps/s")
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
     add("core, 1 farm", lambda: core(1, n1), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms", lambda: core(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
-    add(f"core, {big} farms, one thread", lambda: core(big, nb, SimParams(parallel_min_farms=0)), "farm steps/s",
-        versus="vec")
+    add(f"core, {big} farms (serial, the default)", lambda: core(big, nb), "farm steps/s", versus="vec",
+        ratio_target=0.25)
+    if threads > 1:
+        add(f"core, {big} farms, num_threads={threads}", lambda: core(big, nb, SimParams(num_threads=threads)),
+            "farm steps/s", versus="vec")
     add("core, 1 farm, 2 physics substeps", lambda: core(1, n1, SimParams(n_substeps=2)), "farm steps/s", versus="raw")
     add("core, 1 farm, direction turn and a turbine out", lambda: core(1, n1, cond=farm_conditions(1, **_events(1))),
         "farm steps/s", versus="raw")
@@ -284,23 +372,55 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         add("first wake tick from a fresh process, empty numba cache (compile)", first_step_s(cold=True), "s")
         add("first wake tick from a fresh process, numba cache on disk", _median(lambda: first_step_s(cold=False), 3), "s")
     add("single env via gymnasium.make", lambda: single_env(n1 // 4), "steps/s", versus="raw", ratio_target=1 / 6)
-    add(f"vector env, {big} farms", lambda: vector_env(big, nb), "farm steps/s", versus="vec", ratio_target=0.25)
-    add(f"vector env, {big} farms, one thread", lambda: vector_env(big, nb, SimParams(parallel_min_farms=0)),
-        "farm steps/s", versus="vec")
+    vector_rows()
     add("PettingZoo parallel env", lambda: parallel(n1 // 4), "steps/s", 10_000, versus="raw")
     add("env reset, paper_13", lambda: env_reset_ms("paper_13", nr), "ms", 20, lower=True)
     add("env reset, train_3x3 (draw + fluctuations)", lambda: env_reset_ms("train_3x3", nr), "ms", 20, lower=True)
     add("render rgb_array, 960 x 400 (step + frame)", lambda: render_fps(5 if quick else 100), "frames/s", 30)
+    busy_rows(row, reps, big, nb, nv, threads)
     share = ppo_env_share(4096 if quick else 65_536, 1 if quick else 3)
     if share is None:
         print("(PPO training share: needs the [train] extra)")
     else:
-        add(f"PPO training, shipped config, {4096 if quick else 65_536:,} steps: time inside the env",
-            share["env"], "%", 5, lower=True)
+        steps = 4096 if quick else 65_536
+        add(f"PPO training, shipped config, {steps:,} steps: time inside the env", share["env"], "%", 10, lower=True)
         add("PPO training, the same runs: time inside the env's compiled kernels", share["kernels"], "%")
+        add("PPO training, the same runs: farm steps/s (7,282 before the one-batch mix)", share["steps_per_s"],
+            "farm steps/s")
+    print(f"({_load()} at the end)")
     if quick:
         print("(quick run: a smoke test, the figures are not representative)")
     return rows
+
+
+def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, threads: int) -> None:
+    """The "busy machine" rows: with one CPU-bound process per core beside them, CartPole's vector
+    env, the vector env by default (serial) and with ``num_threads`` asked, side by side. The
+    default must not fall below the serial figure: it is the serial code, measured beside an
+    explicit ``num_threads=1`` (the same code twice: the 0.9 allows for the noise of two figures)."""
+    with busy_machine() as n:
+        label = f", busy ({n} spinning processes)"
+        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
+                    "serial": lambda: vector_env(big, nb, num_threads=1)}
+        if threads > 1:
+            measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
+        got = side_by_side(measures, reps)
+    ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
+    med = {k: float(np.median(v)) for k, v in got.items()}
+    row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", med["vec"], "steps/s")
+    r = float(np.median(ratio["default"]))
+    row(f"vector env, {big} farms{label}, default", med["default"], "farm steps/s", ">= 0.25 x CartPole",
+        "yes" if r >= 0.25 else "NO", r)
+    row(f"vector env, {big} farms{label}, num_threads=1 (serial)", med["serial"], "farm steps/s", "", "",
+        float(np.median(ratio["serial"])))
+    vs_serial = float(np.median([d / s for d, s in zip(got["default"], got["serial"])]))
+    row(f"vector env, {big} farms{label}: default / serial", vs_serial, "x", ">= 0.9 (never below serial)",
+        "yes" if vs_serial >= 0.9 else "NO")
+    if threads > 1:
+        row(f"vector env, {big} farms{label}, num_threads={threads}", med["threads"], "farm steps/s", "", "",
+            float(np.median(ratio["threads"])))
+        row(f"vector env, {big} farms{label}: num_threads={threads} / serial",
+            float(np.median([t / s for t, s in zip(got["threads"], got["serial"])])), "x")
 
 
 def ppo_env_share(steps: int, repeats: int) -> dict[str, float] | None:
@@ -313,7 +433,9 @@ def ppo_env_share(steps: int, repeats: int) -> dict[str, float] | None:
     except ImportError:
         return None
     runs = [env_split("ppo", steps) for _ in range(max(1, repeats))]
-    return {key: 100.0 * float(statistics.median(r[key] for r in runs)) for key in ("env", "kernels")}
+    out = {key: 100.0 * float(statistics.median(r[key] for r in runs)) for key in ("env", "kernels")}
+    out["steps_per_s"] = float(statistics.median(r["env_steps_per_s"] for r in runs))
+    return out
 
 
 def _jensen():

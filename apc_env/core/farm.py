@@ -45,13 +45,14 @@ class SimParams:
     """Everything that is the same for all farms of a batch: models, constants, clocks, backend.
 
     ``backend``: ``"numba"`` (compiled kernels, the default) or ``"numpy"`` (the readable
-    reference the kernels are tested against). ``parallel_min_farms``: the compiled kernels
-    (and the env's compiled adapters) run over farms in numba's threads from this batch
-    size on; 0 never. The default, 512 farms, is where the threads pay on a quiet 2-core
-    machine; smaller batches (training envs, evaluation, each leaderboard worker) stay
-    serial, where a barrier per step costs more than it saves. A forked child or a second
-    Python thread always runs the serial kernels (numba's threads are not fork-safe). On a
-    machine shared with other busy processes, set 0 (or ``NUMBA_NUM_THREADS=1``).
+    reference the kernels are tested against). ``num_threads``: how many of numba's threads
+    the compiled kernels (and the env's compiled adapters) split the farms of a batch over;
+    the default, 1, runs them serial, and nothing runs in threads unless asked. Threads pay
+    only where cores are free: each step's parallel loop ends at a barrier, and on a machine
+    busy with other work a descheduled thread holds it up (docs/speed.md has the figures).
+    At most numba's pool size (``NUMBA_NUM_THREADS``, all cores by default). A batch of fewer
+    farms than threads, a forked child and a second Python thread run serial (numba's threads
+    are not fork-safe). Threads never change a bit: farms are independent.
     """
 
     turbine: TurbineParams = field(default_factory=TurbineParams)
@@ -63,7 +64,7 @@ class SimParams:
     n_substeps: int = 1
     wake_dt_s: float = 1.0
     backend: str = "numba"
-    parallel_min_farms: int = 512
+    num_threads: int = 1
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.control_dt_s) and self.control_dt_s > 0):
@@ -77,8 +78,10 @@ class SimParams:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: must be one of {BACKENDS}, got {self.backend!r}")
-        if int(self.parallel_min_farms) != self.parallel_min_farms or self.parallel_min_farms < 0:
-            raise ValueError(f"parallel_min_farms: must be a whole number >= 0, got {self.parallel_min_farms}")
+        if isinstance(self.num_threads, bool) or not isinstance(self.num_threads, (int, np.integer)) or self.num_threads < 1:
+            raise ValueError(f"num_threads: must be a whole number >= 1 (1: serial), got {self.num_threads!r}")
+        if self.num_threads > 1 and self.backend != "numba":
+            raise ValueError(f"num_threads: the {self.backend} backend runs serial; threads need backend='numba'")
 
     @property
     def physics_dt_s(self) -> float:
@@ -305,10 +308,10 @@ class FarmModel:
         else:
             step_numpy.wake_tick(self, state, mask)
 
-    def parallel_kernels(self, n_farms: int) -> bool:
-        """Do compiled kernels over ``n_farms`` farms run in numba's threads in this process and thread?
-        (``SimParams.parallel_min_farms``; the env's compiled adapters follow the core.)"""
-        return self.compiled_control and self._kernels.parallel(n_farms)
+    def threads(self, n_farms: int) -> int:
+        """How many of numba's threads compiled kernels over ``n_farms`` farms run on in this process
+        and thread (1: serial; ``SimParams.num_threads``; the env's compiled adapters follow the core)."""
+        return self._kernels.threads(n_farms) if self.compiled_control else 1
 
     def static_geometry(self, state: FarmState) -> WakeGeometry:
         """The wake pairs of farms with a fixed wind direction (numpy path)."""

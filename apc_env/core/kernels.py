@@ -13,10 +13,11 @@ with numpy), so SIMD changes no bit. Farms are independent, so a farm's result d
 depend on the batch or on the thread that computes it.
 
 Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick
-over chunks of 32) are used from ``SimParams.parallel_min_farms`` farms on (512 by default),
-only from the main thread of the process that first started numba's threads. numba's default
-``workqueue`` layer is neither thread- nor fork-safe, so a forked child, or a second thread,
-runs the serial kernels instead.
+over chunks of 32) run only when asked, on ``SimParams.num_threads`` threads (default 1: the
+serial kernels), and only from the main thread of the process that first started numba's
+threads. numba's ``workqueue`` layer is neither thread- nor fork-safe (and with any layer a
+forked child inherits no thread pool), so a forked child, or a second thread, runs the serial
+kernels instead.
 """
 
 from __future__ import annotations
@@ -36,7 +37,7 @@ from .controller import (
 )
 from .estimator import EstimatorLaw, available_power_w, estimator_update
 from .numba_cache import invalidate_stale_cache
-from .slabs import parallel_tasks, slab_bounds, slab_count
+from .slabs import call_threaded, parallel_tasks, slab_bounds, slab_count
 from .steady import BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S, pitch_grid_rad
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
 from .turbine import cp_at, cp_ct_at, rotor_torque_thrust, table_cell
@@ -548,15 +549,23 @@ _THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
 def threads_allowed() -> bool:
     """May this call run a parallel kernel? Main thread, and the process that owns numba's threads.
 
-    Reads numba's configured thread count (``NUMBA_NUM_THREADS``), not ``get_num_threads()``,
-    which costs microseconds a call and is asked several times a step; a parallel kernel
-    run under ``numba.set_num_threads(1)`` still gives the same result.
+    Reads numba's configured pool size (``NUMBA_NUM_THREADS``), not ``get_num_threads()``, which
+    would start the pool: a serial run never starts numba's threads.
     """
     if numba.config.NUMBA_NUM_THREADS < 2 or threading.current_thread() is not threading.main_thread():
         return False
     if not _THREAD_OWNER:
         _THREAD_OWNER.append(os.getpid())
     return _THREAD_OWNER[0] == os.getpid()
+
+
+def check_num_threads(num_threads: int) -> None:
+    """ValueError unless numba's pool here has ``num_threads`` threads (``NUMBA_NUM_THREADS``, read
+    when numba is imported: all cores unless set)."""
+    pool = numba.config.NUMBA_NUM_THREADS
+    if num_threads > pool:
+        raise ValueError(f"num_threads: {num_threads} asked, but numba has {pool} thread(s) here "
+                         f"(NUMBA_NUM_THREADS); ask at most {pool}, or set NUMBA_NUM_THREADS before starting Python")
 
 
 _EMPTY_XI = np.zeros((0, 1, 1), dtype=np.float32)
@@ -574,12 +583,16 @@ class KernelSet:
         self.coeffs = np.ascontiguousarray(m.table.coeffs)
         self.points = np.ascontiguousarray(m.points, dtype=float)
         self.point_members, self.point_starts = point_classes(self.points)
-        self.parallel_min_farms = m.sim.parallel_min_farms
+        self.num_threads = m.sim.num_threads
+        if self.num_threads > 1:
+            check_num_threads(self.num_threads)
         self.pitch_grid_rad = pitch_grid_rad()
 
-    def parallel(self, n_farms: int) -> bool:
-        """Do kernels over ``n_farms`` farms run in numba's threads here (``SimParams.parallel_min_farms``)?"""
-        return 0 < self.parallel_min_farms <= n_farms and threads_allowed()
+    def threads(self, n_farms: int) -> int:
+        """The threads kernels over ``n_farms`` farms run on here: ``SimParams.num_threads`` when it
+        asks for more than one, the batch has at least as many farms and :func:`threads_allowed`; else 1."""
+        n = self.num_threads
+        return n if 1 < n <= n_farms and threads_allowed() else 1
 
     def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
@@ -587,8 +600,9 @@ class KernelSet:
         ctl, flags = state.new_blocks()
         args = (state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
                 self.control, self.coeffs)
-        if self.parallel(ctl.shape[1]):
-            status = _control_parallel(*args, parallel_tasks())
+        threads = self.threads(ctl.shape[1])
+        if threads > 1:
+            status = call_threaded(threads, _control_parallel, *args, parallel_tasks(threads))
         else:
             status = _control_serial(*args)
         if status >= 0:
@@ -620,7 +634,11 @@ class KernelSet:
             fluct, lane, offset = _EMPTY_FLUCT, _EMPTY_LANE, _EMPTY_F2
         else:
             fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
-        kernel = _wake_parallel if self.parallel(farms.size) else _wake_serial
-        kernel(farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
-               cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, dynamic,
-               xi, fluct, lane, offset, state.time_s, self.wake, self.points, self.point_members, self.point_starts)
+        args = (farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
+                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, dynamic,
+                xi, fluct, lane, offset, state.time_s, self.wake, self.points, self.point_members, self.point_starts)
+        threads = self.threads(farms.size)
+        if threads > 1:
+            call_threaded(threads, _wake_parallel, *args)
+        else:
+            _wake_serial(*args)

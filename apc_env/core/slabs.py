@@ -1,5 +1,10 @@
-"""How a parallel kernel splits a batch of farms among numba's threads: one rule for the core's
-control step and the env's fused adapters.
+"""How a parallel kernel splits a batch of farms among numba's threads, and how many threads it
+gets: one rule for the core's kernels and the env's fused adapters.
+
+Threads run only when asked (``SimParams.num_threads``; the default, 1, is serial): numba's
+parallel loops make every thread of the call meet at a barrier, so on a machine whose cores
+are busy with other work a descheduled thread holds up every step (the 1024-farm vector env
+ran 7-15 x slower with numba's default of one thread per core beside other jobs).
 
 Farms are independent, so any split gives the same bits; the split only sets the cost. A few
 large slabs per thread, each allocating its scratch rows once and writing a contiguous run of
@@ -9,6 +14,8 @@ less time (alternated in one process), the adapters 3-9 %.
 
 from __future__ import annotations
 
+from typing import Any, Callable
+
 import numba
 from numba import njit
 
@@ -16,11 +23,27 @@ _TASKS_PER_THREAD = 4
 """Slabs a thread: enough to even out a thread that starts late, few enough to keep slabs large."""
 
 
-def parallel_tasks() -> int:
-    """Slabs of farms a parallel control step or adapter splits its batch into: four per thread of
-    numba's configured count. Passed to the kernels as an argument: a kernel that asks numba for
-    its thread count cannot be cached."""
-    return _TASKS_PER_THREAD * numba.config.NUMBA_NUM_THREADS
+def parallel_tasks(num_threads: int) -> int:
+    """Slabs of farms a parallel control step or adapter on ``num_threads`` threads splits its batch
+    into: four a thread. Passed to the kernels as an argument: a kernel that asks numba for its
+    thread count cannot be cached."""
+    return _TASKS_PER_THREAD * num_threads
+
+
+def call_threaded(num_threads: int, kernel: Callable[..., Any], *args: Any) -> Any:
+    """``kernel(*args)`` (a ``parallel=True`` kernel) on ``num_threads`` of numba's threads.
+
+    numba's thread count is a setting of the calling thread, read when a parallel loop starts
+    (``numba.set_num_threads``); it is set for this call and put back after it, so the caller's
+    own numba code keeps its count. A compiled kernel cannot set it itself and stay cached."""
+    saved = numba.get_num_threads()
+    if saved == num_threads:
+        return kernel(*args)
+    numba.set_num_threads(num_threads)
+    try:
+        return kernel(*args)
+    finally:
+        numba.set_num_threads(saved)
 
 
 @njit(cache=True, inline="always")

@@ -19,7 +19,7 @@ import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
 from apc_env.core.merge import take_farms
-from apc_env.core.slabs import parallel_tasks
+from apc_env.core.slabs import call_threaded, parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
 from apc_env.scoring import step_reward
@@ -435,18 +435,19 @@ class EpisodeBatch:
         step_args = (state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
                      ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
                      prev_pitch, power, ref, reward, terms)
-        threaded = self.model.parallel_kernels(num)
+        threads = self.model.threads(num)
         obs = None
         if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
             obs_args = (state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
                         self._lags, self.n_steps, len(self.layout.farm_features), obs)
-            if threaded:
-                fused_kernels.after_step_observe_parallel(*step_args, *obs_args, parallel_tasks())
+            if threads > 1:
+                call_threaded(threads, fused_kernels.after_step_observe_parallel, *step_args, *obs_args,
+                              parallel_tasks(threads))
             else:
                 fused_kernels.after_step_observe(*step_args, *obs_args)
-        elif threaded:
-            fused_kernels.after_step_parallel(*step_args, parallel_tasks())
+        elif threads > 1:
+            call_threaded(threads, fused_kernels.after_step_parallel, *step_args, parallel_tasks(threads))
         else:
             fused_kernels.after_step(*step_args)
         self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
@@ -506,8 +507,9 @@ class EpisodeBatch:
         args = (s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
                 self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
                 ref_table.params, len(self.layout.farm_features), out)
-        if self.model.parallel_kernels(self.num):
-            fused_kernels.observation_parallel(*args, parallel_tasks())
+        threads = self.model.threads(self.num)
+        if threads > 1:
+            call_threaded(threads, fused_kernels.observation_parallel, *args, parallel_tasks(threads))
         else:
             fused_kernels.observation(*args)
         return out

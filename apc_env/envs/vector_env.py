@@ -27,6 +27,7 @@ candidates of each of B farms forward as one batch of B K sub-envs with
 from __future__ import annotations
 
 import copy
+import dataclasses
 from collections import deque
 from collections.abc import Sequence
 from typing import Any
@@ -57,7 +58,10 @@ class WakedFarmVectorEnv(VectorEnv):
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
     ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
     all) keeps only those entries in ``info``: ``()`` skips building it, which training loops
-    that read no info (the SB3 bridge) use.
+    that read no info (the SB3 bridge) use. ``num_threads`` (default: ``sim``'s, 1 = serial) splits
+    the farms of each step over that many of numba's threads (it replaces ``SimParams.num_threads``
+    of ``sim``): worth it for big batches on a machine with idle cores only, see
+    ``docs/speed.md``.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
@@ -75,10 +79,13 @@ class WakedFarmVectorEnv(VectorEnv):
         privileged: bool = False,
         action_mode: str = "demand",
         info_keys: Sequence[str] | None = None,
+        num_threads: int | None = None,
         **overrides: Any,
     ) -> None:
         mode = parse_autoreset_mode(autoreset_mode)
         base, sim = resolve(scenario, sim, overrides)
+        if num_threads is not None:
+            sim = dataclasses.replace(sim, num_threads=num_threads)
         _check_batch_memory(num_envs, base, sim)
         self.render_mode = check_render_mode(render_mode)
         self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged,
