@@ -119,9 +119,11 @@ def _blocked_policy(build: Callable[[Any, Any], Any], scenario: Any, n_seeds: in
 def batch_groups(keys: list[Any], scenarios: list[Any]) -> list[list[Any]]:
     """``keys`` of the scenarios that can be evaluated as one batch (the same farm layout and episode
     length), grouped in first-seen order."""
+    from apc_env.evaluation import batch_key
+
     groups: dict[tuple, list[Any]] = {}
     for key, sc in zip(keys, scenarios):
-        groups.setdefault((repr(sc.layout), sc.n_steps), []).append(key)
+        groups.setdefault(batch_key(sc), []).append(key)
     return list(groups.values())
 
 

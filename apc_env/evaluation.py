@@ -5,9 +5,9 @@ The CLI (``apc-bench evaluate``), the leaderboard, ``reproduce`` and the tests a
 on the same episodes. The seeds of one call run together as one batch of the native vector
 env (sub-env i reset with seed ``seeds[i]``), and one ``predict`` call per control step
 serves the whole batch. :func:`evaluate_together` runs several scenarios of one farm layout
-and episode length the same way, one ``predict`` call per step for all of them (the
-training-time evaluation of :mod:`agents.runner`); each scenario's runs are bitwise those of
-:func:`evaluate` on it alone.
+and episode length as one batch the same way, one ``predict`` call per step for all of them
+(the leaderboard's groups and the training-time evaluation of :mod:`agents.runner`); each
+scenario's runs are bitwise those of :func:`evaluate` on it alone.
 """
 
 from __future__ import annotations
@@ -195,6 +195,12 @@ def evaluate(
     return results
 
 
+def batch_key(scenario: Scenario) -> tuple:
+    """What scenarios must share to be evaluated as one batch (:func:`evaluate_together`): the farm
+    layout, the control step and the episode length."""
+    return repr(scenario.layout), scenario.control_dt_s, scenario.n_steps
+
+
 def evaluate_together(
     policy: PolicyFactory | Any,
     scenarios: list[str | Scenario],
@@ -205,12 +211,13 @@ def evaluate_together(
     progress: bool = False,
 ) -> list[list[RunResult]]:
     """:func:`evaluate` of one policy on several scenarios at once: ``[evaluate(policy, sc, seeds) for sc in
-    scenarios]``, the same runs and metrics, but the policy is built once and acts on every scenario's
-    batch in one ``predict`` call per control step (observations concatenated, scenario after scenario).
+    scenarios]``, the same runs and metrics, stepped as **one batch**: one vector env whose sub-envs play
+    every scenario's seeds (scenario after scenario; each sub-env exactly as in a batch of its scenario
+    alone), the policy built once and called once per control step for the whole batch.
 
-    The scenarios must give the same observation layout and episode length (ValueError otherwise);
-    a policy whose rows do not depend on one another (every baseline and agent here) gives each
-    scenario's runs bitwise as :func:`evaluate` of that scenario alone.
+    The scenarios must share the farm layout and episode length (ValueError otherwise); a policy
+    whose rows do not depend on one another (every baseline here) gives each scenario's runs
+    bitwise as :func:`evaluate` of that scenario alone.
     """
     from .envs.vector_env import WakedFarmVectorEnv
 
@@ -221,51 +228,59 @@ def evaluate_together(
         raise ValueError("scenarios: at least one is needed")
     env_kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
     check_evaluation_memory(bases, len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
-    envs: list[Any] = []
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     bound = False
+    n = len(seeds)
+    try:  # the env builds only the info it records
+        env = WakedFarmVectorEnv(n * len(bases), scenario=[b for b in bases for _ in seeds], info_keys=keep,
+                                 **env_kwargs)
+    except ValueError as err:
+        if len(bases) > 1 and "farm layouts" in str(err):
+            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} have different farm layouts; "
+                             "evaluate them apart") from None
+        raise
     try:
-        for base in bases:  # the env builds only the info it records
-            envs.append(WakedFarmVectorEnv(len(seeds), scenario=base, info_keys=keep, **env_kwargs))
-        layout = _common_layout(envs, bases)
+        lengths = {sc.n_steps for sc in env.base_scenarios}
+        if len(lengths) > 1:
+            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; "
+                             "evaluate them apart")
+        n_steps = lengths.pop()
+        layout = env.obs_layout
         agent = factory(layout)
-        bound = bind_planner(agent, envs)
-        resets = [env.reset(seed=seeds) for env in envs]
-        n_steps = envs[0].scenarios[0].n_steps
-        if any(env.scenarios[0].n_steps != n_steps for env in envs):
-            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; evaluate them apart")
-        recs = [_record_buffers(info, keep, n_steps) for _, info in resets]
-        returns = [np.zeros(len(seeds)) for _ in envs]
-        obs = resets[0][0] if len(envs) == 1 else np.concatenate([o for o, _ in resets])
-        n = len(seeds)
+        bound = bind_planner(agent, [env])
+        obs, info = env.reset(seed=seeds * len(bases))
+        rec = _record_buffers(info, keep, n_steps)
+        returns = np.zeros(env.num_envs)
         state = None
-        start = np.ones(n * len(envs), dtype=bool)
+        start = np.ones(env.num_envs, dtype=bool)
         steps = range(n_steps)
         if progress:
             from tqdm import tqdm
 
             steps = tqdm(steps, desc=f"{name} on {', '.join(b.name for b in bases)}", unit="step", leave=False)
+        truncated = np.zeros(env.num_envs, dtype=bool)
         for k in steps:
             action, state = agent.predict(obs, state=state, episode_start=start, deterministic=True)
             start[:] = False
-            parts = []
-            for j, (env, rec) in enumerate(zip(envs, recs)):
-                o, reward, _, truncated, info = env.step(action if len(envs) == 1 else action[j * n : (j + 1) * n])
-                returns[j] += reward
-                for key in keep:
-                    rec[key][k] = info[key]
-                parts.append(o)
-                if k == n_steps - 1 and not np.all(truncated):
-                    raise RuntimeError(f"episode of {bases[j].name} did not end after {n_steps} steps")
-            obs = parts[0] if len(envs) == 1 else np.concatenate(parts)
-        done = [(env.scenarios, run_meta(base, env)) for env, base in zip(envs, bases)]
+            obs, reward, _, truncated, info = env.step(action)
+            returns += reward
+            for key in keep:
+                rec[key][k] = info[key]
+        if not np.all(truncated):
+            late = sorted({bases[i // n].name for i in np.flatnonzero(~truncated)})
+            raise RuntimeError(f"episode of {', '.join(late)} did not end after {n_steps} steps")
+        drawn = env.scenarios
+        metas = [run_meta(base, env) for base in bases]
     finally:
         if bound:
             agent.bind([])
-        for env in envs:
-            env.close()
-    return [_results(name, base, seeds, rec, ret, scs, meta, layout, record)
-            for base, rec, ret, (scs, meta) in zip(bases, recs, returns, done)]
+        env.close()
+    out = []
+    for j, (base, meta) in enumerate(zip(bases, metas)):
+        rows = slice(j * n, (j + 1) * n)
+        out.append(_results(name, base, seeds, {k: v[:, rows] for k, v in rec.items()}, returns[rows], drawn[rows],
+                            meta, layout, record))
+    return out
 
 
 def bind_planner(agent: Any, envs: list[Any]) -> bool:
@@ -282,19 +297,6 @@ def bind_planner(agent: Any, envs: list[Any]) -> bool:
         return False
     bind(list(envs))
     return True
-
-
-def _common_layout(envs: list[Any], bases: list[Scenario]) -> Any:
-    """The observation layout every env shares (ValueError naming the scenarios when they differ)."""
-    def key(lay: Any) -> tuple:
-        return lay.n_turbines, lay.rated_power_w, lay.control_dt_s, lay.version, lay.privileged
-
-    layout = envs[0].obs_layout
-    for env, base in zip(envs[1:], bases[1:]):
-        if key(env.obs_layout) != key(layout):
-            raise ValueError(f"scenarios: {bases[0].name} and {base.name} have different observation layouts; "
-                             "evaluate them apart")
-    return layout
 
 
 def _record_buffers(info: dict[str, Any], keep: tuple[str, ...], n_steps: int) -> dict[str, np.ndarray]:

@@ -278,8 +278,8 @@ def test_resume_runs_only_what_is_missing(tiny_yaml, tiny_board, tmp_path, monke
         (part / name).unlink()
     (part / "runs" / "short_13" / "ccl_seed1.json").unlink()  # the ccl pair is unfinished
     calls = []
-    real = lb._evaluate_job
-    monkeypatch.setattr(lb, "_evaluate_job", lambda p, s, seeds: calls.append(p) or real(p, s, seeds))
+    real = lb._evaluate_group
+    monkeypatch.setattr(lb, "_evaluate_group", lambda p, group, seeds: calls.append(p) or real(p, group, seeds))
     with pytest.raises(ValueError, match="was started with seeds"):
         run_leaderboard([tiny_yaml], [0, 1, 2], ["uniform", "ccl"], part, workers=1, progress=False, resume=True)
     resumed = run_leaderboard([tiny_yaml], [0, 1], ["uniform", "ccl"], part, workers=1, progress=False, resume=True)

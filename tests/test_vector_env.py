@@ -365,3 +365,61 @@ def test_info_and_obs_are_not_overwritten_by_later_steps(mode, backend):
         assert np.array_equal(obs, obs0) and np.array_equal(reward, reward0)
         for key, value in arrays.items():
             assert np.array_equal(value, saved[key]), key
+
+
+def _mixed_bases():
+    """Four scenarios of the 3 x 3 layout that differ in episode length, set points (held or
+    interpolated), SCADA delay and noise, randomisation, direction turns and outages."""
+    from apc_env.scenario import load_scenario
+
+    return [load_scenario("paper_13", episode_s=3.0, eval_start_s=0.0, signal_start_s=1.0),
+            load_scenario("test_field_scada", episode_s=4.0, eval_start_s=0.0, signal_start_s=1.5),
+            load_scenario("train_field", episode_s=2.5, eval_start_s=0.0),
+            load_scenario("test_field_outage", episode_s=3.5, eval_start_s=0.0, signal_start_s=1.0)]
+
+
+@pytest.mark.parametrize("mode, backend", [("same_step", "numba"), ("next_step", "numba"), ("same_step", "numpy")])
+def test_one_batch_of_several_scenarios_equals_each_alone(mode, backend):
+    """A vector env whose sub-envs play different scenarios (one list entry each) gives every
+    sub-env bitwise what a vector env of its scenario alone gives it, through episode ends of
+    different lengths and autoresets: turning and fixed directions, held and interpolated set
+    points, SCADA delays and noise side by side; on both backends."""
+    from apc_env.core import SimParams
+
+    bases = _mixed_bases()
+    order = [0, 1, 2, 3, 1, 0, 2]  # sub-env i plays bases[order[i]]
+    seeds = [11, 12, 13, 14, 15, 16, 17]
+    sim = SimParams(backend=backend)
+    mixed = WakedFarmVectorEnv(len(order), [bases[k] for k in order], autoreset_mode=mode, sim=sim)
+    assert list(mixed._batch.n_steps) == [bases[k].n_steps for k in order]
+    alone = {k: WakedFarmVectorEnv(order.count(k), bases[k], autoreset_mode=mode, sim=sim) for k in range(len(bases))}
+    rows = {k: [i for i, o in enumerate(order) if o == k] for k in alone}
+    out_m = mixed.reset(seed=seeds)
+    outs = {k: env.reset(seed=[seeds[i] for i in rows[k]]) for k, env in alone.items()}
+
+    def check(m, parts, what):
+        for k, (part, idx) in ((k, (parts[k], rows[k])) for k in parts):
+            for pos, value in enumerate(part):
+                got = m[pos]
+                if isinstance(value, dict):
+                    for key, v in value.items():
+                        if key in ("final_obs", "final_info"):
+                            continue
+                        assert np.array_equal(np.asarray(got[key])[idx], np.asarray(v), equal_nan=True), (what, k, key)
+                else:
+                    assert np.array_equal(np.asarray(got)[idx], np.asarray(value)), (what, k, pos)
+
+    check(out_m, outs, "reset")
+    rng = np.random.default_rng(0)
+    for t in range(50):  # past every episode's end (25 to 40 steps)
+        action = rng.uniform(-1.0, 1.0, (len(order), 9)).astype(np.float32)
+        out_m = mixed.step(action)
+        outs = {k: env.step(action[rows[k]]) for k, env in alone.items()}
+        check(out_m, outs, f"step {t}")
+
+
+def test_a_batch_of_several_layouts_is_refused():
+    with pytest.raises(ValueError, match="different farm layouts"):
+        WakedFarmVectorEnv(2, ["paper_13", "test_easy_4x2"], **SHORT)
+    with pytest.raises(ValueError, match="one scenario or a list of 3"):
+        WakedFarmVectorEnv(3, ["paper_13", "paper_14"], **SHORT)

@@ -1,21 +1,32 @@
-"""The one job of the leaderboard's backends: a (policy, scenario) pair on some seeds, as results JSONs.
+"""The jobs of the leaderboard's backends, as results JSONs.
 
-The process pool (:mod:`apc_env.app.leaderboard`) and the Ray tasks
-(:mod:`apc_env.app.ray_backend`) both run :func:`evaluate_job`, so a result is the same
-number whichever backend computed it.
+The process pool (:mod:`apc_env.app.leaderboard`) runs :func:`evaluate_group_job`: one policy
+on every scenario of a farm layout and episode length, all their seeds as one batch (one
+policy call per control step). The Ray tasks (:mod:`apc_env.app.ray_backend`) run
+:func:`evaluate_job`, one (policy, scenario) pair. A run's numbers are the same whichever
+job computed it: each farm of a batch runs as in a batch of its scenario alone.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from ..evaluation import evaluate
+from ..evaluation import evaluate, evaluate_together
 from ..scenario import Scenario
 from .specs import PolicySpec, parse_spec
 
-__all__ = ["evaluate_job"]
+__all__ = ["evaluate_group_job", "evaluate_job"]
 
 
 def evaluate_job(policy: str | PolicySpec, scenario: str | Scenario, seeds: tuple[int, ...]) -> list[dict[str, Any]]:
     """One (policy, scenario) pair, all seeds batched; the results JSON of each run (scored later, paired)."""
     return [r.to_json() for r in evaluate(parse_spec(policy), scenario, seeds)]
+
+
+def evaluate_group_job(policy: str | PolicySpec, scenarios: tuple[str | Scenario, ...],
+                       seeds: tuple[int, ...]) -> list[dict[str, Any]]:
+    """One policy on scenarios of one farm layout and episode length, every (scenario, seed) in one
+    batch (:func:`apc_env.evaluation.evaluate_together`); the results JSON of each run, scenario after
+    scenario (scored later, paired)."""
+    runs = evaluate_together(parse_spec(policy), list(scenarios), seeds)
+    return [r.to_json() for per_scenario in runs for r in per_scenario]

@@ -1,11 +1,13 @@
 """The leaderboard: every policy on the same scenarios and seeds, scored against the paper's controller.
 
-:func:`run_leaderboard` runs one :func:`~apc_env.evaluation.evaluate` call per (policy,
-scenario) pair, all seeds of the pair batched in one vector env, and spreads the pairs over
-worker processes. The reference policy (``ccl_tcl``) always runs: every run's primary score
-is taken against the reference's anchor, its mean over its runs on the same scenario and
-seeds (:class:`apc_env.scoring.Anchor`, :mod:`apc_env.app.results`); the paired tables then
-take each policy's score minus the reference's on the same scenario and seed. It writes into ``out_dir``:
+:func:`run_leaderboard` runs each policy on every scenario of a farm layout and episode
+length as one batch (:func:`~apc_env.evaluation.evaluate_together`: all their seeds in one
+vector env, one policy call per control step), the baselines' jobs, then the agents', spread
+over worker processes (:func:`group_jobs`); ``manifest.json`` records the time of each phase.
+The reference policy (``ccl_tcl``) always runs: every run's primary score is taken against
+the reference's anchor, its mean over its runs on the same scenario and seeds
+(:class:`apc_env.scoring.Anchor`, :mod:`apc_env.app.results`); the paired tables then take
+each policy's score minus the reference's on the same scenario and seed. It writes into ``out_dir``:
 
 - ``leaderboard.md``: the primary score per tier on the held-out test set (mean and
   stratified bootstrap 95 % CI), the reproduction group (the paper's scenarios) apart, then
@@ -59,7 +61,8 @@ from ..metrics import METRIC_KEYS
 from ..safeio import UnsafeFileError, excerpt, read_regular, write_atomic
 from ..scenario import SUITE_ID, Scenario, list_scenarios, load_scenario
 from ..scoring import REFERENCE_POLICY, SCORE_VERSION
-from .jobs import evaluate_job
+from ..evaluation import batch_key
+from .jobs import evaluate_group_job
 from .results import RUN_KEYS, add_scores, leaderboard_markdown, summarize, write_results_csv
 from .specs import cannot_act, check_name, identity, parse_spec
 
@@ -145,8 +148,24 @@ def shipped_agents(folder: Path = SHIPPED_MODELS) -> list[str]:
 # --------------------------------------------------------------------------- running
 
 
-_evaluate_job = evaluate_job
-"""One (policy, scenario) pair, all seeds batched (:func:`apc_env.app.jobs.evaluate_job`, the Ray tasks' job too)."""
+_evaluate_group = evaluate_group_job
+"""One policy on scenarios of one farm layout and episode length, all their seeds as one batch
+(:func:`apc_env.app.jobs.evaluate_group_job`)."""
+
+
+def group_jobs(pairs: Sequence[tuple[str, str | Scenario]]) -> list[tuple[str, tuple[str | Scenario, ...]]]:
+    """The (policy, scenario) pairs as jobs of one policy on every scenario of a farm layout and episode
+    length (:func:`apc_env.evaluation.batch_key`): each job one batch of all its scenarios and seeds.
+    Largest first (farm steps x turbines), so that the last jobs to finish are short ones."""
+    groups: dict[tuple, list[str | Scenario]] = {}
+    cost: dict[tuple, float] = {}
+    for policy, scenario in pairs:
+        sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        key = (policy, *batch_key(sc))
+        groups.setdefault(key, []).append(scenario)
+        cost[key] = cost.get(key, 0.0) + sc.n_steps * sc.n_turbines
+    order = sorted(groups, key=lambda k: -cost[k])
+    return [(key[0], tuple(groups[key])) for key in order]
 
 
 def _ignore_sigint() -> None:
@@ -204,9 +223,15 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
 
 def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...], workers: int,
               on_done: Callable[[list[dict[str, Any]]], None], ray: str | None = None,
-              seeds_per_task: int | None = None) -> None:
+              seeds_per_task: int | None = None, phases: Sequence[Callable[[str], bool]] | None = None,
+              on_phase: Callable[[int], None] | None = None) -> None:
     """Run the pairs (in this process, on ``workers`` spawned processes, or as Ray tasks when ``ray`` is an
-    address, :mod:`apc_env.app.ray_backend`); ``on_done(rows)`` per finished pair.
+    address, :mod:`apc_env.app.ray_backend`); ``on_done(rows)`` per finished job.
+
+    In this process and on the pool, the pairs run as :func:`group_jobs` (one batch per policy, farm
+    layout and episode length). ``phases``: tests on the policy spec splitting the jobs into phases
+    run one after the other on the same pool (``on_phase(i)`` when phase i's jobs are all done);
+    by default one phase. Ray runs one task per pair (or seed chunk), all at once.
 
     On any exception in the parent (KeyboardInterrupt included) or in a job, the pool is
     stopped at once and the exception propagates; what ``on_done`` received is kept.
@@ -216,17 +241,27 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
 
         run_jobs(jobs, seeds, on_done, address=ray, num_cpus=workers, seeds_per_task=seeds_per_task)
         return
-    if workers == 1 or not jobs:
-        for p, s in jobs:
-            on_done(_evaluate_job(p, s, seeds))
+    phases = list(phases or [lambda policy: True])
+    grouped = group_jobs(jobs)
+    stages = [[job for job in grouped if test(job[0]) and not any(t(job[0]) for t in phases[:i])]
+              for i, test in enumerate(phases)]
+    if workers == 1 or not grouped:
+        for i, stage in enumerate(stages):
+            for p, group in stage:
+                on_done(_evaluate_group(p, group, seeds))
+            if on_phase is not None:
+                on_phase(i)
         return
     with _single_threaded_children(), _sigint_ignored():  # the workers are spawned inside, ignoring SIGINT
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=get_context("spawn"),
+        pool = ProcessPoolExecutor(max_workers=min(workers, len(grouped)), mp_context=get_context("spawn"),
                                    initializer=_ignore_sigint)
-        futures = [pool.submit(_evaluate_job, p, s, seeds) for p, s in jobs]
     try:
-        for fut in as_completed(futures):
-            on_done(fut.result())
+        for i, stage in enumerate(stages):
+            futures = [pool.submit(_evaluate_group, p, group, seeds) for p, group in stage]
+            for fut in as_completed(futures):
+                on_done(fut.result())
+            if on_phase is not None:
+                on_phase(i)
     except BaseException:
         _stop_pool(pool)
         raise
@@ -467,6 +502,9 @@ def run_leaderboard(
             pending.append((p, sc))
         else:
             runs.extend(done)
+    if ray is None:  # each job's batch: every scenario of a group with all its seeds, in one worker
+        for _, group in group_jobs(pending):
+            check_evaluation_memory(list(group), len(seeds))
     if force:
         _clear_owned(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -476,19 +514,33 @@ def run_leaderboard(
 
     from tqdm import tqdm
 
-    bar = tqdm(total=len(jobs), initial=len(jobs) - len(pending), desc="leaderboard", unit="job",
+    bar = tqdm(total=len(jobs), initial=len(jobs) - len(pending), desc="leaderboard", unit="pair",
                disable=not progress)
 
     def on_done(rows: list[dict[str, Any]]) -> None:
         for r in rows:
             _write_json(_run_path(out, r["scenario"], r["policy"], r["seed"]), r)
         runs.extend(rows)
-        bar.update()
+        bar.update(len(rows) // len(seeds))
+
+    phase_names = ("baselines", "agents")
+    phases_s: dict[str, float] = {"plan": round(time.perf_counter() - t0, 2)}
+    clock = [time.perf_counter()]
+
+    def on_phase(i: int) -> None:
+        now = time.perf_counter()
+        phases_s[phase_names[i]] = round(now - clock[0], 2)
+        clock[0] = now
 
     try:
-        _run_jobs(pending, seeds, workers, on_done, ray, seeds_per_task)
+        _run_jobs(pending, seeds, workers, on_done, ray, seeds_per_task,
+                  phases=[lambda p: parse_spec(p).baseline is not None, lambda p: True], on_phase=on_phase)
+        if ray is not None:
+            phases_s["jobs (ray)"] = round(time.perf_counter() - clock[0], 2)
         bar.close()
+        t_tables = time.perf_counter()
         _write_tables(out, runs, policies, policy_names, scenario_names, seeds, skipped)
+        phases_s["tables"] = round(time.perf_counter() - t_tables, 2)
     except KeyboardInterrupt:
         raise LeaderboardInterrupted(len(runs) // len(seeds), len(jobs), out) from None
     finally:
@@ -497,13 +549,13 @@ def run_leaderboard(
     wall = time.perf_counter() - t0
     manifest = {
         "status": "complete", **plan, "policy_specs": policies, "runs": len(runs), "workers": workers, **backend,
-        "not_run": skipped, "resumed": resume, "wall_time_s": round(wall, 2),
+        "not_run": skipped, "resumed": resume, "wall_time_s": round(wall, 2), "phase_time_s": phases_s,
     }
     _write_json(out / "manifest.json", manifest)
     print(
         f"leaderboard: {len(runs)} runs ({len(policies)} policies x {len(scenarios)} scenarios x "
-        f"{len(seeds)} seeds) in {wall:.1f} s with {workers} worker(s){'' if ray is None else ' on Ray ' + ray}; "
-        f"wrote {out}"
+        f"{len(seeds)} seeds) in {wall:.1f} s with {workers} worker(s){'' if ray is None else ' on Ray ' + ray} "
+        f"({', '.join(f'{k} {v:.1f} s' for k, v in phases_s.items())}); wrote {out}"
     )
     return runs
 

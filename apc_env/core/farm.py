@@ -117,6 +117,10 @@ class FarmConditions:
       ``wind_direction_deg``. Degrees are not wrapped: 350 to 370 turns through north.
     - ``trip_time_s`` (B, N): when each turbine goes out of service (breaker opens), inf for
       never; 0 means out for the whole episode.
+
+    ``turning`` (B,), derived: the farms whose direction profile is not flat. Only they take
+    the wake geometry of a changing direction; a farm with a flat profile (one padded in a
+    batch with turning farms) keeps its initial frame, so that it runs as it would alone.
     """
 
     turbine_xy_m: np.ndarray  # (B, N, 2), x east, y north
@@ -148,6 +152,10 @@ class FarmConditions:
         if np.any(d < 1.0):
             raise ValueError("turbine_xy_m: two turbines of a farm are closer than 1 m")
         self._check_direction_profile(b)
+        turning = np.zeros(b, dtype=bool)
+        if self.direction_deg is not None:
+            turning = np.any(self.direction_deg != self.direction_deg[:, :1], axis=1)
+        object.__setattr__(self, "turning", turning)
         if self.trip_time_s is not None:
             trip = np.broadcast_to(np.asarray(self.trip_time_s, dtype=float), (b, nt)).copy()
             if np.isnan(trip).any() or (trip < 0).any():
@@ -228,6 +236,18 @@ def merge_conditions(old: FarmConditions, idx: np.ndarray, new: FarmConditions) 
         trip[idx] = new.trips()
         arrays["trip_time_s"] = trip
     return FarmConditions(**arrays)
+
+
+def _durations(duration_s: float | np.ndarray, batch: int) -> np.ndarray:
+    """Episode lengths (s) as one per farm (B,), checked."""
+    out = np.asarray(duration_s, dtype=float)
+    if out.ndim == 0:
+        out = np.full(batch, float(out))
+    if out.shape != (batch,):
+        raise ValueError(f"duration_s: expected one value or one per farm ({batch}), got shape {out.shape}")
+    if not np.all(np.isfinite(out) & (out > 0)):
+        raise ValueError("duration_s: must be finite and positive")
+    return out
 
 
 def grid_layout(rows: int, cols: int, spacing_d: float, diameter_m: float = 126.0) -> np.ndarray:
@@ -323,13 +343,15 @@ class FarmModel:
         cond: FarmConditions,
         power_demand_w: np.ndarray,
         rngs: list[np.random.Generator] | None = None,
-        duration_s: float = 1000.0,
+        duration_s: float | np.ndarray = 1000.0,
     ) -> FarmState:
         """A new state at the steady state of the given demands, wakes included.
 
         ``rngs`` gives one generator per farm (used only for inflow fluctuations and wake
         turbulence), so that farm b of a batch draws exactly what a single farm with the
-        same generator draws. A turbine already out of service at t = 0 starts parked.
+        same generator draws. ``duration_s``: the episode length the random series must
+        cover, one for all farms or one per farm (B,): each farm draws the series of its own
+        length, as alone. A turbine already out of service at t = 0 starts parked.
         """
         bsz, nt = cond.batch_size, cond.n_turbines
         demand = np.asarray(power_demand_w, dtype=float)
@@ -338,6 +360,7 @@ class FarmModel:
         if not np.isfinite(demand).all():
             raise ValueError("power_demand_w: contains NaN or inf")
         demand = np.clip(demand, 0.0, self.sim.turbine.rated_power_w)
+        duration_s = _durations(duration_s, bsz)
         stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
         length = history_length(self.max_lag_ticks(cond, stream))
         fluct, lane_idx, offset = self._fluctuations(cond, rngs, duration_s, stream, cross)
@@ -433,10 +456,11 @@ class FarmModel:
             return self._kernels.steady_operating_point(wind_speed_m_s, power_demand_w)
         return steady_operating_point(self.sim.turbine, self.sim.controller, self.table, wind_speed_m_s, power_demand_w)
 
-    def _wake_turbulence(self, cond: FarmConditions, rngs, duration_s: float):
+    def _wake_turbulence(self, cond: FarmConditions, rngs, duration_s: np.ndarray):
         """Unit-std Kaimal series per rotor for wake-generated turbulence, or None when off.
 
-        Drawn after the inflow fluctuations from the same per-farm generator.
+        Drawn after the inflow fluctuations from the same per-farm generator, each farm's for
+        its own ``duration_s`` (B,); a shorter series is padded with its last sample (never read).
         """
         gain = self.sim.wake.wake_turbulence_gain
         if gain == 0:
@@ -447,11 +471,22 @@ class FarmModel:
                 "(or set WakeParams.wake_turbulence_gain = 0)"
             )
         u = cond.wind_speed_m_s
-        series = kaimal_batch(list(rngs), cond.n_turbines, duration_s + 10.0, u, 1.0 / u, self.sim.inflow,
-                              length_m=self.sim.wake.wake_turbulence_length_m)
+        parts = []
+        for dur in np.unique(duration_s):
+            group = np.flatnonzero(duration_s == dur)
+            parts.append((group, kaimal_batch([rngs[b] for b in group], cond.n_turbines, float(dur) + 10.0, u[group],
+                                              1.0 / u[group], self.sim.inflow,
+                                              length_m=self.sim.wake.wake_turbulence_length_m)))
+        if len(parts) == 1:
+            series = parts[0][1]
+        else:
+            samples = max(part.shape[-1] for _, part in parts)
+            series = np.empty((cond.batch_size, cond.n_turbines, samples), dtype=np.float32)
+            for group, part in parts:
+                series[group] = np.pad(part, ((0, 0), (0, 0), (0, samples - part.shape[-1])), mode="edge")
         return np.ascontiguousarray(series.transpose(2, 0, 1))  # time-major (S, B, N)
 
-    def _fluctuations(self, cond: FarmConditions, rngs, duration_s: float, stream: np.ndarray, cross: np.ndarray):
+    def _fluctuations(self, cond: FarmConditions, rngs, duration_s: np.ndarray, stream: np.ndarray, cross: np.ndarray):
         """Ambient fluctuation series per lane, advected in the initial wind frame (see :mod:`.inflow`)."""
         if not np.any(cond.fluctuation_intensity > 0):
             return None, None, None
@@ -464,18 +499,19 @@ class FarmModel:
         lead = (stream - stream.min(axis=1, keepdims=True)) / u
         offset = lead.max(axis=1, keepdims=True) - lead
         # Each farm draws its own series from its own generator, sized by its own layout
-        # (its advection lead rounded up to 128 s), so that farm b of a batch draws exactly
-        # what it would draw alone; farms of the same size are synthesised together.
+        # (its advection lead rounded up to 128 s) and episode length, so that farm b of a
+        # batch draws exactly what it would draw alone; farms of the same size are
+        # synthesised together.
         n_lanes = lane.max(axis=1) + 1
         lead_s = 128.0 * np.ceil(offset.max(axis=1) / 128.0)
         active = cond.fluctuation_intensity > 0
-        sizes = {(int(n_lanes[b]), float(lead_s[b])) for b in np.flatnonzero(active)}
+        sizes = {(int(n_lanes[b]), float(lead_s[b]), float(duration_s[b])) for b in np.flatnonzero(active)}
         nlanes = int(n_lanes.max())
-        samples = int(np.ceil((duration_s + 10.0 + lead_s.max()) / self.sim.inflow.sample_dt_s)) + 2
+        samples = int(np.ceil((duration_s + 10.0 + lead_s).max() / self.sim.inflow.sample_dt_s)) + 2
         series = np.zeros((cond.batch_size, nlanes, samples), dtype=np.float32)
-        for lanes_b, lead_b in sorted(sizes):
-            group = np.flatnonzero(active & (n_lanes == lanes_b) & (lead_s == lead_b))
-            part = kaimal_batch([rngs[b] for b in group], lanes_b, duration_s + 10.0 + lead_b, u[group, 0],
+        for lanes_b, lead_b, dur_b in sorted(sizes):
+            group = np.flatnonzero(active & (n_lanes == lanes_b) & (lead_s == lead_b) & (duration_s == dur_b))
+            part = kaimal_batch([rngs[b] for b in group], lanes_b, dur_b + 10.0 + lead_b, u[group, 0],
                                 cond.fluctuation_intensity[group], self.sim.inflow)
             series[group[:, None], np.arange(lanes_b)[None, :], : part.shape[-1]] = part
             series[group, :lanes_b, part.shape[-1]:] = part[..., -1:]  # never read; edge value
@@ -490,7 +526,7 @@ class FarmModel:
         cond: FarmConditions,
         power_demand_w: np.ndarray,
         rngs: list[np.random.Generator] | None = None,
-        duration_s: float = 1000.0,
+        duration_s: float | np.ndarray = 1000.0,
     ) -> FarmState:
         """The batch state with the farms where ``mask`` is true replaced by fresh steady states.
 

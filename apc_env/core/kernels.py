@@ -332,9 +332,10 @@ def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  #
 
 
 @njit(cache=True)
-def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
                 xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover - compiled
-    """One wake tick of the farms ``farms[lo:hi]``; the block rows are taken once as views."""
+    """One wake tick of the farms ``farms[lo:hi]``; the block rows are taken once as views.
+    ``turning[b]``: farm b's direction changes (its pairs along the direction at emission)."""
     k, control_dt, wake_dt, advection, overlap_threshold = int(c[0]), c[1], c[2], c[3], c[4]
     diameter, gain, sample_dt = c[5], c[6], c[7]
     gc = gauss.GaussConstants(c[8], c[9], c[10], c[11], c[12], c[13])
@@ -376,6 +377,7 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
         ambient_factor = ambient_ti**cr.ti_initial
         arrival = time_s[b] + k * control_dt
         ux_now = uy_now = 0.0
+        dynamic = turning[b]
         if dynamic:
             phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
             ux_now, uy_now = -np.sin(phi), -np.cos(phi)
@@ -462,20 +464,20 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
 
 
 @njit(cache=True)
-def _wake_serial(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+def _wake_serial(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
                  xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
-    _wake_farms(farms, 0, farms.size, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+    _wake_farms(farms, 0, farms.size, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
                 xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts)
 
 
 @njit(cache=True, parallel=True)
-def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, dynamic,
+def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
                    xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
     n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
         lo = n * _CHUNK_FARMS
         _wake_farms(farms, lo, min(lo + _CHUNK_FARMS, farms.size), hist, head, ctl, wake, stream, cross, xy, speed,
-                    ti0, dir_t, dir_d, dynamic, xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members,
+                    ti0, dir_t, dir_d, turning, xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members,
                     starts)
 
 
@@ -635,7 +637,7 @@ class KernelSet:
         else:
             fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
         args = (farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
-                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, dynamic,
+                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, cond.turning,
                 xi, fluct, lane, offset, state.time_s, self.wake, self.points, self.point_members, self.point_starts)
         threads = self.threads(farms.size)
         if threads > 1:

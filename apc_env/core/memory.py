@@ -2,7 +2,7 @@
 
 Per farm of N turbines for an episode of T seconds (1 s turbulence samples, float32):
 
-    bytes = N (332 + 16 L + 4 S_w + 16 F) + 4 F n_lanes S_f + 56 (+16 K with a direction profile)
+    bytes = N (332 + 16 L + 4 S_w + 16 F) + 4 F n_lanes S_f + 57 (+16 K with a direction profile)
 
 with L = ceil(d_max / U_min - 1) + 3 the wake history (d_max the farm's largest turbine
 distance, U_min the slowest mean wind), S_w = ceil(T + 10) + 2 wake-turbulence samples (0 if
@@ -57,7 +57,7 @@ def estimate_state_nbytes(
     samples = math.ceil((episode_s + 10.0) / sample_dt_s) + 2
     if wake_turbulence:
         per_turbine += samples * 4
-    per_farm = n * per_turbine + 3 * 8 + 4 * 8  # clocks and ring heads; wind, direction, TI, fluctuation
+    per_farm = n * per_turbine + 3 * 8 + 4 * 8 + 1  # clocks and ring heads; wind, direction, TI, fluctuation; turning
     if fluctuation_lanes:
         fl_samples = math.ceil((episode_s + 10.0 + fluctuation_lead_s) / sample_dt_s) + 2
         per_farm += fluctuation_lanes * fl_samples * 4 + n * 16

@@ -15,7 +15,7 @@ from .controller import pitch_step, rate_limited, saturated, torque_command_nm
 from .estimator import available_power_w, estimator_update
 from .inflow import direction_at_deg, flow_axes
 from .state import CTL, FLAG, TRIP_TOL_S, FarmState
-from .wake.geometry import candidate_pairs, pairs_from_offsets, static_geometry
+from .wake.geometry import candidate_pairs, merge_geometries, pairs_from_offsets, static_geometry
 from .wake.superposition import delayed, rotor_wind
 from .wake.turbulence import wake_turbulence_sigma_m_s
 
@@ -117,14 +117,21 @@ def wake_tick(m: "FarmModel", state: FarmState, mask: np.ndarray | None) -> None
 
 
 def tick_geometry(m: "FarmModel", state: FarmState, mask: np.ndarray | None, arrival_s: np.ndarray):
-    """The interacting pairs of the ticking farms, for winds arriving at ``arrival_s`` (B,)."""
-    cond = state.conditions
-    if cond.direction_times_s is None:
-        if state.geometry is None:
-            state.geometry = m.static_geometry(state)
-        geo = state.geometry
-        return geo if mask is None else geo.subset(mask[geo.farm])
-    return direction_geometry(m, state, mask, arrival_s)
+    """The interacting pairs of the ticking farms, for winds arriving at ``arrival_s`` (B,): those of
+    a turning farm (``FarmConditions.turning``) along the direction at emission, the others'
+    in their initial frame (as the kernel takes them, farm by farm)."""
+    turning = state.conditions.turning
+    if turning.all():
+        return direction_geometry(m, state, mask, arrival_s)
+    if state.geometry is None:
+        state.geometry = m.static_geometry(state)
+    geo = state.geometry
+    fixed = geo if mask is None and not turning.any() else geo.subset((True if mask is None else mask[geo.farm])
+                                                                      & ~turning[geo.farm])
+    if not turning.any():
+        return fixed
+    moving = direction_geometry(m, state, turning if mask is None else mask & turning, arrival_s)
+    return merge_geometries(fixed, moving)
 
 
 def direction_geometry(m: "FarmModel", state: FarmState, mask: np.ndarray | None, arrival_s: np.ndarray):

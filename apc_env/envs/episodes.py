@@ -13,6 +13,7 @@ farm power with the reference at that time; an episode has ``scenario.n_steps`` 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -103,8 +104,33 @@ def resolve(scenario: Any, sim: SimParams | None, overrides: dict[str, Any]) -> 
     return base, sim
 
 
+def farm_bases(base: Scenario | Sequence[Scenario], num: int) -> list[Scenario]:
+    """One base scenario per farm: ``base`` for all, or the sequence of ``num`` given (ValueError
+    unless they share the farm layout and the control step, which one batch needs)."""
+    if isinstance(base, Scenario):
+        return [base] * num
+    bases = list(base)
+    if len(bases) != num or not all(isinstance(b, Scenario) for b in bases):
+        raise ValueError(f"scenario: a batch of {num} farms takes one scenario or a list of {num}, got {len(bases)}")
+    first = bases[0]
+    xy = first.layout.xy_m()
+    for b in {id(b): b for b in bases}.values():  # each distinct base once
+        if b.control_dt_s != first.control_dt_s:
+            raise ValueError(f"scenario: {first.name} and {b.name} differ in control step; run them apart")
+        if b is not first and not np.array_equal(b.layout.xy_m(), xy):
+            raise ValueError(f"scenario: {first.name} and {b.name} have different farm layouts; run them apart")
+    return bases
+
+
 class EpisodeBatch:
-    """``num`` episodes of one (possibly randomised) scenario, stepping together.
+    """``num`` episodes of one (possibly randomised) scenario, or of one scenario per farm, stepping together.
+
+    ``base``: one scenario for every farm, or a sequence of ``num`` (farm b plays ``base[b]``):
+    they must share the farm layout and the control step; each farm has its own episode
+    length (``n_steps`` (B,)), set points (interpolated or held) and SCADA measurement model,
+    and draws its concrete scenario from its own base, so farm b runs exactly as in a batch of
+    its scenario alone. The leaderboard steps all scenarios of a layout and episode length as
+    one batch, and training steps its scenario mix as one.
 
     Arrays: ``steps`` (B,) control steps since each episode's reset; ``reference`` the farm
     set points (:class:`ReferenceTable`); ``scada`` the turbine measurements the observation
@@ -130,7 +156,7 @@ class EpisodeBatch:
 
     def __init__(
         self,
-        base: Scenario,
+        base: Scenario | Sequence[Scenario],
         sim: SimParams,
         num: int,
         thrust_weight: float = 0.0,
@@ -146,13 +172,16 @@ class EpisodeBatch:
             raise ValueError(f"thrust_weight: must be finite and >= 0, got {thrust_weight}")
         if version != 0 and thrust_weight:
             raise ValueError("thrust_weight: only v0 has it; v1's reward is the score's per-step form")
-        self.base = base
+        self.bases = farm_bases(base, int(num))
+        self.base = base = self.bases[0]
         self.model = farm_model(sim)
         self.num = int(num)
         self.n_turbines = n = base.n_turbines
-        self.n_steps = base.n_steps
+        self.n_steps = np.array([b.n_steps for b in self.bases], dtype=np.int64)
+        """(B,) each farm's episode length in control steps."""
+        self.max_steps = int(self.n_steps.max())
         self.control_dt_s = base.control_dt_s
-        self.episode_s = base.episode_s
+        self.episode_s = np.array([b.episode_s for b in self.bases])
         self.rated_power_w = self.model.sim.turbine.rated_power_w
         self.farm_rated_w = n * self.rated_power_w
         self.thrust_weight = thrust_weight
@@ -162,13 +191,14 @@ class EpisodeBatch:
         self.reward_keys = reward_info_keys(self.version)
         self.reward_terms: dict[str, np.ndarray] = {k: np.zeros(int(num)) for k in self.reward_keys}
         self.turbine_xy_m = base.layout.xy_m()
-        self.time_grid_s = np.arange(self.n_steps + 1) * self.control_dt_s
-        self.scenarios: list[Scenario] = [base] * self.num
+        self.time_grid_s = np.arange(self.max_steps + 1) * self.control_dt_s
+        self.scenarios: list[Scenario] = list(self.bases)
         self.state: FarmState | None = None
         self.steps = np.zeros(self.num, dtype=np.int64)
-        self.reference = ReferenceTable(base, self.num, self.n_turbines * self.rated_power_w, self.control_dt_s)
+        self.reference = ReferenceTable(self.bases, self.n_turbines * self.rated_power_w, self.control_dt_s)
         self.signal_start_step = np.zeros(self.num, dtype=np.int64)
-        self.scada = Scada(base.measurement, self.num, len(TURBINE_INFO_FOR_OBS), n, self.control_dt_s)
+        self.scada = Scada([b.measurement for b in self.bases], self.num, len(TURBINE_INFO_FOR_OBS), n,
+                           self.control_dt_s)
         self.reward = np.zeros(self.num)
         self.farm_power_w = np.zeros(self.num)
         self.farm_reference_now_w = np.zeros(self.num)
@@ -212,6 +242,7 @@ class EpisodeBatch:
             sources += [(fused_kernels.SRC_CTL, CTL[k]) for k in PRIVILEGED_STATE_FIELDS]
         self._obs_sources = np.array(sources, dtype=np.int64)
         self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
+        self._per_step = 1.0 / self.n_steps  # each farm's 1 / n_steps, as the numpy path divides
         self._no_meas = np.zeros((1, 1, 1))
         self._half_rated_w = 0.5 * self.rated_power_w  # as action_to_demand computes it
         shown = {k: sources[TURBINE_INFO_FOR_OBS.index(k)] for k in fused_kernels.SHARES_SOURCES[:3]}
@@ -281,7 +312,7 @@ class EpisodeBatch:
         drawn, children, noise_seeds = [], [], []
         for b in idx:
             rng = rngs[b]
-            sc = self.base.draw(rng)
+            sc = self.bases[b].draw(rng)
             seed = int(rng.integers(0, 2**63))
             children.append(np.random.default_rng(seed))
             noise_seeds.append(seed)
@@ -293,10 +324,11 @@ class EpisodeBatch:
         cond = farm_conditions(drawn, self.turbine_xy_m)
         demand = np.repeat(self.reference.at(np.zeros(idx.size, dtype=np.int64), idx)[:, None] / self.n_turbines,
                            self.n_turbines, axis=1)
+        duration = self.episode_s[idx]
         if mask is None or np.all(mask):
-            self.state = self.model.reset(cond, demand, rngs=children, duration_s=self.episode_s)
+            self.state = self.model.reset(cond, demand, rngs=children, duration_s=duration)
         else:
-            self.state = self.model.reset_subset(self.state, mask, cond, demand, rngs=children, duration_s=self.episode_s)
+            self.state = self.model.reset_subset(self.state, mask, cond, demand, rngs=children, duration_s=duration)
         self.steps[idx] = 0
         # new arrays, not writes into the old ones: the last step's info and reward hold those
         self.reward_terms = {key: _zeroed(v, idx) for key, v in self.reward_terms.items()}
@@ -393,7 +425,7 @@ class EpisodeBatch:
 
     def _check_running(self) -> None:
         """RuntimeError, naming the farms, if an episode has ended."""
-        if _max(self.steps) >= self.n_steps:
+        if _max(self.steps - self.n_steps) >= 0:
             ended = np.flatnonzero(self.steps >= self.n_steps).tolist()
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
 
@@ -440,7 +472,7 @@ class EpisodeBatch:
         if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
             obs_args = (state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
-                        self._lags, self.n_steps, len(self.layout.farm_features), obs)
+                        self._lags, self.n_steps, self._per_step, len(self.layout.farm_features), obs)
             if threads > 1:
                 call_threaded(threads, fused_kernels.after_step_observe_parallel, *step_args, *obs_args,
                               parallel_tasks(threads))
@@ -505,8 +537,8 @@ class EpisodeBatch:
         meas = self.scada.shown() if self.scada.active else self._no_meas
         out = np.empty((self.num, self.layout.size), np.float32)
         args = (s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
-                self._lags, self.n_steps, self.farm_power_w, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
-                ref_table.params, len(self.layout.farm_features), out)
+                self._lags, self.n_steps, self._per_step, self.farm_power_w, ref_table.table_w, ref_table.start_s,
+                ref_table.initial_w, ref_table.params, len(self.layout.farm_features), out)
         threads = self.model.threads(self.num)
         if threads > 1:
             call_threaded(threads, fused_kernels.observation_parallel, *args, parallel_tasks(threads))
@@ -517,13 +549,13 @@ class EpisodeBatch:
     def _observation_numpy(self) -> np.ndarray:
         """:meth:`observation`, the numpy reference."""
         s = self.state
-        refs = self._reference_at(np.clip(self.steps[:, None] - self._lags, 0, self.n_steps))  # now, lags, next
+        refs = self._reference_at(np.clip(self.steps[:, None] - self._lags, 0, self.n_steps[:, None]))  # now, lags, next
         farm = np.empty((self.num, len(self.layout.farm_features)))
         farm[:, 0] = refs[:, 0]  # reference now
         farm[:, 1] = self.farm_power_w
         np.subtract(refs[:, 0], self.farm_power_w, out=farm[:, 2])
         farm[:, 3:6] = refs[:, 1:4]  # lags 1, 10, 50
-        np.multiply(self.steps, 1.0 / self.n_steps, out=farm[:, 6])
+        np.multiply(self.steps, 1.0 / self.n_steps, out=farm[:, 6])  # each farm's own length
         np.greater_equal(self.steps, self.signal_start_step, out=farm[:, 7], casting="unsafe")
         turbine = self.scada.measurements()
         if self.version >= 1:
@@ -614,22 +646,30 @@ class ReferenceTable:
     Before the signal starts the set point is the initial derate. From the start it is the
     scenario's reference sampled every ``REFERENCE_DT_S`` and interpolated linearly, or, when
     set points arrive every T s (``measurement.setpoint_period_s``), sampled every T s and held.
+    Each farm has its own table (length, resolution, hold or not) from its own base scenario.
     """
 
-    def __init__(self, base: Scenario, num: int, farm_rated_w: float, dt_s: float) -> None:
-        period = base.measurement.setpoint_period_s
-        self.hold = period > 0.0
-        self.table_dt_s = period if self.hold else REFERENCE_DT_S
-        span = max(base.episode_s - base.reference.signal_start_s, 0.0)
-        self.size = int(math.ceil(span / self.table_dt_s + 1e-9)) + 2
+    def __init__(self, bases: Sequence[Scenario], farm_rated_w: float, dt_s: float) -> None:
+        num = len(bases)
+        periods = np.array([b.measurement.setpoint_period_s for b in bases], dtype=float)
+        self.hold = periods > 0.0
+        """(B,) True where the farm holds each set point (received every T s), else interpolates."""
+        self.table_dt_s = np.where(self.hold, periods, REFERENCE_DT_S)
+        spans = np.array([max(b.episode_s - b.reference.signal_start_s, 0.0) for b in bases])
+        self.sizes = np.array([int(math.ceil(span / dt + 1e-9)) + 2 for span, dt in zip(spans, self.table_dt_s)],
+                              dtype=np.int64)
+        self.size = int(self.sizes.max())
         self.table_w = np.zeros((num, self.size))
         self.start_s = np.zeros(num)
         self.initial_w = np.zeros(num)
         self.farm_rated_w = farm_rated_w
         self.dt_s = dt_s
         self._row = np.arange(num, dtype=np.int64)
-        self.params = np.array([dt_s, 1.0 / self.table_dt_s, self.size, float(self.hold)])
-        """(dt, 1 / table dt, size, hold) for the compiled lookup (:func:`.fused.set_point_w`)."""
+        self._inv_table_dt = 1.0 / self.table_dt_s
+        self.params = np.ascontiguousarray(np.stack(
+            [np.full(num, dt_s), self._inv_table_dt, self.sizes.astype(float), self.hold.astype(float)], axis=1))
+        """(B, 4): each farm's (dt, 1 / table dt, size, hold) for the compiled lookup (:func:`.fused.set_point_w`)."""
+        self._any_hold, self._all_hold = bool(self.hold.any()), bool(self.hold.all())
 
     ARRAYS: tuple[str, ...] = ("table_w", "start_s", "initial_w")
 
@@ -647,49 +687,62 @@ class ReferenceTable:
             setattr(self, k, np.array(saved[k], dtype=float))
 
     def fill(self, b: int, sc: Scenario) -> None:
-        """Farm b's set points for the drawn scenario ``sc``."""
+        """Farm b's set points for the drawn scenario ``sc`` (a shorter table than the batch's is
+        padded with its last value, which the lookups never reach)."""
         n = sc.n_turbines
+        size = int(self.sizes[b])
         self.start_s[b] = sc.reference.signal_start_s
         self.initial_w[b] = sc.farm_reference_w(np.array(0.0), n, self.farm_rated_w / n)  # used before the start only
-        times = self.start_s[b] + np.arange(self.size) * self.table_dt_s
-        self.table_w[b] = sc.farm_reference_w(times, n, self.farm_rated_w / n)
+        times = self.start_s[b] + np.arange(size) * self.table_dt_s[b]
+        self.table_w[b, :size] = sc.farm_reference_w(times, n, self.farm_rated_w / n)
+        self.table_w[b, size:] = self.table_w[b, size - 1]
 
     def at(self, steps: np.ndarray, rows: np.ndarray | None = None) -> np.ndarray:
         """Set points at ``steps`` (shape (B,) or (B, K)) of the farms ``rows`` (default all)."""
         rows = self._row if rows is None else np.asarray(rows)
         lead = (slice(None),) + (None,) * (steps.ndim - 1)
         rel = steps * self.dt_s - self.start_s[rows][lead]
-        pos = np.maximum(rel, 0.0) * (1.0 / self.table_dt_s)
+        pos = np.maximum(rel, 0.0) * self._inv_table_dt[rows][lead]
         flat = self.table_w.reshape(-1)
         base = (rows * self.size)[lead]
-        if self.hold:
-            i = np.minimum(np.floor(pos + 1e-9).astype(np.int64), self.size - 1)
+        size = self.sizes[rows][lead]
+        value = None
+        if self._any_hold:
+            i = np.minimum(np.floor(pos + 1e-9).astype(np.int64), size - 1)
             value = flat.take(base + i)
-        else:
-            i = np.minimum(pos.astype(np.int64), self.size - 2)
+        if not self._all_hold:
+            i = np.minimum(pos.astype(np.int64), size - 2)
             f = pos - i
             lo = flat.take(base + i)
-            value = lo + f * (flat.take(base + i + 1) - lo)
+            interpolated = lo + f * (flat.take(base + i + 1) - lo)
+            value = interpolated if value is None else np.where(self.hold[rows][lead], value, interpolated)
         return np.where(rel < -1e-9, self.initial_w[rows][lead], value)
 
 
 class Scada:
     """The turbine measurements the farm controller receives: delayed by ``scada_delay_s`` and noisy.
 
-    A ring of the last D + 1 samples (D = delay in control steps); each sample gets its own
-    Gaussian noise (relative std ``scada_noise``) from farm b's noise generator, which is
-    seeded from the episode's seed, so that farm b of a batch sees what it sees alone. With
-    no delay and no noise the exact measurements pass through untouched.
+    A ring of the last D + 1 samples (D = the batch's longest delay in control steps; farm b
+    reads the sample of its own delay D_b); each sample of a noisy farm gets its own Gaussian
+    noise (relative std ``scada_noise``, per farm) from farm b's noise generator, which is
+    seeded from the episode's seed, so that farm b of a batch sees what it sees alone. A farm
+    with no delay and no noise sees the exact measurements; a batch where no farm has either
+    passes them through untouched.
     """
 
     NOISE_BLOCK = 32
     """Samples of noise drawn per call of a farm's generator."""
 
-    def __init__(self, measurement: Any, num: int, n_features: int, n_turbines: int, dt_s: float) -> None:
-        self.delay = int(round(measurement.scada_delay_s / dt_s))
-        self.noise = measurement.scada_noise
+    def __init__(self, measurements: Any, num: int, n_features: int, n_turbines: int, dt_s: float) -> None:
+        farms = list(measurements) if isinstance(measurements, (list, tuple)) else [measurements] * num
+        self.delays = np.array([int(round(m.scada_delay_s / dt_s)) for m in farms], dtype=np.int64)
+        self.noises = np.array([float(m.scada_noise) for m in farms])
+        self.delay = int(self.delays.max())
+        self.noise = float(self.noises.max())
         self.active = self.delay > 0 or self.noise > 0
         self.num = num
+        self._one_delay = bool(np.all(self.delays == self.delay))
+        self._noisy = self.noises > 0
         self._noisy_rows = np.flatnonzero([k in NOISY_MEASUREMENTS for k in TURBINE_INFO_FOR_OBS])
         self._ring = np.zeros((self.delay + 1, n_features, num, n_turbines)) if self.active else None
         self._head = 0
@@ -698,7 +751,7 @@ class Scada:
         # each farm's noise is drawn NOISE_BLOCK samples at a time (the same numbers, in the same
         # order, as a draw per sample: one generator call per farm per block instead of per step)
         self._eps = np.empty((num, self.NOISE_BLOCK, self._noisy_rows.size, n_turbines)) if self.noise > 0 else None
-        self._used = np.full(num, self.NOISE_BLOCK)
+        self._used = np.where(self._noisy, self.NOISE_BLOCK, 0)  # an exact farm never draws
         # the compiled sample's view of the same: each feature's row of the noise buffer (-1: exact)
         self._noise_row = np.full(n_features, -1, dtype=np.int64)
         if self.noise > 0:
@@ -726,7 +779,7 @@ class Scada:
         if saved.get("noise") is not None:
             self._eps, self._used = saved["noise"].copy(), saved["used"].copy()
         else:  # saved by a version that drew per sample: its generators are where its samples end
-            self._used[:] = self.NOISE_BLOCK
+            self._used = np.where(self._noisy, self.NOISE_BLOCK, 0)
         self._latest = exact
 
     def reset(self, farms: np.ndarray, seeds: list[int], exact: list[np.ndarray]) -> None:
@@ -736,7 +789,7 @@ class Scada:
             return
         for b, seed in zip(farms, seeds):
             self._rngs[b] = np.random.default_rng([seed, 1])  # a stream of its own: the core's draws are unchanged
-        self._used[farms] = self.NOISE_BLOCK  # a new generator: draw afresh
+        self._used[farms] = np.where(self._noisy[farms], self.NOISE_BLOCK, 0)  # a new generator: draw afresh
         sample = self._noisy_sample(exact, farms)
         self._ring[:, :, farms] = sample[None]
 
@@ -757,7 +810,7 @@ class Scada:
             eps = self._eps
             if _max(self._used) >= self.NOISE_BLOCK:
                 self._refill(np.flatnonzero(self._used >= self.NOISE_BLOCK))
-        fused_kernels.scada_sample(ctl, flags, sources, self._noise_row, self.noise, eps, self._used,
+        fused_kernels.scada_sample(ctl, flags, sources, self._noise_row, self.noises, eps, self._used,
                                    self._ring[self._head])
 
     def measurements(self) -> list[np.ndarray]:
@@ -767,21 +820,31 @@ class Scada:
         return list(self.shown())
 
     def shown(self) -> np.ndarray:
-        """(F, B, N): the ring's sample the observation shows now (active SCADA only; a view)."""
-        oldest = (self._head + 1) % self._ring.shape[0] if self.delay else self._head
-        return self._ring[oldest]
+        """(F, B, N): the ring's sample each farm's observation shows now, that of its own delay
+        (active SCADA only; a view when every farm has the same delay, else a new array)."""
+        size = self._ring.shape[0]
+        if self._one_delay:
+            return self._ring[(self._head - self.delay) % size]
+        slot = (self._head - self.delays) % size
+        return np.ascontiguousarray(self._ring[slot, :, np.arange(self.num)].transpose(1, 0, 2))
 
     def _noisy_sample(self, exact: list[np.ndarray], farms: np.ndarray) -> np.ndarray:
-        """(F, b, N) measurements of ``farms``, each noisy one times (1 + noise eps), eps drawn farm by farm
-        from the farm's own generator (so a farm sees the same noise in any batch)."""
+        """(F, b, N) measurements of ``farms``, each noisy one of a noisy farm times (1 + noise eps), eps
+        drawn farm by farm from the farm's own generator (so a farm sees the same noise in any batch)."""
         every = farms.size == self.num
         x = np.stack([np.asarray(e, dtype=float) if every else np.asarray(e, dtype=float)[farms] for e in exact])
         if self.noise > 0:
+            noisy = self._noisy[farms]
+            if not noisy.all():
+                farms, x_all, x = farms[noisy], x, x[:, noisy]
             self._refill(farms)
             used = self._used[farms]
             self._used[farms] = used + 1
             eps = self._eps[farms, used]  # (F, rows, N): each farm's next sample
-            x[self._noisy_rows] *= 1.0 + self.noise * eps.transpose(1, 0, 2)
+            x[self._noisy_rows] *= 1.0 + self.noises[farms][None, :, None] * eps.transpose(1, 0, 2)
+            if not noisy.all():
+                x_all[:, noisy] = x
+                x = x_all
         return x
 
     def _refill(self, farms: np.ndarray) -> None:

@@ -143,8 +143,10 @@ def row_sum(a: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def set_point_w(table_w, start_s, initial_w, b, step, dt_s, inv_table_dt, size, hold) -> float:
-    """Farm b's set point at control step ``step`` (:meth:`ReferenceTable.at`, one value)."""
+def set_point_w(table_w, start_s, initial_w, ref_params, b, step) -> float:
+    """Farm b's set point at control step ``step`` (:meth:`ReferenceTable.at`, one value);
+    ``ref_params[b]`` = the farm's (dt, 1 / table dt, size, hold)."""
+    dt_s, inv_table_dt, size, hold = ref_params[b, 0], ref_params[b, 1], np.int64(ref_params[b, 2]), ref_params[b, 3] != 0.0
     rel = step * dt_s - start_s[b]
     pos = (rel if rel >= 0.0 else 0.0) * inv_table_dt
     if hold:
@@ -167,7 +169,6 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
                       prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
     """:func:`after_step` for farms ``b0 .. b1 - 1``."""
     p_row, f_row, th_row = rows[0], rows[1], rows[2]
-    dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
     err_pct_per_w, gate_coef, gate_limit = consts[0], consts[1], consts[2]
     spread_coef, rate_coef, pitch_coef = consts[3], consts[4], consts[5]
     kn_per_n_per_s, per_s, deg_per_rad = consts[6], consts[7], consts[8]
@@ -182,7 +183,7 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
             thrust[i] = ctl[f_row, b, i]
             pitch[i] = ctl[th_row, b, i]
         power = farm_sum(work, n)
-        ref = set_point_w(table_w, start_s, initial_w, b, steps[b], dt_s, inv_table_dt, size, hold)
+        ref = set_point_w(table_w, start_s, initial_w, ref_params, b, steps[b])
         err_pct = abs(ref - power) * err_pct_per_w
         mean = farm_sum(thrust, n) / n
         for i in range(n):
@@ -212,12 +213,10 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
 
 @njit(cache=True)
 def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                       farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
+                       per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
     """:func:`observation` for farms ``b0 .. b1 - 1``."""
-    dt_s, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
     n = ctl.shape[2]
     n_feat = sources.shape[0]
-    per_step = 1.0 / n_steps
     refs = np.empty(lags.size)
     farm = np.empty(9)
     for k in range(n_feat):  # feature by feature: each inner loop reads one contiguous row per farm
@@ -239,15 +238,16 @@ def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, sign
                 for i in range(n):
                     out[b, base + i] = np.float32(measured[b, i] * inv_scale[base + i])
     for b in range(b0, b1):
+        last = n_steps[b]
         for j in range(lags.size):
             s = steps[b] - lags[j]
-            s = 0 if s < 0 else (n_steps if s > n_steps else s)
-            refs[j] = set_point_w(table_w, start_s, initial_w, b, s, dt_s, inv_table_dt, size, hold)
+            s = 0 if s < 0 else (last if s > last else s)
+            refs[j] = set_point_w(table_w, start_s, initial_w, ref_params, b, s)
         farm[0] = refs[0]
         farm[1] = farm_power_w[b]
         farm[2] = refs[0] - farm_power_w[b]
         farm[3], farm[4], farm[5] = refs[1], refs[2], refs[3]
-        farm[6] = steps[b] * per_step
+        farm[6] = steps[b] * per_step[b]
         farm[7] = 1.0 if steps[b] >= signal_start_step[b] else 0.0
         farm[8] = refs[4]
         off = n_feat * n
@@ -274,12 +274,14 @@ def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pra
 
     ``sources`` (K, 2): each measurement's block (``SRC_CTL`` or ``SRC_FLAGS``) and row;
     ``noise_rows`` (K,): its row of the noise buffer ``eps`` (B, block, R, N), or -1 for an
-    exact one. A noisy value is x (1 + noise eps) with eps the farm's next sample
-    (``used[b]``, which advances), as the numpy path multiplies.
+    exact one; ``noise`` (B,): each farm's relative std (0: exact). A noisy value of a noisy
+    farm is x (1 + noise eps) with eps the farm's next sample (``used[b]``, which advances),
+    as the numpy path multiplies.
     """
     n_turbines = ctl.shape[2]
     for b in range(ctl.shape[1]):
         u = used[b]
+        nb = noise[b]
         for k in range(sources.shape[0]):
             block, row, r = sources[k, 0], sources[k, 1], noise_rows[k]
             for i in range(n_turbines):
@@ -287,10 +289,10 @@ def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pra
                     x = 1.0 if flags[row, b, i] else 0.0
                 else:
                     x = ctl[row, b, i]
-                if r >= 0:
-                    x = x * (1.0 + noise * eps[b, u, r, i])
+                if r >= 0 and nb > 0.0:
+                    x = x * (1.0 + nb * eps[b, u, r, i])
                 out[k, b, i] = x
-        if noise > 0.0:
+        if nb > 0.0:
             used[b] = u + 1
 
 
@@ -300,8 +302,8 @@ def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts
                next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
     """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
 
-    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` = (dt, 1 / table
-    dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
+    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` (B, 4) = each farm's
+    (dt, 1 / table dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
     the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
     this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
     """
@@ -323,46 +325,47 @@ def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_param
 
 
 @njit(cache=True)
-def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, farm_power_w,
-                table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
+def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, per_step,
+                farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
     """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
 
     ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
-    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_farm`` 8 (v0) or 9 (v1).
+    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_steps`` and ``per_step``
+    (B,): each farm's episode length and its inverse; ``n_farm`` 8 (v0) or 9 (v1).
     """
     _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
-                       n_steps, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)
 def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                         farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
+                         per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
                          n_tasks):  # pragma: no cover
     """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], count)
         _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+                           per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True)
 def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, sources,
-                       inv_scale, signal_start_step, lags, n_steps, n_farm, out):  # pragma: no cover
+                       inv_scale, signal_start_step, lags, n_steps, per_step, n_farm, out):  # pragma: no cover
     """:func:`after_step` then :func:`observation` in one call (one dispatch, not two); only when the
     observation reads the state itself (no SCADA between the two)."""
     _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
                       prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
     _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
-                       n_steps, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)
 def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                                 prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
-                                flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, n_farm,
-                                out, n_tasks):  # pragma: no cover
+                                flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, per_step,
+                                n_farm, out, n_tasks):  # pragma: no cover
     """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass of ``n_tasks``
     slabs (one barrier, not two); only when the observation reads the state itself (no SCADA
     between the two)."""
@@ -372,7 +375,7 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
         _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
         _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                           farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+                           per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 # ---------------------------------------------------------------------- the allocation action
@@ -433,7 +436,6 @@ def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_ste
     passes over the batch change nothing in a farm that has converged), its sums in numpy's
     pairwise order (:func:`farm_sum`).
     """
-    dt, inv_table_dt, size, hold = ref_params[0], ref_params[1], np.int64(ref_params[2]), ref_params[3] != 0.0
     gain, dt_s, rated_w, blocked_w = consts[0], consts[1], consts[2], consts[3]
     n = exp_logits.shape[1]
     w, cap, share, demand, work = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
@@ -444,8 +446,7 @@ def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_ste
         for i in range(n):
             on[i] = shown[3, i] > 0.5
         s = steps[b] + 1
-        total = set_point_w(table_w, start_s, initial_w, b, s if s < n_steps else n_steps, dt, inv_table_dt, size,
-                            hold)
+        total = set_point_w(table_w, start_s, initial_w, ref_params, b, s if s < n_steps[b] else n_steps[b])
         if ccl:
             all_blocked = True
             for i in range(n):

@@ -291,7 +291,7 @@ class WakedFarmEnv(gym.Env):
             b.observation()[0],
             float(b.reward[0]),
             False,
-            bool(b.steps[0] >= b.n_steps),
+            bool(b.steps[0] >= b.n_steps[0]),
             b.info_single(),
         )
 

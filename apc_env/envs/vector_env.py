@@ -53,7 +53,11 @@ class WakedFarmVectorEnv(VectorEnv):
     """``num_envs`` copies of :class:`~apc_env.envs.gym_env.WakedFarmEnv` on one batched core.
 
     Same keywords as the single env (``scenario``, overrides, ``thrust_weight``,
-    ``render_mode``, ``sim``, ``privileged``, ``action_mode``) plus ``autoreset_mode`` (an ``AutoresetMode`` or its name as a
+    ``render_mode``, ``sim``, ``privileged``, ``action_mode``); ``scenario`` may also be a sequence of
+    ``num_envs`` scenarios (names, paths or objects; the overrides apply to each), sub-env i playing
+    the i-th: they must share the farm layout and control step, and may differ in anything else
+    (episode length, set points, SCADA), each sub-env exactly as in a vector env of its scenario
+    alone. Plus ``autoreset_mode`` (an ``AutoresetMode`` or its name as a
     string, ``"next_step"``, ``"same_step"``, ``"disabled"``). ``reset(seed=s)`` seeds sub-env i
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
     ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
@@ -83,13 +87,14 @@ class WakedFarmVectorEnv(VectorEnv):
         **overrides: Any,
     ) -> None:
         mode = parse_autoreset_mode(autoreset_mode)
-        base, sim = resolve(scenario, sim, overrides)
+        bases, sim = _resolve_all(scenario, sim, overrides, num_envs)
         if num_threads is not None:
             sim = dataclasses.replace(sim, num_threads=num_threads)
-        _check_batch_memory(num_envs, base, sim)
+        _check_batch_memory(num_envs, bases, sim)
         self.render_mode = check_render_mode(render_mode)
-        self._batch = EpisodeBatch(base, sim, num_envs, thrust_weight, version=version, privileged=privileged,
+        self._batch = EpisodeBatch(bases, sim, num_envs, thrust_weight, version=version, privileged=privileged,
                                    action_mode=action_mode)
+        base = self._batch.base
         self.num_envs = self._batch.num
         self.info_keys = self._check_info_keys(info_keys)
         self._info_mask_keys = tuple("_" + key for key in self.info_keys)
@@ -97,6 +102,9 @@ class WakedFarmVectorEnv(VectorEnv):
         self.metadata = {**type(self).metadata, "autoreset_mode": mode}
         n = base.n_turbines
         self.base_scenario = base
+        """The base scenario (of sub-env 0 when each sub-env has its own: ``base_scenarios``)."""
+        self.base_scenarios: list[Scenario] = list(self._batch.bases)
+        """Each sub-env's base scenario."""
         self.obs_layout: ObservationLayout = self._batch.layout
         self.single_observation_space = self.obs_layout.space()
         self.single_action_space = spaces.Box(-1.0, 1.0, (n,), dtype=np.float32)
@@ -340,28 +348,57 @@ class WakedFarmVectorEnv(VectorEnv):
         return rows
 
 
-def batch_nbytes(num_envs: int, base: Scenario, sim: SimParams | None = None) -> int:
-    """Bytes of a batch of ``num_envs`` farms of ``base``: core state, reference rows and SCADA buffers,
-    from their shapes (nothing is allocated); ``sim`` defaults to the scenario's."""
+def _resolve_all(scenario: Any, sim: SimParams | None, overrides: dict[str, Any],
+                 num_envs: int) -> tuple[Scenario | list[Scenario], SimParams]:
+    """The base scenario (or one per sub-env, each distinct entry loaded once) and the simulation parameters."""
+    if isinstance(scenario, (str, Scenario)) or not isinstance(scenario, Sequence):
+        return resolve(scenario, sim, overrides)
+    entries = list(scenario)
+    if not entries:
+        raise ValueError("scenario: an empty list; give a scenario or one per sub-env")
+    loaded: dict[Any, Scenario] = {}
+    bases = []
+    for entry in entries:
+        key = entry if isinstance(entry, str) else id(entry)
+        if key not in loaded:
+            loaded[key], sim = resolve(entry, sim, overrides)
+        bases.append(loaded[key])
+    return bases, sim
+
+
+def batch_nbytes(num_envs: int, bases: Scenario | Sequence[Scenario], sim: SimParams | None = None) -> int:
+    """Bytes of a batch of ``num_envs`` farms of ``bases`` (one scenario for all, or one per farm): core state,
+    reference rows and SCADA buffers, from their shapes (nothing is allocated; a batch of several scenarios is
+    sized by the largest of each, as the core's buffers are); ``sim`` defaults to the first scenario's."""
+    distinct = [bases] if isinstance(bases, Scenario) else list({id(b): b for b in bases}.values())
     if sim is None:
-        base, sim = resolve(base, None, {})
-    rnd = base.randomize
-    speeds = rnd.wind_speed_m_s if rnd is not None and rnd.wind_speed_m_s is not None else (base.wind.wind_speed_m_s,)
-    fluct = rnd.fluctuation_intensity if rnd is not None and rnd.fluctuation_intensity is not None else (base.wind.fluctuation_intensity,)
-    nbytes = layout_nbytes(num_envs, base.layout.xy_m(), base.episode_s, min(speeds), fluctuations=max(fluct) > 0,
+        distinct[0], sim = resolve(distinct[0], None, {})
+    base = distinct[0]
+    speeds, flucts = [], []
+    for b in distinct:
+        rnd = b.randomize
+        speeds += rnd.wind_speed_m_s if rnd is not None and rnd.wind_speed_m_s is not None else (b.wind.wind_speed_m_s,)
+        flucts += (rnd.fluctuation_intensity if rnd is not None and rnd.fluctuation_intensity is not None
+                   else (b.wind.fluctuation_intensity,))
+    episode_s = max(b.episode_s for b in distinct)
+    nbytes = layout_nbytes(num_envs, base.layout.xy_m(), episode_s, min(speeds), fluctuations=max(flucts) > 0,
                            wake_turbulence=sim.wake.wake_turbulence_gain > 0)
-    nbytes += num_envs * (base.n_steps + 1) * 8  # each sub-env's farm reference
-    nbytes += num_envs * Scada.nbytes_per_farm(base.measurement, base.n_turbines, sim.control_dt_s)
+    nbytes += num_envs * (max(b.n_steps for b in distinct) + 1) * 8  # each sub-env's farm reference
+    nbytes += num_envs * max(Scada.nbytes_per_farm(b.measurement, b.n_turbines, sim.control_dt_s) for b in distinct)
     return nbytes
 
 
-def _check_batch_memory(num_envs: int, base: Scenario, sim: SimParams) -> None:
+def _check_batch_memory(num_envs: int, bases: Scenario | Sequence[Scenario], sim: SimParams) -> None:
     """Refuse, before anything is allocated, a batch whose core state, reference rows and SCADA
     buffers (:func:`batch_nbytes`) would exceed the allowed share of available memory (:func:`apc_env.core.check_memory`)."""
     if not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
         return  # EpisodeBatch names the problem
-    check_memory(batch_nbytes(num_envs, base, sim),
-                 f"a vector env of {num_envs} farms of {base.n_turbines} turbines and {base.episode_s:g} s")
+    first = bases if isinstance(bases, Scenario) else bases[0]
+    episode_s = first.episode_s if isinstance(bases, Scenario) else max(b.episode_s for b in bases)
+    check_memory(batch_nbytes(num_envs, bases, sim),
+                 f"a vector env of {num_envs} farms of {first.n_turbines} turbines and {episode_s:g} s")
+
+
 
 
 def _masked(info: dict[str, Any], mask: np.ndarray) -> dict[str, Any]:

@@ -89,6 +89,17 @@ class WakeGeometry:
                             self.r2_points_m2[sel], self.lag_ticks[sel])
 
 
+def merge_geometries(a: WakeGeometry, b: WakeGeometry) -> WakeGeometry:
+    """The pairs of two geometries of different farms, sorted by downstream rotor (a stable sort: each
+    rotor's pairs keep their order, so its sums are the same additions as in its own geometry)."""
+    order = np.argsort(np.concatenate([a.down, b.down]), kind="stable")
+
+    def cat(name: str) -> np.ndarray:
+        return np.concatenate([getattr(a, name), getattr(b, name)])[order]
+
+    return WakeGeometry(cat("farm"), cat("up"), cat("down"), cat("dx_m"), cat("r2_points_m2"), cat("lag_ticks"))
+
+
 def pairs_from_offsets(model, consts, dx, dy, b, j, i, n_turbines, u_adv, ti0, points, wake_dt_s, diameter_m):
     """The interacting pairs among candidates (b, j, i) with streamwise/crosswind offsets.
 
