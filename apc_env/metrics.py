@@ -1,7 +1,7 @@
 """Metrics of active power control, computed from recorded trajectories.
 
-Pure numpy (plus the ``rainflow`` package for cycle counting); no Gymnasium
-import, so recorded runs can be scored anywhere.
+Pure numpy (and the ``rainflow`` package's cycle counting, compiled in
+:mod:`apc_env.cycle_count`); no Gymnasium import, so recorded runs can be scored anywhere.
 
 A :class:`Trajectory` holds what an episode recorded at every control step;
 :func:`compute_metrics` scores it over an evaluation window (by default from
@@ -30,7 +30,6 @@ from functools import cached_property
 from typing import Any, Callable
 
 import numpy as np
-import rainflow
 
 from .core import SimParams
 
@@ -239,8 +238,9 @@ def damage_equivalent_load(
 
 
 def rainflow_cycles(series: np.ndarray) -> list[tuple[float, float]]:
-    """(range, count) of the ASTM E1049 rainflow cycles of a load signal (``rainflow.extract_cycles``):
-    count 1 for a full cycle, 0.5 for a half cycle of the residue; none for fewer than two samples."""
+    """(range, count) of the ASTM E1049 rainflow cycles of a load signal (``rainflow.extract_cycles``,
+    compiled in :mod:`apc_env.cycle_count`): count 1 for a full cycle, 0.5 for a half cycle of the
+    residue; none for fewer than two samples."""
     x = np.asarray(series, dtype=float).ravel()
     _check_finite("series", x)
     if x.size < 2:
@@ -249,7 +249,10 @@ def rainflow_cycles(series: np.ndarray) -> list[tuple[float, float]]:
         # rainflow 3.2 returns no cycle for two points; ASTM counts the
         # residue as one half cycle.
         return [(abs(x[1] - x[0]), 0.5)]
-    return [(rng, count) for rng, _mean, count, _i0, _i1 in rainflow.extract_cycles(x)]
+    from .cycle_count import cycles  # compiled: the package's cycles, to the bit
+
+    ranges, counts = cycles(x)
+    return list(zip(ranges.tolist(), counts.tolist()))
 
 
 def del_from_cycles(cycles: list[tuple[float, float]], duration_s: float, woehler_m: float, f_eq_hz: float,

@@ -50,7 +50,7 @@ class OraclePolicy(BaselinePolicy):
         u_p = self.ccl.update(state[:, 0], meas)
         total = meas["farm_reference_next_w"] + n * u_p
         wind = meas["wind_speed_m_s"]
-        cap = self.map.power_curves(wind)[..., -1]  # the steady power at the largest thrust: greedy or rated
+        cap = self.map.largest_power_w(wind)  # the steady power at the largest thrust: greedy or rated
         share = equal_thrust_split(total, wind, cap, self.map, in_service(meas))
         gen_filt_next = meas["gen_speed_filt_rad_s"] + self.alpha * (self.gearbox * speed - meas["gen_speed_filt_rad_s"])
         speed_next = np.maximum(2.0 * speed - prev, 1e-3)

@@ -59,13 +59,21 @@ class ThrustMap:
             inverse[i] = np.interp(self.thrust_grid_n, f, power[keep], left=0.0, right=min(power[top], op["power_w"][i, top]))
         self.power_w = inverse  # (V, F)
 
-    def power_curves(self, wind_m_s: np.ndarray) -> np.ndarray:
-        """(..., F) steady power over the thrust grid at each wind (linear in v between table rows)."""
+    def power_curves(self, wind_m_s: np.ndarray, thrust_points: slice | int = slice(None)) -> np.ndarray:
+        """(..., F) steady power over the thrust grid at each wind (linear in v between table rows);
+        ``thrust_points`` selects points of the grid (an int: one value per wind, the same bits)."""
         dv = WIND_GRID_M_S[1] - WIND_GRID_M_S[0]
         pv = (np.clip(wind_m_s, WIND_GRID_M_S[0], WIND_GRID_M_S[-1]) - WIND_GRID_M_S[0]) / dv
         iv = np.minimum(pv.astype(np.intp), WIND_GRID_M_S.size - 2)
-        a = (pv - iv)[..., None]
-        return (1.0 - a) * self.power_w[iv] + a * self.power_w[iv + 1]
+        a = pv - iv
+        if isinstance(thrust_points, slice):
+            a = a[..., None]
+        return (1.0 - a) * self.power_w[iv, thrust_points] + a * self.power_w[iv + 1, thrust_points]
+
+    def largest_power_w(self, wind_m_s: np.ndarray) -> np.ndarray:
+        """(...) the steady power at the largest thrust of each wind (greedy or rated):
+        ``power_curves(wind)[..., -1]`` without the other points."""
+        return self.power_curves(wind_m_s, -1)
 
 
 @lru_cache(maxsize=4)
@@ -108,37 +116,59 @@ def _clip(x: float, lo: float, hi: float) -> float:
 
 
 @njit(cache=True)
+def _farm_power(table_w, rows, weights, caps, n_turbines, f):
+    """The farm's total of the turbines' capped powers at thrust point ``f``, summed in turbine order."""
+    total = 0.0
+    for i in range(n_turbines):
+        a, row = weights[i], rows[i]
+        p = (1.0 - a) * table_w[row, f] + a * table_w[row + 1, f]
+        total += p if p <= caps[i] else caps[i]
+    return total
+
+
+@njit(cache=True)
 def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, wind_lo, wind_hi, wind_step, rated_w, out):
     """:func:`equal_thrust_split_numpy`, farm by farm with scalars, in numpy's order of operations:
-    the curves' sum over turbines in turbine order, the shares' sum pairwise (:func:`row_sum`)."""
+    the curves' sum over turbines in turbine order, the shares' sum pairwise (:func:`row_sum`).
+
+    The farm's capped total is non-decreasing in thrust, exactly (each turbine's curve is, and
+    rounding keeps the order of sums and products of non-negative terms), so the first thrust
+    point at or above the command is found by bisection on those totals, each computed as
+    numpy sums it: O(N log F) table reads a farm instead of O(N F), the same ``k`` and the same
+    bits (a command that is not a number is below no point: k = 0, as numpy counts)."""
     n_turbines, n_thrust = cap_w.shape[1], table_w.shape[1]
-    curves = np.empty((n_turbines, n_thrust))
-    farm = np.empty(n_thrust)
+    rows = np.empty(n_turbines, np.int64)
+    weights = np.empty(n_turbines)
+    caps = np.empty(n_turbines)
     share = np.empty(n_turbines)
     for b in range(cap_w.shape[0]):
-        farm[:] = 0.0
         n_on = 0
         for i in range(n_turbines):
-            cap = _clip(cap_w[b, i], 0.0, rated_w) if on[b, i] else 0.0
+            caps[i] = _clip(cap_w[b, i], 0.0, rated_w) if on[b, i] else 0.0
             n_on += 1 if on[b, i] else 0
             pos = (_clip(wind_m_s[b, i], wind_lo, wind_hi) - wind_lo) / wind_step
             row = min(np.int64(pos), table_w.shape[0] - 2)
-            a = pos - row
-            for f in range(n_thrust):
-                p = (1.0 - a) * table_w[row, f] + a * table_w[row + 1, f]
-                p = p if p <= cap else cap
-                curves[i, f] = p
-                farm[f] += p
+            rows[i] = row
+            weights[i] = pos - row
         total = total_w[b]
-        k = 0
-        for f in range(n_thrust):
-            k += 1 if farm[f] < total else 0
-        k = min(max(k, 1), n_thrust - 1)
-        g0, g1 = farm[k - 1], farm[k]
+        lo, hi = 0, n_thrust  # the count of points below the command: every point before lo is, none from hi on
+        while lo < hi:
+            mid = (lo + hi) // 2
+            if _farm_power(table_w, rows, weights, caps, n_turbines, mid) < total:
+                lo = mid + 1
+            else:
+                hi = mid
+        k = min(max(lo, 1), n_thrust - 1)
+        g0 = _farm_power(table_w, rows, weights, caps, n_turbines, k - 1)
+        g1 = _farm_power(table_w, rows, weights, caps, n_turbines, k)
         frac = _clip((total - g0) / (g1 - g0) if g1 > g0 else 1.0, 0.0, 1.0)
         for i in range(n_turbines):
-            p0 = curves[i, k - 1]
-            share[i] = p0 + frac * (curves[i, k] - p0)
+            a, row, cap = weights[i], rows[i], caps[i]
+            p0 = (1.0 - a) * table_w[row, k - 1] + a * table_w[row + 1, k - 1]
+            p0 = p0 if p0 <= cap else cap
+            p1 = (1.0 - a) * table_w[row, k] + a * table_w[row + 1, k]
+            p1 = p1 if p1 <= cap else cap
+            share[i] = p0 + frac * (p1 - p0)
         excess = total - row_sum(share)
         excess = excess if excess >= 0.0 else 0.0
         each = excess / max(n_on, 1)

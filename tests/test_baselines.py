@@ -282,6 +282,10 @@ def test_equal_thrust_split_kernel_equals_numpy_bitwise():
         on = rng.random((b, n)) > 0.15
         total = rng.uniform(0.0, 1.2, b) * n * 5e6
         total[:4] = (0.0, 1.0, n * 5e6, 2 * n * 5e6)
+        # commands exactly at a thrust point's farm total (the bisection's ties), and the farm's largest
+        farm = np.minimum(tmap.power_curves(wind), np.where(on, np.clip(cap, 0.0, 5e6), 0.0)[..., None]).sum(axis=1)
+        total[4:12] = farm[np.arange(4, 12), rng.integers(0, farm.shape[1], 8)]
+        total[12] = farm[12, -1]
         fast = equal_thrust_split(total, wind, cap, tmap, on)
         assert np.array_equal(fast, equal_thrust_split_numpy(total, wind, cap, tmap, on)), n
         assert np.array_equal(equal_thrust_split(total, wind, cap, tmap), equal_thrust_split_numpy(total, wind, cap, tmap))

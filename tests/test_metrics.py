@@ -222,6 +222,25 @@ def test_del_hand_rainflow_count():
     assert damage_equivalent_load(np.array([5.0]), 1.0) == 0.0
 
 
+def test_compiled_rainflow_cycles_are_the_packages_to_the_bit():
+    """apc_env.cycle_count gives rainflow.extract_cycles's (range, count) pairs in its order, bitwise:
+    noisy and smooth signals, plateaus (repeated samples), monotone runs, constant and short signals."""
+    import rainflow
+
+    from apc_env.cycle_count import cycles
+
+    rng = np.random.default_rng(3)
+    t = np.linspace(0.0, 60.0, 2000)
+    signals = [rng.standard_normal(n) for n in (3, 4, 5, 17, 1000)]
+    signals += [np.round(rng.standard_normal(500), 1), np.repeat(rng.standard_normal(50), 7),
+                np.sin(t) + 0.05 * rng.standard_normal(t.size), 800.0 + 50.0 * np.sin(0.3 * t) * np.cos(3.1 * t),
+                np.arange(10.0), np.full(20, 4.0), np.array([1.0, 1.0, 2.0]), np.array([0.0, 2.0, 1.0, 3.0, 0.0])]
+    for x in signals:
+        want = [(r, c) for r, _mean, c, _i, _j in rainflow.extract_cycles(x)]
+        ranges, counts = cycles(x)
+        assert list(zip(ranges.tolist(), counts.tolist())) == want
+
+
 def test_trajectory_is_read_only_copy():
     thrust = np.full((3, 2), 1e5)
     traj = make_traj(3, 2, thrust_n=thrust)

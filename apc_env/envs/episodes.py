@@ -243,7 +243,8 @@ class EpisodeBatch:
         self._obs_sources = np.array(sources, dtype=np.int64)
         self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
         self._per_step = 1.0 / self.n_steps  # each farm's 1 / n_steps, as the numpy path divides
-        self._no_meas = np.zeros((1, 1, 1))
+        self._no_meas = np.zeros((1, 1, 1, 1))  # no SCADA ring: the observation reads the state
+        self._no_slots = np.zeros(self.num, dtype=np.int64)
         self._half_rated_w = 0.5 * self.rated_power_w  # as action_to_demand computes it
         shown = {k: sources[TURBINE_INFO_FOR_OBS.index(k)] for k in fused_kernels.SHARES_SOURCES[:3]}
         shown["in_service"] = (fused_kernels.SRC_FLAGS, FLAG["in_service"])
@@ -380,12 +381,12 @@ class EpisodeBatch:
         compiled pass (:func:`.fused.shares_demand`), bitwise: the exponentials are numpy's."""
         self._check_running()
         s, ref = self.state, self.reference
-        meas = self.scada.shown() if self.scada.active else self._no_meas
+        meas, slots = self.scada.ring_slots() if self.scada.active else (self._no_meas, self._no_slots)
         ccl = self.action_mode == "shares_ccl"
         u_next = np.empty(self.num) if ccl else self.ccl_u_w
         demand = np.empty(self._action_shape)
         fused_kernels.shares_demand(
-            np.exp(logits, out=logits), s.ctl, s.flags, meas, self._shares_sources, self.steps, self.signal_start_step,
+            np.exp(logits, out=logits), s.ctl, s.flags, meas, slots, self._shares_sources, self.steps, self.signal_start_step,
             self.n_steps, self.farm_reference_now_w, self.farm_power_w, ref.table_w, ref.start_s, ref.initial_w,
             ref.params, self._shares_consts, ccl, self.ccl_u_w, u_next, demand,
         )
@@ -471,7 +472,8 @@ class EpisodeBatch:
         obs = None
         if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
-            obs_args = (state.flags, self._no_meas, self._obs_sources, self._obs_inv_scale, self.signal_start_step,
+            obs_args = (state.flags, self._no_meas, self._no_slots, self._obs_sources, self._obs_inv_scale,
+                        self.signal_start_step,
                         self._lags, self.n_steps, self._per_step, len(self.layout.farm_features), obs)
             if threads > 1:
                 call_threaded(threads, fused_kernels.after_step_observe_parallel, *step_args, *obs_args,
@@ -534,9 +536,9 @@ class EpisodeBatch:
     def _observation_fused(self) -> np.ndarray:
         """:meth:`observation` in one compiled pass (:func:`.fused.observation`)."""
         s, ref_table = self.state, self.reference
-        meas = self.scada.shown() if self.scada.active else self._no_meas
+        meas, slots = self.scada.ring_slots() if self.scada.active else (self._no_meas, self._no_slots)
         out = np.empty((self.num, self.layout.size), np.float32)
-        args = (s.ctl, s.flags, meas, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
+        args = (s.ctl, s.flags, meas, slots, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
                 self._lags, self.n_steps, self._per_step, self.farm_power_w, ref_table.table_w, ref_table.start_s,
                 ref_table.initial_w, ref_table.params, len(self.layout.farm_features), out)
         threads = self.model.threads(self.num)
@@ -818,6 +820,11 @@ class Scada:
         if not self.active:
             return list(self._latest)
         return list(self.shown())
+
+    def ring_slots(self) -> tuple[np.ndarray, np.ndarray]:
+        """The ring (D + 1, F, B, N) and each farm's slot in it (B,): what :meth:`shown` gathers,
+        for the compiled observation to read in place."""
+        return self._ring, np.mod(self._head - self.delays, self._ring.shape[0])
 
     def shown(self) -> np.ndarray:
         """(F, B, N): the ring's sample each farm's observation shows now, that of its own delay

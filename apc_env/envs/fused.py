@@ -212,8 +212,8 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
 
 
 @njit(cache=True)
-def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                       per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
+def _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
+                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
     """:func:`observation` for farms ``b0 .. b1 - 1``."""
     n = ctl.shape[2]
     n_feat = sources.shape[0]
@@ -233,10 +233,10 @@ def _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, sign
                 for i in range(n):
                     out[b, base + i] = np.float32((1.0 if bits[b, i] else 0.0) * inv_scale[base + i])
         else:
-            measured = meas[row]
             for b in range(b0, b1):
+                slot = slots[b]
                 for i in range(n):
-                    out[b, base + i] = np.float32(measured[b, i] * inv_scale[base + i])
+                    out[b, base + i] = np.float32(meas[slot, row, b, i] * inv_scale[base + i])
     for b in range(b0, b1):
         last = n_steps[b]
         for j in range(lags.size):
@@ -325,47 +325,48 @@ def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_param
 
 
 @njit(cache=True)
-def observation(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps, per_step,
+def observation(ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags, n_steps, per_step,
                 farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
     """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
 
-    ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
+    ``meas`` (R, K, B, N): the SCADA ring, farm b's measurements in ``meas[slots[b]]`` (a dummy and
+    never read without SCADA); ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
     reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_steps`` and ``per_step``
     (B,): each farm's episode length and its inverse; ``n_farm`` 8 (v0) or 9 (v1).
     """
-    _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
+    _observation_farms(0, ctl.shape[1], ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
                        n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)
-def observation_parallel(ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
+def observation_parallel(ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags, n_steps,
                          per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
                          n_tasks):  # pragma: no cover
     """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], count)
-        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                           per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
+                           n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True)
 def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-                       next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, sources,
-                       inv_scale, signal_start_step, lags, n_steps, per_step, n_farm, out):  # pragma: no cover
+                       next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, slots,
+                       sources, inv_scale, signal_start_step, lags, n_steps, per_step, n_farm, out):  # pragma: no cover
     """:func:`after_step` then :func:`observation` in one call (one dispatch, not two); only when the
     observation reads the state itself (no SCADA between the two)."""
     _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
                       prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-    _observation_farms(0, ctl.shape[1], ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags,
+    _observation_farms(0, ctl.shape[1], ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
                        n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 @njit(cache=True, parallel=True)
 def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                                 prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
-                                flags, meas, sources, inv_scale, signal_start_step, lags, n_steps, per_step,
-                                n_farm, out, n_tasks):  # pragma: no cover
+                                flags, meas, slots, sources, inv_scale, signal_start_step, lags, n_steps,
+                                per_step, n_farm, out, n_tasks):  # pragma: no cover
     """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass of ``n_tasks``
     slabs (one barrier, not two); only when the observation reads the state itself (no SCADA
     between the two)."""
@@ -374,8 +375,8 @@ def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, r
         b0, b1 = slab_bounds(n, ctl.shape[1], count)
         _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
                           prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-        _observation_farms(b0, b1, ctl, flags, meas, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                           per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
+                           n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
 
 
 # ---------------------------------------------------------------------- the allocation action
@@ -397,9 +398,9 @@ def clip_logits(action, bound, out):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
-def _read_shown(ctl, flags, meas, sources, b, out) -> None:
+def _read_shown(ctl, flags, meas, slots, sources, b, out) -> None:
     """Farm b's measurements of ``sources`` (K, 2) into ``out`` (K, N), as the observation reads them:
-    a ``ctl`` row, a flag (0 or 1) or the SCADA's sample (``meas``)."""
+    a ``ctl`` row, a flag (0 or 1) or the SCADA's sample (the ring ``meas``, farm b's in ``meas[slots[b]]``)."""
     n = out.shape[1]
     for k in range(sources.shape[0]):
         src, row = sources[k, 0], sources[k, 1]
@@ -410,8 +411,9 @@ def _read_shown(ctl, flags, meas, sources, b, out) -> None:
             for i in range(n):
                 out[k, i] = 1.0 if flags[row, b, i] else 0.0
         else:
+            slot = slots[b]
             for i in range(n):
-                out[k, i] = meas[row, b, i]
+                out[k, i] = meas[slot, row, b, i]
 
 
 SHARES_SOURCES = ("available_power_w", "saturated", "power_demand_w", "in_service")
@@ -422,7 +424,7 @@ from which a turbine cannot follow (:func:`~.allocation.cannot_follow`)."""
 
 
 @njit(cache=True)
-def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_step, n_steps, reference_now,
+def shares_demand(exp_logits, ctl, flags, meas, slots, sources, steps, signal_start_step, n_steps, reference_now,
                   farm_power_w, table_w, start_s, initial_w, ref_params, consts, ccl, u_p, u_next,
                   out):  # pragma: no cover
     """The ``shares`` demands (W) of every farm into ``out`` (B, N), bitwise as
@@ -430,7 +432,7 @@ def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_ste
 
     ``exp_logits`` (B, N): exp of the clipped logits; ``sources`` (:data:`SHARES_SOURCES`): where
     the observation's estimated available power, saturation flag, applied demand and in-service
-    flag are read (the state's blocks or the SCADA's sample ``meas``). The farm total is the next
+    flag are read (the state's blocks or the SCADA's ring ``meas`` at ``slots``). The farm total is the next
     set point (:func:`set_point_w`), plus, with ``ccl``, N u_P, u_P = ``u_p`` advanced by the CCL
     law into ``u_next`` (B,); the split is :func:`~.allocation.water_fill`'s, farm by farm (numpy's
     passes over the batch change nothing in a farm that has converged), its sums in numpy's
@@ -442,7 +444,7 @@ def shares_demand(exp_logits, ctl, flags, meas, sources, steps, signal_start_ste
     on, free, over = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
     shown = np.empty((sources.shape[0], n))
     for b in range(exp_logits.shape[0]):
-        _read_shown(ctl, flags, meas, sources, b, shown)
+        _read_shown(ctl, flags, meas, slots, sources, b, shown)
         for i in range(n):
             on[i] = shown[3, i] > 0.5
         s = steps[b] + 1
