@@ -194,23 +194,28 @@ def finish_env(env, args: BaseArgs):
 
 
 def make_farms(args: BaseArgs):
-    """The training farms as one SB3 VecEnv: the bridge over one batched vector env per scenario
-    (:class:`agents.multiscenario.ScenarioMix` when there are several)."""
+    """The training farms as one SB3 VecEnv: the bridge over **one** batched vector env whose farms
+    play the training scenarios in equal shares, scenario after scenario (farm j plays the j //
+    (num_envs / len(scenarios))-th; each as in a batch of its scenario alone): one env step a
+    vector step, whatever the mix (:func:`mix_kwargs`)."""
     from .sb3_bridge import make_sb3_vec_env
-
-    names = args.scenarios()
     from .wrappers import SPREAD_INFO_KEY
 
     keys = (SPREAD_INFO_KEY,) if args.reward_transform == "teq_spread" else ()
-    parts = [make_sb3_vec_env(args.num_envs // len(names), seed=None, info_keys=keys, **args.env_kwargs(name))
-             for name in names]
-    if len(parts) == 1:
-        base = parts[0]
-        base.obs_layout = base.venv.obs_layout
-        return base
-    from .multiscenario import ScenarioMix
+    base = make_sb3_vec_env(args.num_envs, seed=None, info_keys=keys, **mix_kwargs(args))
+    base.obs_layout = base.venv.obs_layout
+    return base
 
-    return ScenarioMix(parts)
+
+def mix_kwargs(args: BaseArgs) -> dict[str, Any]:
+    """The vector env's keywords for ``num_envs`` farms split evenly over the training scenarios (in
+    order; the farms' scenarios as one list when there are several)."""
+    names = args.scenarios()
+    kwargs = args.env_kwargs(names[0])
+    if len(names) > 1:
+        per = args.num_envs // len(names)
+        kwargs["scenario"] = [name for name in names for _ in range(per)]
+    return kwargs
 
 
 def make_policy(args: BaseArgs, network: Any, layout: Any, normalizer: Any, positions: Any = None, name: str = "agent"):

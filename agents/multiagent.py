@@ -91,11 +91,35 @@ def local_features(obs: np.ndarray, layout: ObservationLayout, obs_features: str
     return np.concatenate([local, relative_features(obs, layout)], axis=-1)
 
 
+def one_batch_parts(kwargs_list: Sequence[dict[str, Any]], per: int) -> list[tuple[int, dict[str, Any]]]:
+    """``per`` farms of each scenario's env keywords, consecutive scenarios of one farm layout and
+    control step (with otherwise the same keywords) merged into one vector env's keywords, its farms'
+    scenarios as a list in order: ``[(farms, keywords), ...]``."""
+    from apc_env.evaluation import batch_key
+    from apc_env.scenario import load_scenario
+
+    parts: list[tuple[int, dict[str, Any]]] = []
+    last_key = None
+    for kw in kwargs_list:
+        rest = {k: v for k, v in kw.items() if k != "scenario"}
+        overrides = {k: v for k, v in rest.items() if k not in ("version", "privileged", "thrust_weight")}
+        key = (batch_key(load_scenario(kw["scenario"], **overrides))[:2], repr(sorted(rest.items())))
+        if parts and key == last_key:
+            farms, merged = parts[-1]
+            names = merged["scenario"] if isinstance(merged["scenario"], list) else [merged["scenario"]] * farms
+            parts[-1] = (farms + per, {**merged, "scenario": names + [kw["scenario"]] * per})
+        else:
+            parts.append((per, dict(kw)))
+        last_key = key
+    return parts
+
+
 class SharedPolicyVecEnv(VecEnv):
     """``num_farms`` batched farms as ``num_farms * N`` SB3 env slots (see the module docstring).
 
     ``scenarios`` (env keywords of each, e.g. ``[{"scenario": "train_3x3_short"}]``) split the
-    farms evenly; their slots follow one another. All agents of a farm end their episode
+    farms evenly; their slots follow one another. Consecutive scenarios of one farm layout (and
+    otherwise the same keywords) step as one batch of one vector env (:func:`one_batch_parts`). All agents of a farm end their episode
     together (truncation); the farm is reset within the step (the vector env's same-step
     autoreset), with each slot's final local observation in ``info["terminal_observation"]``.
     Farm m is seeded ``seed + m`` at the first reset (through ``VecEnv.seed``) and continues its
@@ -117,12 +141,13 @@ class SharedPolicyVecEnv(VecEnv):
         kwargs_list = [env_kwargs] if isinstance(env_kwargs, dict) else list(env_kwargs)
         if num_farms % len(kwargs_list):
             raise ValueError(f"num_farms: {num_farms} farms cannot be split evenly over {len(kwargs_list)} scenarios")
-        per = num_farms // len(kwargs_list)
-        self.venvs = [WakedFarmVectorEnv(per, autoreset_mode=AutoresetMode.SAME_STEP, **kw) for kw in kwargs_list]
+        parts = one_batch_parts(kwargs_list, num_farms // len(kwargs_list))
+        self.venvs = [WakedFarmVectorEnv(farms, autoreset_mode=AutoresetMode.SAME_STEP, **kw) for farms, kw in parts]
         self.layouts = [v.obs_layout for v in self.venvs]
         self.layout = self.layouts[0]
         self.num_farms = num_farms
-        self.farms_per_part = per
+        self.farms_per_part = [farms for farms, _ in parts]
+        self.farm_bounds = np.cumsum([0] + self.farms_per_part)
         self.n_agents_per_part = [lay.n_turbines for lay in self.layouts]
         self.use_positions = use_positions
         self.obs_features = check_obs_features(obs_features)
@@ -135,12 +160,12 @@ class SharedPolicyVecEnv(VecEnv):
         self.positions = [turbine_positions(v.base_scenario) if use_positions else None for v in self.venvs]
         low = np.full(sizes.pop(), -np.inf, np.float32)
         obs_space = featured_space(spaces.Box(low, -low, dtype=np.float32), low.size)
-        slots = sum(per * n for n in self.n_agents_per_part)
-        self.slot_bounds = np.cumsum([0] + [per * n for n in self.n_agents_per_part])
+        slots = sum(f * n for f, n in zip(self.farms_per_part, self.n_agents_per_part))
+        self.slot_bounds = np.cumsum([0] + [f * n for f, n in zip(self.farms_per_part, self.n_agents_per_part)])
         super().__init__(slots, obs_space, spaces.Box(-1.0, 1.0, (1,), dtype=np.float32))
         self._global: list[np.ndarray | None] = [None] * len(self.venvs)
         self._state: list[Any] = [None] * len(self.venvs)
-        self._start = [np.ones(per, dtype=bool) for _ in self.venvs]
+        self._start = [np.ones(f, dtype=bool) for f in self.farms_per_part]
         self._actions: np.ndarray | None = None
 
     @property
@@ -160,8 +185,8 @@ class SharedPolicyVecEnv(VecEnv):
     def reset(self) -> np.ndarray:
         out = np.empty((self.num_envs, *self.observation_space.shape), dtype=np.float32)
         for p, venv in enumerate(self.venvs):
-            first = p * self.farms_per_part
-            seeds = list(self._seeds[first : first + self.farms_per_part])
+            first, last = int(self.farm_bounds[p]), int(self.farm_bounds[p + 1])
+            seeds = list(self._seeds[first:last])
             obs, _ = venv.reset(seed=None if all(s is None for s in seeds) else seeds)
             self._global[p] = obs
             out[self._slots(p)] = self._local(p, obs)
@@ -184,7 +209,7 @@ class SharedPolicyVecEnv(VecEnv):
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         for p, venv in enumerate(self.venvs):
             n, rows = self.n_agents_per_part[p], self._slots(p)
-            out = self._actions[rows].reshape(self.farms_per_part, n)
+            out = self._actions[rows].reshape(self.farms_per_part[p], n)
             act, self._state[p] = self.dispatch[p].act(self._global[p], self._state[p], self._start[p], out)
             obs, reward, _, truncated, info = venv.step(act)
             r = np.repeat(reward[:, None], n, axis=1)

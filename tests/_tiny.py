@@ -46,7 +46,7 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
 
 
 PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216, "ars": 3_328_000}
-"""A shipped configuration's first rollout and update (ppo: 16 farms x 256 steps; ppo-ma: 16 farms x 9 agents x 64;
+"""A shipped configuration's first rollout and update (ppo: 64 farms x 64 steps; ppo-ma: 64 farms x 9 agents x 16;
 ars: one iteration, 64 perturbed networks x 4 episodes of each of its three scenarios)."""
 PREFIX_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_prefix.npz"
 """Every tensor of the network after the prefix (``algo/name``), recorded by ``python tests/_tiny.py prefix``."""

@@ -3,6 +3,8 @@
 # the demands of all turbines by at most 0.02 P_rated each, trained on the env's default reward (the
 # primary score's per-step form) over the 3 x 3 training scenarios. Every field of agents.ppo.Args is
 # required; see its docstrings. Timesteps count farm control steps (0.1 s each).
+# 64 farms a vector step (the two scenarios as one batch) x 64 steps: the same 4,096-step rollout as the
+# 16 x 256 that trained the shipped models (each model's config.yaml records its own).
 version: 1
 algo: ppo
 apc_env/WakedFarm-v1:
@@ -12,7 +14,7 @@ apc_env/WakedFarm-v1:
   torch_deterministic: true
   scenario: [train_3x3_short, train_field]
   scenario_overrides: {}
-  num_envs: 16
+  num_envs: 64
   action_mode: residual_teq_ccl
   residual_scale: 0.02
   obs_features: tracking
@@ -30,7 +32,7 @@ apc_env/WakedFarm-v1:
   checkpoint_every: 131072
   keep_checkpoints: 1
   learning_rate: 0.0003
-  n_steps: 256
+  n_steps: 64
   batch_size: 2048
   n_epochs: 5
   gamma: 0.98

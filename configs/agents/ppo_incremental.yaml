@@ -2,6 +2,7 @@
 # turbine's demand by at most 0.003 P_rated (15 kW; 150 kW/s), starting from the demands of the
 # reset; no controller underneath. The reference learning curve of an agent that must learn the
 # whole task. Every field of agents.ppo.Args is required. Timesteps count farm control steps.
+# 64 farms a vector step (the two scenarios as one batch) x 64 steps: the same 4,096-step rollout as 16 x 256.
 version: 1
 algo: ppo
 apc_env/WakedFarm-v1:
@@ -11,7 +12,7 @@ apc_env/WakedFarm-v1:
   torch_deterministic: true
   scenario: [train_3x3_short, train_field]
   scenario_overrides: {}
-  num_envs: 16
+  num_envs: 64
   action_mode: incremental
   residual_scale: 0.003
   obs_features: tracking
@@ -29,7 +30,7 @@ apc_env/WakedFarm-v1:
   checkpoint_every: 983040
   keep_checkpoints: 1
   learning_rate: 0.0003
-  n_steps: 256
+  n_steps: 64
   batch_size: 2048
   n_epochs: 5
   gamma: 0.98

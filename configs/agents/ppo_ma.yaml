@@ -2,6 +2,8 @@
 # observation, residual on teq_ccl (at most 0.02 P_rated per turbine); it acts on any layout. Every
 # field of agents.ppo_ma.Args is required. Timesteps count agent transitions (9 per farm step of the
 # 3 x 3 farm): 552,960 of them are 61,440 farm steps.
+# 64 farms a vector step (the two scenarios as one batch) x 16 steps: the same 1,024 farm steps (9,216 agent
+# transitions) a rollout as the 16 x 64 that trained the shipped models (each model's config.yaml records its own).
 version: 1
 algo: ppo-ma
 apc_env/WakedFarm-v1:
@@ -11,7 +13,7 @@ apc_env/WakedFarm-v1:
   torch_deterministic: true
   scenario: [train_3x3_short, train_field]
   scenario_overrides: {}
-  num_envs: 16
+  num_envs: 64
   action_mode: residual_teq_ccl
   residual_scale: 0.02
   obs_features: tracking
@@ -29,7 +31,7 @@ apc_env/WakedFarm-v1:
   checkpoint_every: 1125000
   keep_checkpoints: 1
   learning_rate: 0.0003
-  n_steps: 64
+  n_steps: 16
   batch_size: 2304
   n_epochs: 5
   gamma: 0.98

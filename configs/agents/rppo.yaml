@@ -1,6 +1,8 @@
 # Recurrent PPO (sb3-contrib, LSTM), single agent over all turbines (agents/rppo.py). Every field of
 # agents.rppo.Args is
 # required; see its docstrings. Timesteps count farm control steps (0.1 s each).
+# 64 farms a vector step (the two scenarios as one batch) x 32 steps: the same 2,048-step rollout as 16 x 128
+# (the LSTM's gradient now spans 32 steps of a rollout, its state carries over between rollouts).
 version: 1
 algo: rppo
 apc_env/WakedFarm-v1:
@@ -10,7 +12,7 @@ apc_env/WakedFarm-v1:
   torch_deterministic: true
   scenario: [train_3x3_short, train_field]
   scenario_overrides: {}
-  num_envs: 16
+  num_envs: 64
   action_mode: residual_teq_ccl
   residual_scale: 0.02
   obs_features: tracking
@@ -28,7 +30,7 @@ apc_env/WakedFarm-v1:
   checkpoint_every: 250000
   keep_checkpoints: 1
   learning_rate: 0.0003
-  n_steps: 128
+  n_steps: 32
   batch_size: 1024
   n_epochs: 5
   gamma: 0.98
