@@ -58,6 +58,14 @@ class ThrustMap:
             f, keep = np.unique(thrust[i, : top + 1], return_index=True)
             inverse[i] = np.interp(self.thrust_grid_n, f, power[keep], left=0.0, right=min(power[top], op["power_w"][i, top]))
         self.power_w = inverse  # (V, F)
+        # where each row stops rising and from where it is flat (beyond the row's largest steady thrust the
+        # inverse holds the power delivered there, which can lie below the last point: the row drops once)
+        steps = np.diff(inverse, axis=1)
+        falls = steps < 0
+        self.rise_to = np.where(falls.any(axis=1), np.argmax(falls, axis=1), THRUST_POINTS - 1).astype(np.int64)
+        moving = steps != 0
+        last_move = THRUST_POINTS - 2 - np.argmax(moving[:, ::-1], axis=1)
+        self.flat_from = np.where(moving.any(axis=1), last_move + 1, 0).astype(np.int64)
 
     def power_curves(self, wind_m_s: np.ndarray, thrust_points: slice | int = slice(None)) -> np.ndarray:
         """(..., F) steady power over the thrust grid at each wind (linear in v between table rows);
@@ -103,7 +111,7 @@ def equal_thrust_split(
     wind, cap = np.asarray(wind_m_s, dtype=np.float64), np.asarray(cap_w, dtype=np.float64)
     on = np.ones(cap.shape, dtype=bool) if on is None else np.asarray(on, dtype=bool)
     out = np.empty(cap.shape)
-    _split_kernel(total, wind, cap, on, tmap.power_w, WIND_GRID_M_S[0], WIND_GRID_M_S[-1],
+    _split_kernel(total, wind, cap, on, tmap.power_w, tmap.rise_to, tmap.flat_from, WIND_GRID_M_S[0], WIND_GRID_M_S[-1],
                   WIND_GRID_M_S[1] - WIND_GRID_M_S[0], tmap.rated_power_w, out)
     return out
 
@@ -127,15 +135,18 @@ def _farm_power(table_w, rows, weights, caps, n_turbines, f):
 
 
 @njit(cache=True)
-def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, wind_lo, wind_hi, wind_step, rated_w, out):
+def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, rise_to, flat_from, wind_lo, wind_hi, wind_step, rated_w,
+                  out):
     """:func:`equal_thrust_split_numpy`, farm by farm with scalars, in numpy's order of operations:
     the curves' sum over turbines in turbine order, the shares' sum pairwise (:func:`row_sum`).
 
-    The farm's capped total is non-decreasing in thrust, exactly (each turbine's curve is, and
-    rounding keeps the order of sums and products of non-negative terms), so the first thrust
-    point at or above the command is found by bisection on those totals, each computed as
-    numpy sums it: O(N log F) table reads a farm instead of O(N F), the same ``k`` and the same
-    bits (a command that is not a number is below no point: k = 0, as numpy counts)."""
+    The command's place among the thrust points is the count of points whose farm total (each
+    computed as numpy sums it) is below the command. Each table row rises up to ``rise_to`` and
+    is flat from ``flat_from`` on (it may drop once in between), so the farm's capped total rises
+    (exactly: rounding keeps the order of sums and products of non-negative terms) up to the
+    smallest of its turbines' ``rise_to`` and is constant from the largest of their ``flat_from``:
+    the rising part is counted by bisection, the flat part with one total, the points between one
+    by one. The same count as numpy's, O(N log F) table reads a farm where no row drops."""
     n_turbines, n_thrust = cap_w.shape[1], table_w.shape[1]
     rows = np.empty(n_turbines, np.int64)
     weights = np.empty(n_turbines)
@@ -143,6 +154,7 @@ def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, wind_lo, wind_hi, wind_
     share = np.empty(n_turbines)
     for b in range(cap_w.shape[0]):
         n_on = 0
+        head, tail = n_thrust - 1, 0
         for i in range(n_turbines):
             caps[i] = _clip(cap_w[b, i], 0.0, rated_w) if on[b, i] else 0.0
             n_on += 1 if on[b, i] else 0
@@ -150,15 +162,23 @@ def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, wind_lo, wind_hi, wind_
             row = min(np.int64(pos), table_w.shape[0] - 2)
             rows[i] = row
             weights[i] = pos - row
+            head = min(head, rise_to[row], rise_to[row + 1])
+            tail = max(tail, flat_from[row], flat_from[row + 1])
         total = total_w[b]
-        lo, hi = 0, n_thrust  # the count of points below the command: every point before lo is, none from hi on
+        lo, hi = 0, head + 1  # points 0 .. head rise: those below the command are lo of them
         while lo < hi:
             mid = (lo + hi) // 2
             if _farm_power(table_w, rows, weights, caps, n_turbines, mid) < total:
                 lo = mid + 1
             else:
                 hi = mid
-        k = min(max(lo, 1), n_thrust - 1)
+        k = lo
+        flat = max(tail, head + 1)
+        for f in range(head + 1, flat):
+            k += 1 if _farm_power(table_w, rows, weights, caps, n_turbines, f) < total else 0
+        if flat < n_thrust and _farm_power(table_w, rows, weights, caps, n_turbines, flat) < total:
+            k += n_thrust - flat
+        k = min(max(k, 1), n_thrust - 1)
         g0 = _farm_power(table_w, rows, weights, caps, n_turbines, k - 1)
         g1 = _farm_power(table_w, rows, weights, caps, n_turbines, k)
         frac = _clip((total - g0) / (g1 - g0) if g1 > g0 else 1.0, 0.0, 1.0)

@@ -288,6 +288,20 @@ def test_equal_thrust_split_kernel_equals_numpy_bitwise():
         total[12] = farm[12, -1]
         fast = equal_thrust_split(total, wind, cap, tmap, on)
         assert np.array_equal(fast, equal_thrust_split_numpy(total, wind, cap, tmap, on)), n
+    # rows that drop beyond their largest thrust (the farm total is not monotone there): every command
+    # at and between the values of such a row, one turbine at the row's wind and mixed with another
+    from baselines.steady_maps import WIND_GRID_M_S
+
+    drops = np.flatnonzero(np.any(np.diff(tmap.power_w, axis=1) < 0, axis=1))
+    assert drops.size > 0
+    for r in drops:
+        values = np.unique(tmap.power_w[r])
+        total = np.concatenate([values, 0.5 * (values[1:] + values[:-1])])
+        for wind in ([[WIND_GRID_M_S[r]]], [[WIND_GRID_M_S[r], WIND_GRID_M_S[max(r - 7, 0)]]]):
+            wind = np.repeat(np.array(wind), total.size, axis=0)
+            cap = np.full(wind.shape, 6e6)
+            assert np.array_equal(equal_thrust_split(total * wind.shape[1], wind, cap, tmap),
+                                  equal_thrust_split_numpy(total * wind.shape[1], wind, cap, tmap)), r
         assert np.array_equal(equal_thrust_split(total, wind, cap, tmap), equal_thrust_split_numpy(total, wind, cap, tmap))
 
 

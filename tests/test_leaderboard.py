@@ -108,6 +108,20 @@ def test_markdown_and_plots(tiny_board):
         assert data[:8] == PNG_MAGIC and len(data) > 5000
     manifest = json.loads((out / "manifest.json").read_text())
     assert manifest["seeds"] == [0, 1] and manifest["runs"] == 6
+    assert set(manifest["phase_time_s"]) == {"plan", "baselines", "agents", "tables"}
+    assert all(t >= 0 for t in manifest["phase_time_s"].values())
+
+
+def test_jobs_are_one_batch_per_policy_layout_and_length():
+    """Each policy's scenarios of one farm layout and episode length are one job (one batch), largest first."""
+    from apc_env.app.leaderboard import group_jobs
+
+    pairs = [(p, s) for p in ("uniform", "ccl") for s in ("paper_13", "test_ccl_agc", "test_easy_4x2", "paper_14",
+                                                        "test_tcl_slow", "test_field_5x5")]
+    jobs = group_jobs(pairs)
+    assert sorted(jobs) == sorted([(p, g) for p in ("uniform", "ccl") for g in (
+        ("paper_13", "paper_14"), ("test_ccl_agc", "test_tcl_slow"), ("test_easy_4x2",), ("test_field_5x5",))])
+    assert jobs[0][1] == ("paper_13", "paper_14")  # 2 x 10,000 steps x 9 turbines: the largest
 
 
 def test_worker_processes_give_the_same_numbers(tiny_yaml, tiny_board, tmp_path):

@@ -378,14 +378,14 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     add("env reset, train_3x3 (draw + fluctuations)", lambda: env_reset_ms("train_3x3", nr), "ms", 20, lower=True)
     add("render rgb_array, 960 x 400 (step + frame)", lambda: render_fps(5 if quick else 100), "frames/s", 30)
     busy_rows(row, reps, big, nb, nv, threads)
-    share = ppo_env_share(4096 if quick else 65_536, 1 if quick else 3)
+    share = ppo_env_share(4096 if quick else None, 1 if quick else 3)
     if share is None:
         print("(PPO training share: needs the [train] extra)")
     else:
-        steps = 4096 if quick else 65_536
+        steps = share["steps"]
         add(f"PPO training, shipped config, {steps:,} steps: time inside the env", share["env"], "%", 10, lower=True)
         add("PPO training, the same runs: time inside the env's compiled kernels", share["kernels"], "%")
-        add("PPO training, the same runs: farm steps/s (7,282 before the one-batch mix)", share["steps_per_s"],
+        add("PPO training, the same runs: farm steps/s (outside evaluations)", share["steps_per_s"],
             "farm steps/s")
     print(f"({_load()} at the end)")
     if quick:
@@ -423,18 +423,22 @@ def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, t
             float(np.median([t / s for t, s in zip(got["threads"], got["serial"])])), "x")
 
 
-def ppo_env_share(steps: int, repeats: int) -> dict[str, float] | None:
-    """The medians over ``repeats`` trainings of the shipped PPO config's shares of training time
-    inside the env and inside its compiled kernels (%; :func:`agents.profile_training.env_split`),
-    None without the [train] extra."""
+def ppo_env_share(steps: int | None, repeats: int) -> dict[str, float] | None:
+    """The medians over ``repeats`` trainings of the shipped PPO config (for ``steps`` timesteps, its
+    own budget for None) of the shares of training time inside the env and inside its compiled
+    kernels (%; :func:`agents.profile_training.env_split`) and of its farm steps/s; None without
+    the [train] extra."""
     try:
         from agents.profile_training import env_split
+        from agents.train import resolve_args
         import stable_baselines3  # noqa: F401
     except ImportError:
         return None
+    steps = resolve_args("ppo", "ppo").total_timesteps if steps is None else steps
     runs = [env_split("ppo", steps) for _ in range(max(1, repeats))]
     out = {key: 100.0 * float(statistics.median(r[key] for r in runs)) for key in ("env", "kernels")}
     out["steps_per_s"] = float(statistics.median(r["env_steps_per_s"] for r in runs))
+    out["steps"] = steps
     return out
 
 

@@ -252,19 +252,23 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
             if on_phase is not None:
                 on_phase(i)
         return
-    with _single_threaded_children(), _sigint_ignored():  # the workers are spawned inside, ignoring SIGINT
-        pool = ProcessPoolExecutor(max_workers=min(workers, len(grouped)), mp_context=get_context("spawn"),
-                                   initializer=_ignore_sigint)
-    try:
-        for i, stage in enumerate(stages):
-            futures = [pool.submit(_evaluate_group, p, group, seeds) for p, group in stage]
-            for fut in as_completed(futures):
-                on_done(fut.result())
-            if on_phase is not None:
-                on_phase(i)
-    except BaseException:
-        _stop_pool(pool)
-        raise
+    # the pool spawns a worker when a job finds none idle, at any submit: every submit happens with the
+    # workers' thread variables set (_single_threaded_children) and SIGINT ignored while it spawns
+    with _single_threaded_children():
+        with _sigint_ignored():
+            pool = ProcessPoolExecutor(max_workers=min(workers, len(grouped)), mp_context=get_context("spawn"),
+                                       initializer=_ignore_sigint)
+        try:
+            for i, stage in enumerate(stages):
+                with _sigint_ignored():
+                    futures = [pool.submit(_evaluate_group, p, group, seeds) for p, group in stage]
+                for fut in as_completed(futures):
+                    on_done(fut.result())
+                if on_phase is not None:
+                    on_phase(i)
+        except BaseException:
+            _stop_pool(pool)
+            raise
     pool.shutdown(wait=True)
 
 

@@ -193,14 +193,28 @@ def identity(spec: str | PolicySpec) -> dict[str, Any]:
     return {"path": str(model_dir(ps.path).resolve()), "model_sha256": model_digest(ps)}
 
 
+_INFO_CACHE: dict[tuple, dict[str, Any]] = {}
+
+
+def _policy_info(path: str) -> dict[str, Any]:
+    """``agents.loading.policy_info`` (which loads and checks the whole model), once per model folder
+    and version of its files in this process: a leaderboard asks it for every scenario."""
+    from agents.loading import policy_info
+
+    folder = Path(path)
+    stamp = tuple((p.name, p.stat().st_mtime_ns, p.stat().st_size) for p in sorted(folder.rglob("*")) if p.is_file())
+    key = (str(folder.resolve()), stamp)
+    if key not in _INFO_CACHE:
+        _INFO_CACHE[key] = policy_info(path)
+    return _INFO_CACHE[key]
+
+
 def cannot_act(spec: str | PolicySpec, scenario: str | Scenario) -> str | None:
     """Why a policy cannot act on a scenario (a single-agent or per-turbine agent's turbine count), or None."""
     ps = parse_spec(spec)
     if ps.path is None:
         return None
-    from agents.loading import policy_info
-
-    info = policy_info(ps.path)
+    info = _policy_info(ps.path)
     trained = info["n_turbines"]
     sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
     if trained is not None and trained != sc.n_turbines:
