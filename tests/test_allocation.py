@@ -86,16 +86,17 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     u_p = rng.normal(0.0, 2e4, b)
     gain, dt = ccl_gain(n, 0.1), 0.1
     # a set-point table whose signal starts after step 8: every farm's next set point is its initial one
-    table, start, params = np.zeros((b, 3)), np.full(b, 1e6), np.array([0.1, 1.0, 3.0, 0.0])
+    table, start, params = np.zeros((b, 3)), np.full(b, 1e6), np.tile([0.1, 1.0, 3.0, 0.0], (b, 1))
     logits = np.empty((b, n))
     assert fused.clip_logits(action, 1.0, logits)
     u_next, got = np.empty(b), np.empty((b, n))
-    meas = np.stack([cap, saturated, applied, on]).astype(float)  # as a SCADA sample, in SHARES_SOURCES order
+    meas = np.stack([cap, saturated, applied, on]).astype(float)[None]  # a SCADA ring of one sample, SHARES_SOURCES order
     sources = np.array([[fused.SRC_MEAS, k] for k in range(4)])
     consts = np.array([gain, dt, P_RATED, P_RATED * SATURATED_DEMAND])
     no_block = np.zeros((1, 1, 1))
-    fused.shares_demand(np.exp(logits), no_block, no_block.astype(bool), meas, sources, steps, signal_start, 100,
-                        ref_now, power, table, start, total, params, consts, ccl, u_p, u_next, got)
+    fused.shares_demand(np.exp(logits), no_block, no_block.astype(bool), meas, np.zeros(b, np.int64), sources, steps,
+                        signal_start, np.full(b, 100, np.int64), ref_now, power, table, start, total, params, consts,
+                        ccl, u_p, u_next, got)
     if ccl:
         blocked = cannot_follow(saturated, applied, on, P_RATED).all(axis=1)
         expect_u = ccl_update(u_p, ref_now - power, blocked, started, gain, dt)

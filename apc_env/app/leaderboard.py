@@ -207,6 +207,27 @@ def _sigint_ignored() -> Iterator[None]:
         signal.signal(signal.SIGINT, previous)
 
 
+@contextmanager
+def _sigint_deferred() -> Iterator[None]:
+    """Hold a Ctrl-C that arrives inside until the block is done, then act on it (in the main thread):
+    a job's results files are written whole, every pair with all its seeds."""
+    held: list[Any] = []
+    try:
+        previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(frame))
+    except ValueError:  # not the main thread
+        yield
+        return
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+        if held:
+            if callable(previous):
+                previous(signal.SIGINT, held[0])
+            elif previous != signal.SIG_IGN:
+                raise KeyboardInterrupt
+
+
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
     """Cancel what has not started and terminate the workers now (their jobs are lost, not waited for)."""
     with _sigint_ignored():
@@ -522,9 +543,10 @@ def run_leaderboard(
                disable=not progress)
 
     def on_done(rows: list[dict[str, Any]]) -> None:
-        for r in rows:
-            _write_json(_run_path(out, r["scenario"], r["policy"], r["seed"]), r)
-        runs.extend(rows)
+        with _sigint_deferred():  # a job (several pairs) is kept whole or not at all
+            for r in rows:
+                _write_json(_run_path(out, r["scenario"], r["policy"], r["seed"]), r)
+            runs.extend(rows)
         bar.update(len(rows) // len(seeds))
 
     phase_names = ("baselines", "agents")
