@@ -3,8 +3,11 @@
 The process pool (:mod:`apc_env.app.leaderboard`) runs :func:`evaluate_group_job`: one policy
 on every scenario of a farm layout and episode length, all their seeds as one batch (one
 policy call per control step). The Ray tasks (:mod:`apc_env.app.ray_backend`) run
-:func:`evaluate_job`, one (policy, scenario) pair. A run's numbers are the same whichever
-job computed it: each farm of a batch runs as in a batch of its scenario alone.
+:func:`evaluate_job`, one (policy, scenario) pair. A baseline's run gives the same bits whichever
+job computed it: each farm of a batch runs as in a batch of its scenario alone. A trained
+network's actions can differ in the last bits with the size of the batch around them (torch's
+matrix kernels block the rows), up to about 1e-6 relative in a metric (measured on the shipped
+agents), as they differ between CPUs.
 """
 
 from __future__ import annotations
