@@ -141,16 +141,18 @@ class _Rollout:
         self.num = env.num_envs
         self.k = k
         self.idx = np.repeat(np.arange(self.num), k)
-        self.batch = self._twin(self.num * k, TERMS)
-        self.calib = self._twin(self.num, CALIBRATION_KEYS) if calibrate else None
+        self.batch = self._twin(self.idx, TERMS)
+        self.calib = self._twin(np.arange(self.num), CALIBRATION_KEYS) if calibrate else None
         self.weights = np.ones((self.num, len(TERMS)))
 
-    def _twin(self, num: int, info_keys: tuple[str, ...]) -> Any:
-        """A vector env of ``num`` sub-envs of the bound env's scenario and settings."""
+    def _twin(self, farms: np.ndarray, info_keys: tuple[str, ...]) -> Any:
+        """A vector env whose sub-env j has the bound env's settings and the base scenario of its sub-env
+        ``farms[j]`` (a batch of the leaderboard's plays several scenarios: their SCADA models differ)."""
         from apc_env.envs.vector_env import WakedFarmVectorEnv
 
         env = self.env
-        return WakedFarmVectorEnv(num, scenario=env.base_scenario, sim=env.model.sim, version=env.version,
+        bases = [env.base_scenarios[i] for i in farms]
+        return WakedFarmVectorEnv(len(farms), scenario=bases, sim=env.model.sim, version=env.version,
                                   privileged=env.obs_layout.privileged, info_keys=info_keys,
                                   autoreset_mode="disabled")
 

@@ -367,15 +367,17 @@ def _metrics_equal(a, b) -> None:
         assert x.metrics == y.metrics and x.episode_return == y.episode_return and x.meta == y.meta
 
 
-def test_evaluating_scenarios_together_equals_evaluating_them_apart():
+@pytest.mark.parametrize("baseline", ["teq_ccl", "teq_ccl_aw", "teq_tfb"])
+def test_evaluating_scenarios_together_equals_evaluating_them_apart(baseline):
     """evaluate_together (one predict call per step over every scenario's batch) gives a baseline's runs of
-    evaluate on each scenario alone, bitwise; scenarios of different lengths are refused."""
+    evaluate on each scenario alone, bitwise (the stateful teq_ccl_aw and teq_tfb keep a state row per
+    farm); scenarios of different lengths are refused."""
     from apc_env.evaluation import evaluate_together
     from apc_env.evaluation import evaluate as evaluate_policy
     from baselines import make_baseline
 
     def factory(layout):
-        return make_baseline("teq_ccl", layout)
+        return make_baseline(baseline, layout)
 
     scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_ccl_saturates", "val_field")]
     together = evaluate_together(factory, scenarios, [10000, 10001])

@@ -122,6 +122,9 @@ def test_jobs_are_one_batch_per_policy_layout_and_length():
     assert sorted(jobs) == sorted([(p, g) for p in ("uniform", "ccl") for g in (
         ("paper_13", "paper_14"), ("test_ccl_agc", "test_tcl_slow"), ("test_easy_4x2",), ("test_field_5x5",))])
     assert jobs[0][1] == ("paper_13", "paper_14")  # 2 x 10,000 steps x 9 turbines: the largest
+    # a planner draws its random candidates for the batch as a whole: one scenario per job
+    assert sorted(g for p, g in group_jobs([("search", s) for s in ("paper_13", "paper_14")])) == [
+        ("paper_13",), ("paper_14",)]
 
 
 def test_worker_processes_give_the_same_numbers(tiny_yaml, tiny_board, tmp_path):

@@ -57,6 +57,21 @@ def test_the_search_beats_its_base_through_the_evaluation_path():
     assert a.metrics["thrust_spread_kn"] < b.metrics["thrust_spread_kn"]
 
 
+def test_a_batch_of_scenarios_is_searched_as_each_alone():
+    """Bound to one batch of two scenarios (the leaderboard's group job: val_field's SCADA is late and noisy,
+    val_easy's exact), a search without random candidates plans and acts on each farm as on its scenario alone:
+    the rollouts play each sub-env's own scenario."""
+    from apc_env.evaluation import evaluate_together
+
+    grid_only = search_policy(gains_w_per_n=(0.0, 40.0), horizon_s=2.0, replan_s=2.0, offsets=0)
+    kw = {**SHORT, "privileged": True}
+    together = evaluate_together(grid_only, ["val_easy", "val_field"], [10000, 10001], env_kwargs=kw)
+    for name, runs in zip(["val_easy", "val_field"], together):
+        alone = evaluate(grid_only, name, [10000, 10001], env_kwargs=kw)
+        assert [r.metrics for r in runs] == [r.metrics for r in alone]
+        assert [r.episode_return for r in runs] == [r.episode_return for r in alone]
+
+
 def test_without_bind_it_says_so():
     env = WakedFarmVectorEnv(1, scenario="val_easy", **SHORT)
     policy = SearchPolicy(env.obs_layout)

@@ -156,16 +156,30 @@ _evaluate_group = evaluate_group_job
 def group_jobs(pairs: Sequence[tuple[str, str | Scenario]]) -> list[tuple[str, tuple[str | Scenario, ...]]]:
     """The (policy, scenario) pairs as jobs of one policy on every scenario of a farm layout and episode
     length (:func:`apc_env.evaluation.batch_key`): each job one batch of all its scenarios and seeds.
-    Largest first (farm steps x turbines), so that the last jobs to finish are short ones."""
+    Largest first (farm steps x turbines), so that the last jobs to finish are short ones.
+
+    A planner (a baseline with the ``bind`` hook, :func:`apc_env.evaluation.bind_planner`: the
+    privileged ``search``) runs one scenario per job: its random candidates are drawn for the
+    batch as a whole, so its runs are those of the scenario alone only in a batch of that scenario."""
     groups: dict[tuple, list[str | Scenario]] = {}
     cost: dict[tuple, float] = {}
     for policy, scenario in pairs:
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
-        key = (policy, *batch_key(sc))
+        key = (policy, *batch_key(sc)) + ((sc.name,) if _plans(policy) else ())
         groups.setdefault(key, []).append(scenario)
         cost[key] = cost.get(key, 0.0) + sc.n_steps * sc.n_turbines
     order = sorted(groups, key=lambda k: -cost[k])
     return [(key[0], tuple(groups[key])) for key in order]
+
+
+def _plans(policy: str) -> bool:
+    """Whether the policy spec names a baseline that plans on the simulator (has the ``bind`` hook)."""
+    name = parse_spec(policy).baseline
+    if name is None:
+        return False
+    from baselines import BASELINES
+
+    return callable(getattr(BASELINES[name], "bind", None))
 
 
 def _ignore_sigint() -> None:

@@ -262,8 +262,9 @@ class WakedFarmVectorEnv(VectorEnv):
         """An independent copy of the episodes now, to :meth:`restore` any number of times.
 
         ``farms`` (default: every sub-env, in order) takes only those sub-envs, in the given order
-        and repeats allowed: the snapshot of a vector env of ``len(farms)`` sub-envs of this
-        scenario whose sub-env j continues exactly as sub-env ``farms[j]`` of this one. That is
+        and repeats allowed: the snapshot of a vector env of ``len(farms)`` sub-envs whose sub-env
+        j has the base scenario of sub-env ``farms[j]`` (``base_scenarios``) and continues exactly
+        as that sub-env of this one. That is
         what a planner needs to roll K candidates of each farm forward in one batch
         (``farms = np.repeat(np.arange(num_envs), K)``). Everything random is in it (each
         sub-env's generator, the SCADA noise generators and their drawn blocks, the inflow
