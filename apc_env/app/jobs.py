@@ -6,8 +6,8 @@ policy call per control step). The Ray tasks (:mod:`apc_env.app.ray_backend`) ru
 :func:`evaluate_job`, one (policy, scenario) pair. A baseline's run gives the same bits whichever
 job computed it: each farm of a batch runs as in a batch of its scenario alone. A trained
 network's actions can differ in the last bits with the size of the batch around them (torch's
-matrix kernels block the rows), up to about 1e-6 relative in a metric (measured on the shipped
-agents), as they differ between CPUs.
+matrix kernels block the rows): 2 of 10 runs of the shipped PPO agents, up to 4.9e-6 relative in a
+metric, as much as the same code differs between CPUs (7.8e-6 against the committed results).
 """
 
 from __future__ import annotations
