@@ -63,7 +63,7 @@ def feasibility_margin(sc: Scenario, seeds: tuple[int, ...]) -> tuple[float, flo
     margins, p_nominal = [], p_max_w(sc, model)
     for seed in seeds:
         drawn = sc.draw(np.random.default_rng(seed))
-        table = ReferenceTable(drawn, 1, sc.n_turbines * rated, sc.control_dt_s)
+        table = ReferenceTable([drawn], sc.n_turbines * rated, sc.control_dt_s)
         table.fill(0, drawn)
         steps = np.arange(drawn.eval_start_step, drawn.n_steps + 1)[None]
         peak = float(table.at(steps).max())
