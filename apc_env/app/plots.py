@@ -56,25 +56,31 @@ _PANELS = (("score", 1.0, "score (ccl_tcl = 100)"), ("tracking_rmse_w", 1e-3, "t
 
 
 def leaderboard_scenario_bars(entries: Sequence[Mapping[str, Any]], path: str | Path) -> Path:
-    """Score, tracking RMSE, thrust spread and DEL per policy in one scenario, 95 % CIs as error bars."""
+    """Score, tracking RMSE, thrust spread and DEL per policy in one scenario, 95 % CIs as error bars.
+
+    Horizontal bars, the policies named once on the shared axis (a fixed layout: the leaderboard
+    draws one per scenario, and a constrained layout of four rotated name axes cost most of its
+    tables phase)."""
     if not entries:
         raise ValueError("entries: nothing to plot")
     scenario = entries[0]["scenario"]
     names = [e["policy"] for e in entries]
-    x = np.arange(len(names))
+    y = np.arange(len(names))[::-1]
     colors = [_LINE_COLORS[i % len(_LINE_COLORS)] for i in range(len(names))]
-    fig = Figure(figsize=(12.0, 3.8), layout="constrained")
-    for ax, (key, scale, label) in zip(fig.subplots(1, len(_PANELS)), _PANELS):
+    height = 1.3 + 0.24 * len(names)
+    fig = Figure(figsize=(12.0, height))
+    fig.subplots_adjust(left=0.17, right=0.99, bottom=0.55 / height * 1.6, top=1.0 - 0.55 / height, wspace=0.08)
+    for ax, (key, scale, label) in zip(fig.subplots(1, len(_PANELS), sharey=True), _PANELS):
         mean = np.array([e[f"{key}_mean"] for e in entries], dtype=float) * scale
         ci = _err([e[f"{key}_ci"] for e in entries]) * scale
-        ax.bar(x, mean, yerr=ci, color=colors, capsize=4, edgecolor="black", linewidth=0.5)
-        ax.set_xticks(x, names, rotation=30, ha="right", fontsize="small")
-        ax.set_ylabel(label)
-        ax.grid(axis="y", alpha=0.3)
+        ax.barh(y, mean, xerr=ci, color=colors, capsize=3, edgecolor="black", linewidth=0.5)
+        ax.set_yticks(y, names, fontsize="small")
+        ax.set_xlabel(label, fontsize="small")
+        ax.grid(axis="x", alpha=0.3)
         finite = mean[np.isfinite(mean)]
         if key != "score" and finite.size and finite.min() > 0 and finite.max() / finite.min() > 30:
-            ax.set_yscale("log")
-            ax.set_ylabel(label + ", log scale")
+            ax.set_xscale("log")
+            ax.set_xlabel(label + ", log scale", fontsize="small")
     n = sorted({int(e["n_seeds"]) for e in entries})
     seeds = f"{n[0]}" if len(n) == 1 else f"{n[0]}-{n[-1]}"
     tier = entries[0].get("tier")
