@@ -81,6 +81,19 @@ class BaselinePolicy:
         """Power demands (B, N) in W from decoded measurements, and the next state."""
         raise NotImplementedError
 
+    def record_applied(self, state: np.ndarray, applied_w: np.ndarray, rows: np.ndarray,
+                       first: np.ndarray) -> np.ndarray:
+        """The state after this step's demands were replaced, in ``rows`` (B,) bool, by ``applied_w`` (B, N), W.
+
+        A wrapper that changes a policy's demands before the env applies them (the privileged
+        search adds residuals) tells the policy what was applied, as an actuator's
+        back-calculation would: a policy whose state models its own applied demands (the torque
+        rate limit's power model, the SCADA echo) then keeps modelling the turbines as they are.
+        ``first`` (B,) marks the rows at their episode's first step. The other rows are left as
+        they are, to the bit. A policy whose state does not hold its demands returns ``state``.
+        """
+        return state
+
 
 def in_service(meas: dict[str, np.ndarray]) -> np.ndarray:
     """(B, N) turbines in service: the observation's flag (v1), every turbine otherwise.

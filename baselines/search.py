@@ -85,14 +85,15 @@ def score_weights(metrics: dict[str, Any], thrust_rate_kn_s: float) -> np.ndarra
 class SearchParams:
     """The search's settings (tuned on the validation scenarios only)."""
 
-    base: str = "teq_ccl_ff"
+    base: str = "teq_tfb"
     """The base policy, a baseline's name: the search's residuals act on its demands."""
     horizon_s: float = 5.0
     """How far each candidate is rolled forward (clipped at the episode's end)."""
     replan_s: float = 1.0
     """How often a new plan is made; the chosen candidate acts in between."""
-    gains_w_per_n: tuple[float, ...] = (0.0, 20.0, 40.0, 60.0, 80.0)
-    """The thrust-feedback gains of the candidates (W of demand per N of thrust deviation)."""
+    gains_w_per_n: tuple[float, ...] = (0.0, -10.0, 10.0, 20.0, 40.0)
+    """The thrust-feedback gains of the candidates (W of demand per N of thrust deviation), added to the base's
+    own feedback: a negative one weakens it where it overdoes it."""
     offsets: int = 8
     """Random-shooting candidates per plan besides the gain grid: a gain of the grid and a zero-sum offset."""
     offset_std_w: float = 50e3
@@ -240,7 +241,7 @@ class SearchPolicy(BaselinePolicy):
             plan = self._plan(obs, base_state, start)
             since = np.zeros(b)
         base_action, new_base = self.base.predict(obs, base_state if s0 else None, start, True)
-        action = self._apply(base_action, plan, self._exact_rows())
+        action, new_base = self._act(base_action, new_base, plan, self._exact_rows(), start)
         out = np.concatenate([np.asarray(new_base, float).reshape(b, s0), plan, (since + 1.0)[:, None]], axis=1)
         return action, out
 
@@ -248,12 +249,23 @@ class SearchPolicy(BaselinePolicy):
         """The bound envs' exact states, concatenated farm after farm."""
         return _Exact.of([r.env.state for r in self._rollouts])
 
-    def _apply(self, base_action: np.ndarray, plan: np.ndarray, exact: "_Exact") -> np.ndarray:
-        """The candidates' actions: the base's, plus the plan's residual on the exact state."""
+    def _act(self, base_action: np.ndarray, base_state: Any, plan: np.ndarray, exact: "_Exact",
+             first: np.ndarray) -> tuple[np.ndarray, Any]:
+        """The plans' actions and the base's next state, told the demands applied where a residual changed them
+        (:meth:`baselines.base.BaselinePolicy.record_applied`; elsewhere both are the base's own, to the bit)."""
+        action, demand, active = self._apply(base_action, plan, exact)
+        if demand is not None and self.base_state_size:
+            base_state = self.base.record_applied(base_state, demand, active, first)
+        return action, base_state
+
+    def _apply(self, base_action: np.ndarray, plan: np.ndarray,
+               exact: "_Exact") -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
+        """The candidates' actions: the base's, plus the plan's residual on the exact state; with the demands (W,
+        None where no plan has a residual) and the rows whose plan has one."""
         gain, offset = plan[:, 0], plan[:, 1:]
         active = (gain != 0.0) | np.any(offset != 0.0, axis=1)
         if not active.any():
-            return base_action
+            return base_action, None, active
         on = exact.in_service
         count = np.maximum(on.sum(axis=1, keepdims=True), 1)
         thrust = exact.thrust_n
@@ -263,7 +275,7 @@ class SearchPolicy(BaselinePolicy):
         cap = np.maximum(base_demand, np.minimum(self.params.cap_fraction * exact.available_power_w, self.rated_power_w))
         demand = np.clip(base_demand + residual, 0.0, cap)
         action = demand_to_action(demand, self.rated_power_w).astype(np.float32)
-        return np.where(active[:, None], action, base_action)
+        return np.where(active[:, None], action, base_action), demand, active
 
     # ------------------------------------------------------------------ planning
     def _plan(self, obs: np.ndarray, base_state: np.ndarray, start: np.ndarray) -> np.ndarray:
@@ -287,7 +299,7 @@ class SearchPolicy(BaselinePolicy):
             mu, sd = elite.mean(axis=1, keepdims=True), elite.std(axis=1, keepdims=True) + 1e-9
             cands = mu + sd * self._rng.standard_normal((b, k, self.n_params))
             cands[:, 0] = best_c  # the best so far is rolled again, so it stays reachable
-            cands[:, :, 0] = np.maximum(cands[:, :, 0], 0.0)
+            cands[:, :, 0] = np.maximum(cands[:, :, 0], min(p.gains_w_per_n))
             cands[:, :, 1:] = self._zero_sum(cands[:, :, 1:])
             returns = self._roll(obs, base_state, start, cands)
             better = returns.max(axis=1) > best_r
@@ -325,8 +337,8 @@ class SearchPolicy(BaselinePolicy):
         ret = np.zeros(r.num * r.k)
         for _ in range(steps):
             a, st = self.base.predict(o, st, ep, True)
+            a, st = self._act(a, st, flat, _Exact.of([r.batch.state]), ep)
             ep = np.zeros_like(ep)
-            a = self._apply(a, flat, _Exact.of([r.batch.state]))
             o, reward, _, _, info = r.batch.step(a)
             if reward_only:
                 ret += reward

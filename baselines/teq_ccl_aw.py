@@ -98,3 +98,12 @@ class TeqCCLAWPolicy(TeqCCLFFPolicy):
         power = np.where(fresh[:, None], applied, power)
         started = np.ones((demand.shape[0], 1))
         return demand, np.concatenate([u_p[:, None], started, power, applied], axis=1)
+
+    def record_applied(self, state, applied_w, rows, first):
+        n = self.n_turbines
+        out = np.array(state, copy=True)
+        applied = np.clip(applied_w, 0.0, self.rated_power_w)
+        out[:, 2 + n :] = np.where(rows[:, None], applied, out[:, 2 + n :])
+        power = out[:, 2 : 2 + n]
+        out[:, 2 : 2 + n] = np.where((rows & first)[:, None], applied, power)  # the model starts where the demand is
+        return out

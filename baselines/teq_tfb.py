@@ -272,3 +272,13 @@ class TeqTFBPolicy(TeqCCLFFPolicy):
         ], axis=1)
         return demand, out
 
+    def record_applied(self, state, applied_w, rows, first):
+        n = self.n_turbines
+        out = np.array(state, copy=True)
+        applied = np.clip(applied_w, 0.0, self.rated_power_w)
+        for key in ("applied", "history"):  # the history's newest row is this step's applied demand
+            sl = slice(self.slices[key].start, self.slices[key].start + n)
+            out[:, sl] = np.where(rows[:, None], applied, out[:, sl])
+        sl = self.slices["power"]
+        out[:, sl] = np.where((rows & first)[:, None], applied, out[:, sl])  # the model starts where the demand is
+        return out

@@ -9,18 +9,19 @@ import pytest
 from apc_env.envs.vector_env import WakedFarmVectorEnv
 from apc_env.evaluation import evaluate
 from apc_env.scoring import LOAD_TERMS
-from baselines import TeqCCLFFPolicy
+from baselines import BASELINES, TeqTFBPolicy
 from baselines.search import SearchParams, SearchPolicy, score_weights, search_policy
 
 SHORT = {"episode_s": 40.0, "signal_start_s": 5.0, "eval_start_s": 5.0}
 
 
-@pytest.mark.parametrize("scenario", ["val_easy", "val_field"])
-def test_a_plan_is_the_future_it_predicted(scenario):
+@pytest.mark.parametrize("scenario,base", [("val_easy", "teq_ccl_ff"), ("val_easy", "teq_tfb"), ("val_field", "teq_tfb")])
+def test_a_plan_is_the_future_it_predicted(scenario, base):
     """With the plan held for its whole horizon, the rewards the env then gives add up, to the bit, to what the
-    rollout of the chosen candidate predicted (the rollouts are the true future: SCADA noise, held set points)."""
-    policy_cls = search_policy(gains_w_per_n=(0.0, 20.0, 60.0), horizon_s=2.0, replan_s=2.0, offsets=2,
-                               objective="reward")
+    rollout of the chosen candidate predicted (the rollouts are the true future: SCADA noise, held set points,
+    and the base's own state, teq_tfb's echo of its demands included)."""
+    policy_cls = search_policy(base=base, gains_w_per_n=(0.0, -10.0, 20.0, 60.0), horizon_s=2.0, replan_s=2.0,
+                               offsets=2, objective="reward")
     env = WakedFarmVectorEnv(2, scenario=scenario, privileged=True, **SHORT)
     policy = policy_cls(env.obs_layout)
     policy.bind([env])
@@ -41,19 +42,73 @@ def test_a_plan_is_the_future_it_predicted(scenario):
     policy.bind([])
 
 
-def test_only_the_base_is_the_base_bitwise():
+@pytest.mark.parametrize("base", ["teq_ccl_ff", "teq_tfb"])
+def test_only_the_base_is_the_base_bitwise(base):
     """A search with no candidate but the base acts as the base policy, run for run."""
-    only_base = search_policy(gains_w_per_n=(0.0,), offsets=0)
+    only_base = search_policy(base=base, gains_w_per_n=(0.0,), offsets=0)
     kw = {**SHORT, "privileged": True}
-    a = evaluate(only_base, "val_easy", [10000], env_kwargs=kw)[0]
-    b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
+    a = evaluate(only_base, "val_field", [10000], env_kwargs=kw)[0]
+    b = evaluate(BASELINES[base], "val_field", [10000], env_kwargs=kw)[0]
     assert a.metrics == b.metrics and a.episode_return == b.episode_return
+
+
+@pytest.mark.parametrize("scenario", ["val_easy", "val_field"])
+def test_candidate_zero_rolls_the_base_from_its_true_state(scenario):
+    """Mid-episode, from the base's own internal state (teq_tfb's integrator, rate-limit model, lead filter and
+    demand echo), the rollout of candidate 0 is the base's own future to the bit: the rewards it predicts
+    over the horizon are the ones the env gives the base running on."""
+    policy = search_policy(base="teq_tfb", horizon_s=1.5, objective="reward")
+    env = WakedFarmVectorEnv(2, scenario=scenario, privileged=True, **SHORT)
+    search, base = policy(env.obs_layout), TeqTFBPolicy(env.obs_layout)
+    search.bind([env])
+    obs, _ = env.reset(seed=[10000, 10001])
+    state, start = None, np.ones(2, bool)
+    for _ in range(120):  # 12 s: past the signal's start, the echo's window full
+        action, state = base.predict(obs, state, start)
+        start[:] = False
+        obs, *_ = env.step(action)
+    k = search.params.n_candidates
+    cands = np.zeros((2, k, search.n_params))  # others beside it in the same batch: feedback gains, offsets
+    cands[:, 1:, 0] = 40.0
+    cands[:, 2:, 1:] = search._zero_sum(np.random.default_rng(0).normal(0.0, 50e3, (2, k - 2, search.n_turbines)))
+    predicted = search._roll(obs, state, start, cands)
+    got = np.zeros(2)
+    for _ in range(search.horizon_steps):
+        action, state = base.predict(obs, state, start)
+        obs, reward, *_ = env.step(action)
+        got += reward
+    np.testing.assert_array_equal(predicted[:, 0], got)
+    assert np.all(predicted[:, 1:] != got[:, None]), "the other candidates rolled other futures"
+    search.bind([])
+
+
+def test_teq_tfb_told_the_applied_demands_keeps_its_delay_estimate():
+    """A wrapper that changes teq_tfb's demands and tells it (record_applied) leaves its SCADA echo intact:
+    the delay it identifies stays the env's; untold, it finds no echo and turns its own feedback off."""
+    env = WakedFarmVectorEnv(1, scenario="val_field", **SHORT)
+    policy = TeqTFBPolicy(env.obs_layout)
+    delays = {}
+    for told in (True, False):
+        obs, _ = env.reset(seed=[10000])
+        state, start = None, np.ones(1, bool)
+        for k in range(150):
+            action, state = policy.predict(obs, state, start)
+            demand = (action.astype(float) + 1.0) * 0.5 * policy.rated_power_w
+            demand += 20e3 * np.sin(0.7 * k + np.arange(policy.n_turbines))[None]  # a zero-mean residual
+            action = ((demand / (0.5 * policy.rated_power_w)) - 1.0).astype(np.float32)
+            if told:
+                state = policy.record_applied(state, demand, np.ones(1, bool), start)
+            start[:] = False
+            obs, *_ = env.step(action)
+        delays[told] = state[0, policy.slices["delay"]][0]
+    assert delays[True] * env.obs_layout.control_dt_s == pytest.approx(1.0)  # val_field's SCADA delay
+    assert delays[False] == policy.echo_window
 
 
 def test_the_search_beats_its_base_through_the_evaluation_path():
     kw = {**SHORT, "privileged": True}
     a = evaluate(SearchPolicy, "val_easy", [10000], env_kwargs=kw)[0]  # the shipped settings
-    b = evaluate(TeqCCLFFPolicy, "val_easy", [10000], env_kwargs=kw)[0]
+    b = evaluate(TeqTFBPolicy, "val_easy", [10000], env_kwargs=kw)[0]
     assert a.metrics["thrust_spread_kn"] < b.metrics["thrust_spread_kn"]
 
 

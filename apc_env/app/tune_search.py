@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,14 +29,20 @@ VALIDATION_SCENARIOS = ("val_easy", "val_ccl_saturates", "val_tcl_saturates", "v
 VALIDATION_SEEDS = (10000, 10001, 10002, 10003, 10004)
 
 _GAINS = (0.0, 20.0, 40.0, 60.0, 80.0)
+_FF = {"base": "teq_ccl_ff"}
+_TFB_GAINS = (0.0, -10.0, 10.0, 20.0, 40.0)
 VARIANTS: dict[str, dict[str, Any]] = {
-    "reward_h3": {"objective": "reward", "gains_w_per_n": (0.0, 20.0, 40.0), "horizon_s": 3.0, "offsets": 0},
-    "reward_h5": {"objective": "reward", "gains_w_per_n": _GAINS, "horizon_s": 5.0, "offsets": 0},
-    "score_h3": {"objective": "score", "gains_w_per_n": (0.0, 20.0, 40.0), "horizon_s": 3.0, "offsets": 0},
-    "score_h5": {"objective": "score", "gains_w_per_n": _GAINS, "horizon_s": 5.0, "offsets": 0},
-    "score_h10": {"objective": "score", "gains_w_per_n": (*_GAINS, 120.0), "horizon_s": 10.0, "offsets": 0},
+    # on teq_ccl_ff (the first base, docs/ceiling.md's first table)
+    "reward_h3": {**_FF, "objective": "reward", "gains_w_per_n": (0.0, 20.0, 40.0), "horizon_s": 3.0, "offsets": 0},
+    "reward_h5": {**_FF, "objective": "reward", "gains_w_per_n": _GAINS, "horizon_s": 5.0, "offsets": 0},
+    "score_h3": {**_FF, "objective": "score", "gains_w_per_n": (0.0, 20.0, 40.0), "horizon_s": 3.0, "offsets": 0},
+    "score_h5": {**_FF, "objective": "score", "gains_w_per_n": _GAINS, "horizon_s": 5.0, "offsets": 0},
+    "score_h10": {**_FF, "objective": "score", "gains_w_per_n": (*_GAINS, 120.0), "horizon_s": 10.0, "offsets": 0},
+    "ff_shipped": {**_FF, "gains_w_per_n": _GAINS, "offsets": 8},
+    "ff_shipped_cem1": {**_FF, "gains_w_per_n": _GAINS, "offsets": 8, "cem_iterations": 1},
+    # on teq_tfb (the shipped base)
+    "tfb_gains": {"gains_w_per_n": _TFB_GAINS, "offsets": 0},
     "shipped": {},
-    "shipped_cem1": {"cem_iterations": 1},
 }
 """The settings tried, by label (each overrides :class:`baselines.search.SearchParams`'s defaults)."""
 
@@ -71,16 +78,19 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--variants", nargs="+", default=list(VARIANTS), choices=list(VARIANTS))
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
-    base = SearchParams().base
-    rows = run_variant(REFERENCE_POLICY, args.out) + run_variant(base, args.out)
+    bases = {label: replace(SearchParams(), **VARIANTS[label]).base for label in args.variants}
+    rows = run_variant(REFERENCE_POLICY, args.out)
+    for base in dict.fromkeys(bases.values()):
+        rows += run_variant(base, args.out)
     for label in args.variants:
         rows += run_variant(label, args.out)
     add_scores(rows)
-    table = paired_table(rows, "validation", reference=base)
-    print(f"\npaired with the base ({base}) on the validation scenarios, mean [95 % CI]:")
-    for label in args.variants:
-        cells = "  ".join(f"{tier} {v[0]:+.1f} [{v[1]:+.1f}, {v[2]:+.1f}]" for tier, v in table[label].items())
-        print(f"  {label:14s} {cells}")
+    print("\npaired with each variant's base on the validation scenarios, mean [95 % CI]:")
+    for base in dict.fromkeys(bases.values()):
+        table = paired_table(rows, "validation", reference=base)
+        for label in (v for v in args.variants if bases[v] == base):
+            cells = "  ".join(f"{tier} {v[0]:+.1f} [{v[1]:+.1f}, {v[2]:+.1f}]" for tier, v in table[label].items())
+            print(f"  {label:16s} - {base}: {cells}")
 
 
 if __name__ == "__main__":  # pragma: no cover
