@@ -333,7 +333,8 @@ class SearchPolicy(BaselinePolicy):
         st = np.repeat(base_state, r.k, axis=0) if self.base_state_size else None
         ep = np.repeat(start, r.k)
         weights = np.repeat(r.weights, r.k, axis=0)
-        reward_only = bool(np.all(weights == 1.0))
+        reward_only = self.params.objective == "reward"
+        spread = TERMS.index("reward_thrust_spread")
         ret = np.zeros(r.num * r.k)
         for _ in range(steps):
             a, st = self.base.predict(o, st, ep, True)
@@ -344,7 +345,7 @@ class SearchPolicy(BaselinePolicy):
                 ret += reward
             else:
                 for j, key in enumerate(TERMS):
-                    ret += weights[:, j] * info[key]
+                    ret += weights[:, j] * (spread_term(r.batch.state) if j == spread else info[key])
         return ret
 
     def _calibrate(self, obs: np.ndarray, base_state: np.ndarray, start: np.ndarray) -> None:
@@ -377,6 +378,18 @@ class SearchPolicy(BaselinePolicy):
                 f = arr["thrust_n"][:, i]
                 mean_rate = np.mean(np.abs(np.diff(f, axis=0)), axis=1)[window[1:]].mean() * 1e-3 / sc.control_dt_s
                 r.weights[i] = score_weights(metrics, mean_rate)
+
+
+def spread_term(state: Any) -> np.ndarray:
+    """(B,) the reward's thrust-spread term, its spread taken over the turbines in service, as the score's metric
+    takes it (``thrust_spread_kn``; the env's reward takes every turbine's thrust, a parked rotor's too, and after
+    a trip it would pay the search to move the others' thrusts towards the parked one's)."""
+    on, f = state.in_service, state.thrust_n
+    m = np.maximum(on.sum(axis=1), 1)
+    mean = np.where(on, f, 0.0).sum(axis=1) / m
+    spread_kn = np.sqrt(np.where(on, (f - mean[:, None]) ** 2, 0.0).sum(axis=1) / m) * 1e-3
+    term = LOAD_TERMS[0]
+    return -(term.weight / term.step_scale) * spread_kn
 
 
 def _remaining(env: Any) -> int:
