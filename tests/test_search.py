@@ -153,3 +153,23 @@ def test_score_weights_are_the_scores_marginal_rates():
     np.testing.assert_allclose(w, 1.0)
     half = score_weights({**typical, spread.metric: (spread.step_scale - spread.floor) / 2}, rate.step_scale * 40.0 / 41.0)
     np.testing.assert_allclose(half[2], spread.step_scale / ((spread.step_scale - spread.floor) / 2 + spread.floor))
+
+
+def test_the_score_objective_takes_the_spread_over_the_turbines_in_service():
+    """With every turbine in service the search's spread term is the env's reward term to the bit; with one parked
+    it is the std of the others' thrusts, as the score's thrust_spread_kn takes it (the env's reward counts the
+    parked rotor's)."""
+    from types import SimpleNamespace
+
+    from apc_env.envs.episodes import REWARD_INFO_KEYS
+    from baselines.search import spread_term
+
+    env = WakedFarmVectorEnv(3, scenario="val_easy", info_keys=REWARD_INFO_KEYS, **SHORT)
+    env.reset(seed=[1, 2, 3])
+    for _ in range(5):
+        *_, info = env.step(np.zeros((3, env.obs_layout.n_turbines), np.float32))
+        np.testing.assert_array_equal(spread_term(env.state), info["reward_thrust_spread"])
+    thrust = np.array([[4e5, 5e5, 6e5, 0.0]])
+    parked = SimpleNamespace(thrust_n=thrust, in_service=np.array([[True, True, True, False]]))
+    spread, = LOAD_TERMS[:1]
+    np.testing.assert_allclose(spread_term(parked), -(spread.weight / spread.step_scale) * np.std(thrust[0, :3]) * 1e-3)
