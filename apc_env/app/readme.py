@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..safeio import write_atomic
-from .results import floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
+from .results import ceiling_markdown, floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
 __all__ = ["BLOCKS", "FIGURES_DIR", "ON_REQUEST_CSVS", "PAGES", "RESULTS_DIR", "committed_rows", "generate",
            "read_results_csv", "update_pages",
@@ -30,7 +30,7 @@ __all__ = ["BLOCKS", "FIGURES_DIR", "ON_REQUEST_CSVS", "PAGES", "RESULTS_DIR", "
 
 REPO = Path(__file__).resolve().parents[2]
 RESULTS_DIR = REPO / "docs" / "results"
-PAGES = (REPO / "README.md", REPO / "docs" / "leaderboard.md")
+PAGES = (REPO / "README.md", REPO / "docs" / "leaderboard.md", REPO / "docs" / "ceiling.md")
 """The pages that hold generated blocks (a block may stand in several)."""
 _INTS = {"seed"}
 _STRINGS = {"policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash", "score_version",
@@ -129,6 +129,8 @@ BLOCKS: dict[str, Callable[[], str]] = {
     "floors-validation": _lines(floors_markdown, "validation.csv", "validation"),
     "headroom-test": _headroom("leaderboard.csv", "test"),
     "headroom-validation": _headroom("validation.csv", "validation"),
+    "ceiling-test": _lines(ceiling_markdown, "leaderboard.csv", "test"),
+    "ceiling-validation": _lines(ceiling_markdown, "validation.csv", "validation"),
 }
 """README block name -> its generator."""
 

@@ -38,6 +38,7 @@ from ..scoring import GATE_LIMIT_PCT, GATE_METRIC, REFERENCE_POLICY, SCORE_VERSI
 __all__ = [
     "BOOTSTRAP_SAMPLES",
     "CEILING_POLICY",
+    "ceiling_markdown",
     "PARETO_AXES",
     "headroom_markdown",
     "headroom_table",
@@ -377,6 +378,31 @@ def headroom_markdown(rows: Sequence[Mapping[str, Any]], group: str = "test", ba
     header = ["tier", "best non-learned (score)", f"ceiling `{ceiling}` − it", "best agent", "agent − it",
               "agent's share"]
     return _table(header, body, "llrlrr")
+
+
+def ceiling_markdown(rows: Sequence[Mapping[str, Any]], group: str = "test", privileged: Collection[str] = (),
+                     ceiling: str = CEILING_POLICY) -> list[str]:
+    """The ceiling against every non-privileged policy of a group: per tier, the ceiling's score minus the
+    policy's on the same scenario and seed (mean [95 % CI], stratified bootstrap), the closest policy first;
+    with a column that says whether every tier's CI is above zero."""
+    scoped = [r for r in rows if r.get("group") == group and r.get("score") is not None]
+    names = [p for p in dict.fromkeys(r["policy"] for r in scoped) if p != ceiling and p not in privileged]
+    if not any(r["policy"] == ceiling for r in scoped):
+        return []
+    table = {p: paired_table(scoped, group, reference=p).get(ceiling, {}) for p in names}
+    tiers = [t for t in TIERS if any(t in v for v in table.values())]
+    cols = [*tiers, "overall"]
+    order = sorted(names, key=lambda p: (table[p].get("overall", (math.inf,))[0], p))
+    body = []
+    for p in order:
+        cells = [f"`{p}`"]
+        for c in cols:
+            v = table[p].get(c)
+            cells.append("—" if v is None else f"{v[0]:+.1f} [{v[1]:+.1f}, {v[2]:+.1f}]")
+        cells.append("yes" if all(v[1] > 0 for v in table[p].values()) else "**no**")
+        body.append(cells)
+    header = [f"`{ceiling}` minus", *(f"{c} ({group})" if c == "overall" else c for c in cols), "every CI > 0"]
+    return _table(header, body, "l" + "r" * len(cols) + "r")
 
 
 PARETO_AXES: tuple[str, str] = ("tracking_rmse_w", "thrust_spread_kn")
