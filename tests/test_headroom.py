@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 
 from apc_env.app.readme import committed_rows, read_results_csv
-from apc_env.app.results import headroom_markdown, headroom_table, pareto_points, write_results_csv
+from apc_env.app.results import ceiling_markdown, headroom_markdown, headroom_table, pareto_points, write_results_csv
 
 TIERS = {"s_easy": "easy", "s_field": "field"}
 BASELINES = {"ccl_tcl", "teq", "prop", "search"}
@@ -32,6 +32,19 @@ def test_headroom_pairs_the_ceiling_and_the_best_agent_with_the_best_baseline():
         assert e["ceiling"] == pytest.approx((6.0, 6.0, 6.0)) and e["agent_gain"] == pytest.approx((1.5, 1.5, 1.5))
     text = "\n".join(headroom_markdown(rows, "test", BASELINES, privileged={"search"}))
     assert "| easy | `teq` (153.0) | +6.0 [+6.0, +6.0] | `agent_a` | +1.5 [+1.5, +1.5] | 25 % |" in text
+
+
+def test_the_ceiling_table_pairs_it_with_every_non_privileged_policy():
+    """Closest first; a policy the ceiling does not clear in some tier is flagged; the other privileged ones are left out."""
+    rows = _rows({"ccl_tcl": -50.0, "teq": 0.0, "search": 6.0, "agent_a": 1.5, "oracle": 2.0})
+    rows += [{**r, "policy": "close", "score": r["score"] + (7.0 if r["tier"] == "field" else 0.0)}
+             for r in _rows({"search": 6.0})]
+    lines = ceiling_markdown(rows, "test", privileged={"search", "oracle"})
+    body = [line.split(" | ")[0].strip("| `") for line in lines[2:]]
+    assert body == ["close", "agent_a", "teq", "ccl_tcl"]
+    assert lines[2] == "| `close` | +0.0 [+0.0, +0.0] | -7.0 [-7.0, -7.0] | -3.5 [-3.5, -3.5] | **no** |"
+    assert lines[3] == "| `agent_a` | +4.5 [+4.5, +4.5] | +4.5 [+4.5, +4.5] | +4.5 [+4.5, +4.5] | yes |"
+    assert ceiling_markdown(_rows({"teq": 0.0}), "test") == []
 
 
 def test_headroom_without_a_ceiling_or_agents_says_so():
