@@ -372,7 +372,8 @@ def headroom_markdown(rows: Sequence[Mapping[str, Any]], group: str = "test", ba
     body = []
     for e in headroom_table(rows, group, baselines, privileged, ceiling):
         room, gain = e["ceiling"], e["agent_gain"]
-        share = f"{100.0 * gain[0] / room[0]:.0f} %" if room is not None and gain is not None and room[0] > 0 else "—"
+        share = (f"{100.0 * gain[0] / room[0]:.0f} %" if room is not None and gain is not None and room[0] > 0
+                 and gain[0] >= 0 else "—")  # an agent below the best baseline takes no share of the room
         body.append([e["tier"], f"`{e['best']}` ({e['best_score']:.1f})", ci(room),
                      "—" if e["agent"] is None else f"`{e['agent']}`", ci(gain), share])
     header = ["tier", "best non-learned (score)", f"ceiling `{ceiling}` − it", "best agent", "agent − it",
