@@ -52,7 +52,9 @@ nav:
   - Physics:
       - The physics: physics.md
       - The paper's results: paper.md
-  - Speed: speed.md
+  - Speed:
+      - Speed: speed.md
+      - The measurement log: speed-log.md
   - Scale out: scale-out.md
   - Other RL libraries: clients.md
   - Sources: sources.md
