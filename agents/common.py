@@ -18,7 +18,7 @@ from apc_env.safeio import excerpt
 
 from . import limits
 from .features import check_frame_stack, check_obs_features
-from .wrappers import ACTION_MODES, check_action_mode, check_reward_transform
+from .wrappers import ACTION_MODES, check_action_mode, check_env_action_mode, check_reward_transform
 
 EVAL_SEED_MIN = 10_000
 """Evaluation seeds start here; training farms are seeded below it (seed + i < 10,000)."""
@@ -43,9 +43,14 @@ class BaseArgs:
     """keyword overrides of the training scenario(s) (apc_env.scenario.OVERRIDE_KEYS), e.g. {episode_s: 30}"""
     num_envs: int
     """training farms stepping together (ppo-ma: farms, each giving N agent slots)"""
+    env_action_mode: str
+    """demand | shares | shares_ccl: the env's own action mode (gym.make(..., action_mode=...),
+    apc_env/envs/allocation.py): normalised power demands, or one logit per turbine that the env turns into
+    softmax shares of the next set point (plus the CCL correction in shares_ccl); the shares modes take
+    action_mode absolute only. A saved agent's env is built in this mode wherever it is evaluated"""
     action_mode: str
-    """absolute | incremental | residual_uniform | residual_ccl_tcl | residual_prop_ccl | residual_teq_ccl
-    (agents/wrappers.py)"""
+    """the agents' dispatch on top of the env's action: absolute | incremental | residual_<baseline>
+    (residual_teq_ccl, residual_teq_ccl_ff, ... any non-privileged baseline by name; agents/wrappers.py)"""
     residual_scale: float
     """residual modes: the largest correction per turbine; incremental: the largest change per control
     step; as a fraction of P_rated (5 MW)"""
@@ -86,6 +91,7 @@ class BaseArgs:
         """Range checks (the config loader calls this and names the file on error). They read no file: a saved
         model's config is validated by them too, and loading a model reads nothing outside its folder."""
         check_action_mode(self.action_mode)
+        check_env_action_mode(self.env_action_mode, self.action_mode)
         check_obs_features(self.obs_features)
         check_frame_stack(self.frame_stack)
         names = self.scenarios()
@@ -119,8 +125,23 @@ class BaseArgs:
         return [self.scenario] if isinstance(self.scenario, str) else list(self.scenario)
 
     def env_kwargs(self, scenario: str | None = None) -> dict[str, Any]:
-        """Keywords of a training env (env version, scenario, overrides): of ``scenario``, or of the first."""
-        return {"version": env_version(), "scenario": scenario or self.scenarios()[0], **self.scenario_overrides}
+        """Keywords of a training env (env version, action mode, scenario, overrides): of ``scenario``, or of
+        the first."""
+        return {**self.interface_kwargs(), "scenario": scenario or self.scenarios()[0], **self.scenario_overrides}
+
+    def interface_kwargs(self) -> dict[str, Any]:
+        """The env keywords a policy of this config needs wherever it acts (training, evaluation, the
+        leaderboard): the env version and, when not the default, the env's action mode."""
+        return interface_kwargs(self.env_action_mode)
+
+
+def interface_kwargs(env_action_mode: str) -> dict[str, Any]:
+    """``{"version": ..., "action_mode": ...}`` of an agent whose config has ``env_action_mode`` (the action mode
+    left out when it is the default ``demand``, so a demand agent's env keywords are what they always were)."""
+    out: dict[str, Any] = {"version": env_version()}
+    if env_action_mode != "demand":
+        out["action_mode"] = env_action_mode
+    return out
 
 
 def check_net_arch(net_arch: list[int], key: str = "net_arch") -> None:

@@ -64,7 +64,9 @@ def _normalizer(folder: ModelFolder) -> ObsNormalizer | None:
 def policy_info(path: str | Path) -> dict[str, Any]:
     """What a saved agent is and where it can act; checks every file of it (ModelFileError).
 
-    ``{"algo", "action_mode", "n_turbines", "env_id"}``; ``n_turbines`` is None for a
+    ``{"algo", "action_mode", "env_action_mode", "env_kwargs", "n_turbines", "env_id"}``; ``env_kwargs`` are
+    the env keywords the agent must act in (its env version and, for an agent of the allocation modes, the
+    env's ``action_mode``: :meth:`agents.common.BaseArgs.interface_kwargs`); ``n_turbines`` is None for a
     parameter-shared agent (one network per turbine), which acts on any number of turbines
     (a script's ``trained_turbines`` decides, when it has one: per-turbine policies);
     ``env_id`` is the env the agent was trained on (its observation layout).
@@ -76,7 +78,8 @@ def policy_info(path: str | Path) -> dict[str, Any]:
         n_turbines = module.trained_turbines(folder)
     else:
         n_turbines = None if algorithm(folder.algo).shared else folder.action_shape[0]
-    return {"algo": folder.algo, "action_mode": folder.args.action_mode, "n_turbines": n_turbines, "env_id": ENV_ID}
+    return {"algo": folder.algo, "action_mode": folder.args.action_mode, "env_action_mode": folder.args.env_action_mode,
+            "env_kwargs": folder.args.interface_kwargs(), "n_turbines": n_turbines, "env_id": ENV_ID}
 
 
 def load_policy(path: str | Path, layout: ObservationLayout, positions: np.ndarray | None = None,
@@ -87,13 +90,20 @@ def load_policy(path: str | Path, layout: ObservationLayout, positions: np.ndarr
     otherwise); a parameter-shared one on any. ``positions`` ((N, 2),
     :func:`agents.multiagent.turbine_positions`) is needed only by a parameter-shared model
     trained with ``use_positions: true``. ``name`` defaults to the folder's name.
+
+    The policy's ``env_kwargs`` are the env keywords it acts in (:func:`policy_info`), which
+    :func:`apc_env.evaluation.evaluate` reads: an agent trained in the env's ``shares`` mode is
+    evaluated in it.
     """
     folder, network = load_network(path)
     label = name or (folder.path.parent.name if folder.path.name == "model" else folder.path.name)
+    env_kwargs = folder.args.interface_kwargs()
     try:
-        return script(folder.algo).make_policy(folder.args, network, layout, _normalizer(folder),
-                                               positions=positions, name=label)
+        policy = script(folder.algo).make_policy(folder.args, network, layout, _normalizer(folder),
+                                                 positions=positions, name=label)
     except ModelFileError:
         raise
     except ValueError as err:
         raise ValueError(f"{folder.path}: {err}") from None
+    policy.env_kwargs = env_kwargs
+    return policy

@@ -264,10 +264,8 @@ class Run:
         from apc_env.evaluation import evaluate_together
         from apc_env.scoring import score
 
-        from .common import env_version
-
         seeds = list(self.args.eval_seeds)
-        together = evaluate_together(policy_factory, scenarios, seeds, env_kwargs={"version": env_version()})
+        together = evaluate_together(policy_factory, scenarios, seeds, env_kwargs=self.args.interface_kwargs())
         for scenario, results in zip(scenarios, together):
             refs = reference_metrics(scenario, seeds, results[0].meta)
             for r, ref in zip(results, refs):

@@ -1,6 +1,8 @@
 """Action options: absolute or incremental dispatch, or residual dispatch around a reference controller.
 
-``action_mode`` in an agent config selects one:
+``action_mode`` in an agent config selects one (on top of the env's own ``env_action_mode``: the env's
+``demand`` action for all of them; the env's allocation modes ``shares`` / ``shares_ccl``, whose action is
+one logit per turbine, take ``absolute`` only, :func:`check_env_action_mode`):
 
 - ``absolute``: the agent's action is the env's action (normalised power demands,
   demand = (a + 1) / 2 P_rated); the identity.
@@ -14,8 +16,8 @@
   Absolute demands need about 1 kW of precision on a 5 MW range; an increment of at most
   ``residual_scale`` P_rated per step turns the same exploration noise into a small
   random walk around the current dispatch.
-- ``residual_uniform`` / ``residual_ccl_tcl`` / ``residual_prop_ccl`` / ``residual_teq_ccl``:
-  the agent outputs a bounded correction c in [-1, 1]^N, worth ``residual_scale`` * c *
+- ``residual_<baseline>`` (``residual_teq_ccl``, ``residual_teq_ccl_ff``, ... any non-privileged
+  baseline of :mod:`baselines` by its name): the agent outputs a bounded correction c in [-1, 1]^N, worth ``residual_scale`` * c *
   P_rated of power demand per turbine, added to the action that the baseline (from
   :mod:`baselines`) computes from the same observation:
 
@@ -51,14 +53,47 @@ ACTION_MODES: dict[str, str | None] = {
     "residual_teq_ccl": "teq_ccl",
     "residual_teq_ccl_ff": "teq_ccl_ff",
 }
-"""Action mode -> the baseline a residual agent corrects (None: absolute or incremental dispatch)."""
+"""Action mode -> the baseline a residual agent corrects (None: absolute or incremental dispatch). These are
+the modes the shipped configs use; ``residual_<name>`` names any other non-privileged baseline of
+``baselines.BASELINES`` the same way (:func:`check_action_mode`), so a new baseline is a residual base by
+its name alone."""
+RESIDUAL_PREFIX = "residual_"
 
 
 def check_action_mode(mode: str) -> str | None:
-    """The baseline name of an action mode; ValueError for an unknown mode."""
-    if mode not in ACTION_MODES:
-        raise ValueError(f"action_mode: expected one of {', '.join(ACTION_MODES)}, got {mode!r}")
-    return ACTION_MODES[mode]
+    """The baseline name of an action mode (None for ``absolute`` and ``incremental``); ValueError for an
+    unknown mode or a residual on an unknown or privileged baseline."""
+    if mode in ACTION_MODES:
+        return ACTION_MODES[mode]
+    if isinstance(mode, str) and mode.startswith(RESIDUAL_PREFIX):
+        from baselines import BASELINES
+
+        name = mode[len(RESIDUAL_PREFIX):]
+        if name in BASELINES and not getattr(BASELINES[name], "privileged", False):
+            return name
+        known = ", ".join(n for n, c in BASELINES.items() if not getattr(c, "privileged", False))
+        raise ValueError(f"action_mode: {mode!r} is a residual on {name!r}, which is not a non-privileged "
+                         f"baseline (known: {known})")
+    raise ValueError(f"action_mode: expected absolute, incremental or residual_<baseline> "
+                     f"({', '.join(ACTION_MODES)}, ...), got {mode!r}")
+
+
+ENV_ACTION_MODES: tuple[str, ...] = ("demand", "shares", "shares_ccl")
+"""The env's own action modes (``apc_env.envs.allocation.ACTION_MODES``), which a config's ``env_action_mode``
+picks: what the env makes of the action the agent's ``action_mode`` composes. The agents' modes compose power
+demands, so only ``absolute`` runs on top of the shares modes (the network's output is then the logits)."""
+
+
+def check_env_action_mode(env_mode: str, agent_mode: str) -> str:
+    """``env_mode`` if the env has it and the agent's ``action_mode`` composes with it; ValueError otherwise."""
+    from apc_env.envs.allocation import ACTION_MODES as ENV_MODES
+
+    if env_mode not in ENV_MODES:
+        raise ValueError(f"env_action_mode: expected one of {', '.join(ENV_MODES)}, got {env_mode!r}")
+    if env_mode != "demand" and agent_mode != "absolute":
+        raise ValueError(f"env_action_mode {env_mode!r} takes logits, not power demands: action_mode must be "
+                         f"'absolute' (the network's output is the logits), got {agent_mode!r}")
+    return env_mode
 
 
 class Dispatch:

@@ -105,9 +105,23 @@ def test_config_is_strict(tmp_path):
     bad[ENV_ID]["n_steps"] = "256"
     with pytest.raises(ValueError, match="n_steps: expected an integer"):
         load_config(_write(tmp_path, bad), Args)
+    for mode, message in (("residual_nope", "residual on 'nope'"), ("residual_oracle", "non-privileged"),
+                          ("relative", "expected absolute, incremental or residual_<baseline>")):
+        bad = copy.deepcopy(base)
+        bad[ENV_ID]["action_mode"] = mode
+        with pytest.raises(ValueError, match=message):
+            load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
-    bad[ENV_ID]["action_mode"] = "residual_ccl"
-    with pytest.raises(ValueError, match="action_mode"):
+    bad[ENV_ID]["env_action_mode"] = "logits"
+    with pytest.raises(ValueError, match="env_action_mode: expected one of demand, shares, shares_ccl"):
+        load_config(_write(tmp_path, bad), Args)
+    bad = copy.deepcopy(base)
+    bad[ENV_ID]["env_action_mode"] = "shares"  # the residual composes demands, not logits
+    with pytest.raises(ValueError, match="env_action_mode 'shares' takes logits.*action_mode must be 'absolute'"):
+        load_config(_write(tmp_path, bad), Args)
+    bad = copy.deepcopy(base)
+    del bad[ENV_ID]["env_action_mode"]
+    with pytest.raises(ValueError, match="missing key 'env_action_mode'"):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     bad[ENV_ID]["eval_seeds"] = [3]
@@ -318,7 +332,8 @@ def test_ppo_trains_saves_and_reloads(ppo_run):
     for path in (run, model):
         again = evaluate(str(path), _val(), [10000, 10001])
         assert _mean_score(again) == pytest.approx(float(rows[-1]["score"]), rel=1e-9)
-    assert policy_info(model) == {"algo": "ppo", "action_mode": "residual_teq_ccl", "n_turbines": 9, "env_id": ENV_ID}
+    assert policy_info(model) == {"algo": "ppo", "action_mode": "residual_teq_ccl", "env_action_mode": "demand",
+                                  "env_kwargs": {"version": 1}, "n_turbines": 9, "env_id": ENV_ID}
     layout_4x2 = gym.make(ENV_ID, scenario="test_easy_4x2").unwrapped.obs_layout
     with pytest.raises(ValueError, match="trained on 9 turbines"):
         load_policy(model, layout_4x2)
@@ -646,6 +661,52 @@ def test_ars_trains_and_acts_on_any_layout(tmp_path):
     assert policy_info(model)["n_turbines"] is None
     four_by_two = load_scenario("test_easy_4x2", episode_s=40.0, eval_start_s=30.0, signal_start_s=10.0)
     assert np.isfinite(evaluate(str(model), four_by_two, [0])[0].metrics["tracking_rmse_pct"])
+
+
+def test_residual_on_any_baseline_by_name():
+    """``residual_<name>`` takes any non-privileged baseline of the registry, not only the listed ones."""
+    from agents.wrappers import ACTION_MODES, check_action_mode
+    from baselines import BASELINES
+
+    for name, cls in BASELINES.items():
+        if not getattr(cls, "privileged", False):
+            assert check_action_mode(f"residual_{name}") == name
+    assert check_action_mode("residual_teq_ccl_ff") == ACTION_MODES["residual_teq_ccl_ff"]
+
+
+class _ZeroLogits:
+    """Zero logits in the env's shares_ccl mode: the uniform split of the set point plus the CCL correction."""
+
+    name = "zero_logits"
+    env_kwargs = {"action_mode": "shares_ccl"}
+
+    def __init__(self, layout):
+        self.n = layout.n_turbines
+
+    def predict(self, obs, state=None, episode_start=None, deterministic=True):
+        return np.zeros((len(obs), self.n), np.float32), None
+
+
+def test_ars_on_the_env_shares_mode_is_evaluated_in_it(tmp_path):
+    """An agent of the env's shares_ccl mode trains, evaluates and loads in that mode through the one
+    evaluation path: its first evaluation is zero logits' (the network starts at zero), the loaded model
+    carries the env keywords, and the CLI's spec builds its env in that mode."""
+    from apc_env.app.specs import parse_spec
+
+    config = _tiny("ars", tmp_path, env_action_mode="shares_ccl", action_mode="absolute", net_arch=[])
+    model = train("ars", config, tmp_path / "run", progress=False)
+    rows = _rows(model.parent)
+    zero = evaluate(_ZeroLogits, _val(), [10000, 10001])
+    assert _mean_score(zero) == pytest.approx(float(rows[0]["score"]), rel=1e-12)
+    assert float(rows[-1]["score"]) != float(rows[0]["score"])  # it moved
+    res = evaluate(str(model), _val(), [10000, 10001])  # by path: the env is made in shares_ccl
+    assert _mean_score(res) == pytest.approx(float(rows[-1]["score"]), rel=1e-9)
+    assert policy_info(model)["env_kwargs"] == {"version": 1, "action_mode": "shares_ccl"}
+    assert parse_spec(str(model)).env_kwargs == {"version": 1, "action_mode": "shares_ccl"}
+    layout = gym.make(ENV_ID, scenario=_val()).unwrapped.obs_layout
+    assert load_policy(model, layout).env_kwargs == {"version": 1, "action_mode": "shares_ccl"}
+    demand = evaluate(load_policy(model, layout), _val(), [10000, 10001], env_kwargs={"action_mode": "demand"})
+    assert _mean_score(demand) != pytest.approx(_mean_score(res), rel=1e-6)  # the mode matters
 
 
 def test_ars_batched_network_equals_each_parameter_vector():

@@ -62,14 +62,12 @@ class PolicySpec:
 
     @property
     def env_kwargs(self) -> dict[str, Any]:
-        """Keywords the evaluation env needs for this policy: an agent's env version."""
+        """Keywords the evaluation env needs for this policy: an agent's env version and action mode."""
         if self.path is None:
             return {"privileged": True} if self.privileged else {}
         from agents.loading import policy_info
 
-        from ..envs.registration import env_version
-
-        return {"version": env_version(policy_info(self.path)["env_id"])}
+        return dict(policy_info(self.path)["env_kwargs"])
 
     def __call__(self, layout: Any) -> Any:
         if self.baseline is not None:

@@ -8,6 +8,7 @@ apc_env/WakedFarm-v1:
   scenario: [train_3x3_short, train_field]
   scenario_overrides: {}
   num_envs: 16
+  env_action_mode: demand
   action_mode: residual_teq_ccl
   residual_scale: 0.02
   obs_features: tracking

@@ -8,6 +8,7 @@ apc_env/WakedFarm-v1:
   scenario: train_3x3_short
   scenario_overrides: {episode_s: 30.0, signal_start_s: 5.0, eval_start_s: 5.0}
   num_envs: 2
+  env_action_mode: demand
   action_mode: residual_teq_ccl
   residual_scale: 0.02
   obs_features: tracking
