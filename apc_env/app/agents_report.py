@@ -24,6 +24,23 @@ configuration is a folder of runs, one per training seed: ``models/NAME/seed1``,
     over scenarios of agent - baseline per run, bootstrap CI). A configuration is compared
     only on the scenarios it can act on (a 9-turbine single-agent policy: the 3 x 3 ones).
 
+``python -m apc_env.app.agents_report efficiency models/NAME ... --table DIR/efficiency.md``
+    the sample-efficiency table: per configuration, the farm steps and the wall time (the
+    runs' ``wall_s``: this machine's, evaluations included) at which each training seed's
+    validation score first reached 100, 125 and 150, their IQM over the seeds and its
+    stratified-bootstrap 95 % CI. Resolution: the evaluation interval (the first evaluation at
+    or above the level). A seed that never reached a level within its budget counts at its
+    budget, and the entry is then a lower bound, marked ``>=``, with how many seeds reached it.
+
+``python -m apc_env.app.agents_report compare RESULTS.csv ... --agent NAME --base teq_ccl_ff``
+    the paired comparison of a configuration's runs (the policies ``NAME_seed*`` of the
+    leaderboards' results) with a baseline on the same scenarios and episode seeds, per tier
+    and overall: the mean of agent minus baseline over runs x episodes, its 95 % CI by the
+    stratified bootstrap (the paired differences resampled within each scenario), and, given
+    the rows of a ceiling policy (``--ceiling search``), the fraction of the baseline's gap to
+    the ceiling that the agent closes per tier (agent minus baseline over ceiling minus
+    baseline, both means over the same scenarios and seeds).
+
 ``rliable.library`` (its bootstrap) imports ``arch``, which fails to import with the
 installed pandas (``TypeError: deprecate_kwarg()``); when it does, :func:`interval` uses
 the same stratified resampling (rliable's ``StratifiedBootstrap``: runs drawn with
@@ -359,6 +376,149 @@ def test_markdown(agg: dict[str, Any], seeds: Sequence[int], where: str = "Held-
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------- sample efficiency
+
+LEVEL_THRESHOLDS = (100.0, 125.0, 150.0)
+"""The validation scores whose farm steps and wall time the efficiency table reports (100: ``ccl_tcl``)."""
+
+
+def first_reach(curve: list[dict[str, float]], level: float) -> tuple[float, float] | None:
+    """``(env_steps, wall_s)`` of the first evaluation whose score is at or above ``level``, or None."""
+    for row in curve:
+        if row["score"] >= level:
+            return row["env_steps"], row["wall_s"]
+    return None
+
+
+def censored_iqm(values: Sequence[float | None], budgets: Sequence[float]) -> dict[str, Any]:
+    """IQM over seeds and its stratified-bootstrap 95 % CI of values where None (not reached) counts as the
+    seed's budget (then a lower bound: ``censored``)."""
+    filled = np.array([[b if v is None else v] for v, b in zip(values, budgets)], dtype=float)
+    point, lo, hi = interval(iqm, filled)
+    reached = sum(v is not None for v in values)
+    return {"iqm": point, "low": lo, "high": hi, "reached": reached, "runs": len(values),
+            "censored": reached < len(values)}
+
+
+def efficiency(configs: Sequence[Path], labels: Sequence[str] | None = None,
+               levels: Sequence[float] = LEVEL_THRESHOLDS) -> dict[str, dict[str, Any]]:
+    """Per configuration: the runs' budgets and, per level, the steps and wall time to reach it (see the module
+    docstring) per seed and aggregated."""
+    out: dict[str, dict[str, Any]] = {}
+    for k, cfg in enumerate(configs):
+        runs = runs_of(cfg)
+        curves_ = [read_curve(r) for r in runs]
+        budget_steps = [c[-1]["env_steps"] for c in curves_]
+        budget_wall = [c[-1]["wall_s"] for c in curves_]
+        entry: dict[str, Any] = {"seeds": [run_config(r).seed for r in runs], "budget_steps": budget_steps,
+                                 "budget_wall_s": budget_wall, "final": [c[-1]["score"] for c in curves_],
+                                 "best": [max(row["score"] for row in c) for c in curves_], "levels": {}}
+        for level in levels:
+            hits = [first_reach(c, level) for c in curves_]
+            steps = [None if h is None else h[0] for h in hits]
+            wall = [None if h is None else h[1] for h in hits]
+            entry["levels"][f"{level:g}"] = {"steps": steps, "wall_s": wall,
+                                             "steps_iqm": censored_iqm(steps, budget_steps),
+                                             "wall_iqm": censored_iqm(wall, budget_wall)}
+        out[labels[k] if labels else Path(cfg).name] = entry
+    return out
+
+
+def efficiency_markdown(data: dict[str, dict[str, Any]]) -> str:
+    def fmt(e: dict[str, Any], scale: float, unit: str, digits: int) -> str:
+        if e["reached"] == 0:
+            return "not reached"
+        mark = ">= " if e["censored"] else ""
+        text = f"{mark}{e['iqm'] / scale:.{digits}f} [{e['low'] / scale:.{digits}f}, {e['high'] / scale:.{digits}f}]{unit}"
+        return text + (f" ({e['reached']}/{e['runs']} seeds)" if e["censored"] else "")
+
+    levels = list(next(iter(data.values()))["levels"])
+    head = "| configuration | seeds | budget (farm steps) | " + " | ".join(
+        f"farm steps to {lv} (M) | wall time to {lv} (min)" for lv in levels) + " | final score per seed |"
+    lines = [head, "|" + "---|" * (4 + 2 * len(levels))]
+    for label, d in data.items():
+        cells = [label, str(len(d["seeds"])), f"{max(d['budget_steps']):,.0f}"]
+        for lv in levels:
+            e = d["levels"][lv]
+            cells += [fmt(e["steps_iqm"], 1e6, "", 2), fmt(e["wall_iqm"], 60.0, "", 1)]
+        cells.append(", ".join(f"{v:.1f}" for v in d["final"]))
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+# ---------------------------------------------------------------------------- paired comparison per tier
+
+def read_rows(*results_csv: Path) -> dict[tuple[str, str, int], dict[str, Any]]:
+    """``{(policy, scenario, seed): {"score", "tier", "group"}}`` of leaderboards' results.csv (the first file's
+    row of a repeated key is kept; the scores of a repeat must agree as in :func:`score_table`)."""
+    out: dict[tuple[str, str, int], dict[str, Any]] = {}
+    for path in results_csv:
+        with Path(path).open() as f:
+            for r in csv.DictReader(f):
+                key = (r["policy"], r["scenario"], int(r["seed"]))
+                if key in out:
+                    if not math.isclose(out[key]["score"], float(r["score"]), rel_tol=1e-9, abs_tol=1e-12):
+                        raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {out[key]['score']}")
+                    continue
+                out[key] = {"score": float(r["score"]), "tier": r["tier"], "group": r["group"]}
+    return out
+
+
+def paired_by_tier(rows: dict[tuple[str, str, int], dict[str, Any]], agents: Sequence[str], base: str,
+                   ceiling: str | None = None, group: str = "test") -> dict[str, dict[str, Any]]:
+    """Per tier and ``overall``: agent minus ``base`` on the same scenario and episode seed over every run of
+    ``agents`` (mean, stratified-bootstrap 95 % CI: differences resampled within each scenario), the
+    scenarios and episodes it covers, and with ``ceiling`` the ceiling minus ``base`` (same episodes) and the
+    fraction of that gap the agents close."""
+    scenarios = sorted({s for (p, s, _), r in rows.items() if p == base and r["group"] == group})
+    tiers: dict[str, list[str]] = {}
+    for sc in scenarios:
+        tier = next(r["tier"] for (p, s, _), r in rows.items() if p == base and s == sc)
+        tiers.setdefault(tier, []).append(sc)
+    tiers["overall"] = scenarios
+    out: dict[str, dict[str, Any]] = {}
+    for tier, names in tiers.items():
+        columns, ceil, used = [], [], []
+        for sc in names:
+            seeds = sorted(seed for (p, s, seed) in rows if p == base and s == sc)
+            if not all((a, sc, seed) in rows for a in agents for seed in seeds):
+                continue  # a policy that cannot act there (a single-agent policy on another layout)
+            columns.append([rows[(a, sc, seed)]["score"] - rows[(base, sc, seed)]["score"]
+                            for a in agents for seed in seeds])
+            used.append(sc)
+            if ceiling is not None:
+                ceil.extend(rows[(ceiling, sc, seed)]["score"] - rows[(base, sc, seed)]["score"] for seed in seeds)
+        if not columns:
+            continue
+        d = np.array(columns).T  # (runs x seeds, scenarios): rows resampled within each scenario
+        point, lo, hi = interval(np.mean, d)
+        entry = {"scenarios": used, "episodes": int(d.size), "diff": [point, lo, hi],
+                 "positive_fraction": float(np.mean(d > 0))}
+        if ceiling is not None:
+            gap = float(np.mean(ceil))
+            entry["ceiling_minus_base"] = gap
+            entry["gap_closed"] = point / gap if gap > 0 else float("nan")
+        out[tier] = entry
+    return out
+
+
+def paired_markdown(data: dict[str, dict[str, Any]], agent: str, base: str, ceiling: str | None) -> str:
+    head = f"| tier | scenarios | episodes | {agent} minus {base} [95 % CI] | share of episodes above |"
+    sep = "|---|---|---|---|---|"
+    if ceiling is not None:
+        head += f" {ceiling} minus {base} | fraction of the gap closed |"
+        sep += "---|---|"
+    lines = [head, sep]
+    for tier, e in data.items():
+        d = e["diff"]
+        line = (f"| {tier} | {len(e['scenarios'])} | {e['episodes']} | {d[0]:+.2f} [{d[1]:+.2f}, {d[2]:+.2f}] | "
+                f"{e['positive_fraction']:.2f} |")
+        if ceiling is not None:
+            line += f" {e['ceiling_minus_base']:+.2f} | {e['gap_closed']:.3f} |"
+        lines.append(line)
+    return "\n".join(lines) + "\n"
+
+
 # ---------------------------------------------------------------------------- command line
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -381,7 +541,42 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--part", choices=("baselines", "agents", "aggregate"), default=None,
                    help="run only this part (default: the baselines if not yet run, the agents, then the aggregate)")
     p.add_argument("--summary", type=Path, default=None, help="also write the markdown table here")
+    p = sub.add_parser("efficiency", help="farm steps and wall time to reach validation levels (IQM, CIs)")
+    p.add_argument("configs", nargs="+", type=Path, help="configuration folders of runs (or single runs)")
+    p.add_argument("--labels", nargs="*", default=None)
+    p.add_argument("--levels", type=float, nargs="+", default=list(LEVEL_THRESHOLDS))
+    p.add_argument("--table", type=Path, default=None, help="also write the markdown table here")
+    p.add_argument("--json", type=Path, default=None, help="also write the numbers here")
+    p = sub.add_parser("compare", help="a configuration minus a baseline per tier, paired on the episodes")
+    p.add_argument("results", nargs="+", type=Path, help="leaderboards' results.csv")
+    p.add_argument("--agent", required=True, help="the configuration: its runs are the policies NAME_seed*")
+    p.add_argument("--base", default="teq_ccl_ff", help="the baseline (default teq_ccl_ff)")
+    p.add_argument("--ceiling", default=None, help="a ceiling policy of the results (e.g. search)")
+    p.add_argument("--group", default="test", help="the scenarios' group (default test)")
+    p.add_argument("--table", type=Path, default=None, help="also write the markdown table here")
     ns = parser.parse_args(argv)
+    if ns.command == "efficiency":
+        data = efficiency(ns.configs, ns.labels, ns.levels)
+        text = efficiency_markdown(data)
+        print(text)
+        if ns.table:
+            write_atomic(ns.table, text)
+        if ns.json:
+            write_atomic(ns.json, json.dumps(data, indent=1) + "\n")
+        return
+    if ns.command == "compare":
+        rows = read_rows(*ns.results)
+        agents = sorted({p for (p, _, _) in rows if p.startswith(f"{ns.agent}_seed")})
+        if not agents:
+            parser.error(f"--agent {ns.agent}: no policy {ns.agent}_seed* in the results")
+        data = paired_by_tier(rows, agents, ns.base, ns.ceiling, ns.group)
+        text = (f"{', '.join(agents)} against {ns.base}, {ns.group} scenarios; 95 % CIs: stratified bootstrap of the "
+                f"paired differences within scenarios, {REPS} resamples ({bootstrap_backend()}).\n\n"
+                + paired_markdown(data, ns.agent, ns.base, ns.ceiling))
+        print(text)
+        if ns.table:
+            write_atomic(ns.table, text)
+        return
     if ns.command == "curves":
         data = curves(ns.configs, ns.labels)
         levels = baseline_levels(ns.configs, ns.levels)
