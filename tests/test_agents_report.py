@@ -76,3 +76,18 @@ def test_paired_by_tier_differences_and_gap_closed(tmp_path):
     assert field["diff"] == pytest.approx([-1.0, -1.0, -1.0]) and field["positive_fraction"] == 0.0
     assert overall["diff"][0] == pytest.approx((3.0 * 2 - 1.0) / 3)
     assert "| easy | 2 | 16 | +3.00" in rep.paired_markdown(out, "ag", "base", "ceil")
+
+
+def test_shifted_conditions_pair_policies_on_the_same_episodes():
+    from apc_env.scenario import load_scenario  # noqa: F401 - the overrides are the scenario's
+
+    cond = rep.parse_condition(["val_easy", "episode_s=20.0", "eval_start_s=5.0", "signal_start_s=2.0",
+                                "wind_speed_m_s=17.5"])
+    assert cond == ("val_easy", {"episode_s": 20.0, "eval_start_s": 5.0, "signal_start_s": 2.0, "wind_speed_m_s": 17.5})
+    with pytest.raises(ValueError, match="expected KEY=VALUE"):
+        rep.parse_condition(["val_easy", "wind"])
+    rows = rep.shifted(["teq_ccl_ff", "teq_ccl"], [cond], [0, 1], base="teq_ccl")
+    d = rows[0]["diff"]["teq_ccl_ff"]
+    s = rows[0]["scores"]
+    assert d[0] == pytest.approx(np.mean(np.array(s["teq_ccl_ff"]) - np.array(s["teq_ccl"])))
+    assert "wind_speed_m_s = 17.5" in rep.shifted_markdown(rows, "teq_ccl")

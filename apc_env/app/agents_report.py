@@ -41,6 +41,10 @@ configuration is a folder of runs, one per training seed: ``models/NAME/seed1``,
     the ceiling that the agent closes per tier (agent minus baseline over ceiling minus
     baseline, both means over the same scenarios and seeds).
 
+``python -m apc_env.app.agents_report shifted POLICY ... --condition SCENARIO KEY=VALUE ... --base teq_ccl_ff``
+    policies on conditions outside their training scenarios (a scenario with overrides: another
+    wind speed, direction or turbulence), each minus the baseline on the same episodes.
+
 ``rliable.library`` (its bootstrap) imports ``arch``, which fails to import with the
 installed pandas (``TypeError: deprecate_kwarg()``); when it does, :func:`interval` uses
 the same stratified resampling (rliable's ``StratifiedBootstrap``: runs drawn with
@@ -519,6 +523,56 @@ def paired_markdown(data: dict[str, dict[str, Any]], agent: str, base: str, ceil
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------- conditions outside training
+
+def parse_condition(words: Sequence[str]) -> tuple[str, dict[str, Any]]:
+    """``(scenario, overrides)`` of ``["test_easy_fast", "wind_speed_m_s=18", ...]`` (values read as YAML)."""
+    import yaml
+
+    if not words:
+        raise ValueError("--condition: give a scenario and optional KEY=VALUE overrides")
+    overrides = {}
+    for w in words[1:]:
+        key, sep, value = w.partition("=")
+        if not sep or not key:
+            raise ValueError(f"--condition {' '.join(words)}: expected KEY=VALUE, got {w!r}")
+        overrides[key] = yaml.safe_load(value)
+    return words[0], overrides
+
+
+def shifted(policies: Sequence[str], conditions: Sequence[tuple[str, dict[str, Any]]], seeds: Sequence[int],
+            base: str) -> list[dict[str, Any]]:
+    """Every policy's primary score on each condition (a scenario with overrides, e.g. a wind speed outside
+    the training range) and episode seed, through the one evaluation path, and each policy minus ``base`` on
+    the same episodes (mean over the seeds, bootstrap 95 % CI over them)."""
+    from apc_env.app.specs import evaluate, parse_spec
+    from apc_env.scenario import load_scenario
+
+    out = []
+    for name, overrides in conditions:
+        sc = load_scenario(name, **overrides)
+        scores = {p: np.array([r.metrics["score"] for r in evaluate(parse_spec(p), sc, list(seeds))])
+                  for p in [base, *[q for q in policies if q != base]]}
+        row = {"scenario": name, "overrides": overrides, "scores": {p: v.tolist() for p, v in scores.items()}, "diff": {}}
+        for p, v in scores.items():
+            if p != base:
+                row["diff"][p] = list(interval(np.mean, (v - scores[base])[:, None]))
+        out.append(row)
+    return out
+
+
+def shifted_markdown(rows: list[dict[str, Any]], base: str) -> str:
+    policies = list(rows[0]["diff"])
+    lines = ["| condition | " + f"{base} | " + " | ".join(f"{p} minus {base} [95 % CI]" for p in policies) + " |",
+             "|---|---|" + "---|" * len(policies)]
+    for r in rows:
+        cond = r["scenario"] + ("".join(f", {k} = {v}" for k, v in r["overrides"].items()))
+        cells = [cond, f"{np.mean(r['scores'][base]):.1f}"]
+        cells += [f"{d[0]:+.1f} [{d[1]:+.1f}, {d[2]:+.1f}]" for d in (r["diff"][p] for p in policies)]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 # ---------------------------------------------------------------------------- command line
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -554,7 +608,29 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--ceiling", default=None, help="a ceiling policy of the results (e.g. search)")
     p.add_argument("--group", default="test", help="the scenarios' group (default test)")
     p.add_argument("--table", type=Path, default=None, help="also write the markdown table here")
+    p = sub.add_parser("shifted", help="policies against a baseline on conditions outside the training scenarios")
+    p.add_argument("policies", nargs="+", help="baselines' names or agents' paths (NAME=PATH)")
+    p.add_argument("--condition", nargs="+", action="append", required=True, metavar="SCENARIO [KEY=VALUE ...]",
+                   help="a scenario and overrides (repeatable), e.g. --condition test_easy_fast wind_speed_m_s=18")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--base", default="teq_ccl_ff")
+    p.add_argument("--table", type=Path, default=None)
+    p.add_argument("--json", type=Path, default=None)
     ns = parser.parse_args(argv)
+    if ns.command == "shifted":
+        try:
+            conditions = [parse_condition(c) for c in ns.condition]
+        except ValueError as err:
+            parser.error(str(err))
+        rows = shifted(ns.policies, conditions, ns.seeds, ns.base)
+        text = (f"Episode seeds {', '.join(map(str, ns.seeds))}; 95 % CIs: bootstrap over the seeds of the paired "
+                f"differences ({bootstrap_backend()}).\n\n" + shifted_markdown(rows, ns.base))
+        print(text)
+        if ns.table:
+            write_atomic(ns.table, text)
+        if ns.json:
+            write_atomic(ns.json, json.dumps(rows, indent=1) + "\n")
+        return
     if ns.command == "efficiency":
         data = efficiency(ns.configs, ns.labels, ns.levels)
         text = efficiency_markdown(data)
