@@ -45,9 +45,19 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
     return path
 
 
-PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216, "ars": 3_328_000}
+PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216, "ars": 3_328_000, "ars_shares": 832_000}
 """A shipped configuration's first rollout and update (ppo: 64 farms x 64 steps; ppo-ma: 64 farms x 9 agents x 16;
-ars: one iteration, 64 perturbed networks x 4 episodes of each of its three scenarios)."""
+ars: one iteration, 64 perturbed networks x 4 episodes of each of its three scenarios; ars_shares: one iteration,
+32 perturbed maps x 2 episodes of each)."""
+PREFIX_CONFIGS = {"ars_shares": ("ars", "ars_shares.yaml")}
+"""A prefix that is not its algorithm's shipped config: name -> (algorithm, config in configs/agents)."""
+
+
+def prefix_config(name: str) -> tuple[str, str]:
+    """(algorithm, config file) of a prefix of :data:`PREFIX_STEPS`."""
+    return PREFIX_CONFIGS[name] if name in PREFIX_CONFIGS else (name, algorithm(name).config)
+
+
 PREFIX_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_prefix.npz"
 """Every tensor of the network after the prefix (``algo/name``), recorded by ``python tests/_tiny.py prefix``."""
 PREFIX_ATOL = 1e-5
@@ -56,19 +66,20 @@ different CPUs (its AVX-512 and scalar kernels on one machine gave networks up t
 1-ULP action differences), while the prefix's update moves weights by about 1e-3."""
 
 
-def prefix_tensors(algo: str, tmp_path: Path) -> dict[str, np.ndarray]:
-    """Train the shipped config of ``algo`` from its seed for ``PREFIX_STEPS[algo]`` steps (one tiny
-    evaluation: evaluations do not touch the training's generators); the network's tensors."""
+def prefix_tensors(name: str, tmp_path: Path) -> dict[str, np.ndarray]:
+    """Train the shipped config of ``name`` (:func:`prefix_config`) from its seed for ``PREFIX_STEPS[name]`` steps
+    (one tiny evaluation: evaluations do not touch the training's generators); the network's tensors."""
     from safetensors.numpy import load_file
 
     from agents.train import train
 
-    data = yaml.safe_load((agents_config_dir() / algorithm(algo).config).read_text())
-    data[ENV_ID].update(total_timesteps=PREFIX_STEPS[algo], eval_scenarios=["val_easy"], eval_overrides=dict(SHORT),
+    algo, config = prefix_config(name)
+    data = yaml.safe_load((agents_config_dir() / config).read_text())
+    data[ENV_ID].update(total_timesteps=PREFIX_STEPS[name], eval_scenarios=["val_easy"], eval_overrides=dict(SHORT),
                         eval_seeds=[10000], eval_every=10**9, checkpoint_every=10**9)
-    path = tmp_path / f"{algo}_prefix.yaml"
+    path = tmp_path / f"{name}_prefix.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
-    model = train(algo, path, tmp_path / f"{algo}_prefix", progress=False)
+    model = train(algo, path, tmp_path / f"{name}_prefix", progress=False)
     return dict(sorted(load_file(model / "policy.safetensors").items()))
 
 

@@ -590,7 +590,7 @@ def test_ppo_ma_with_positions_needs_them(tmp_path):
     assert action.shape == (3, 9)
 
 
-@pytest.mark.parametrize("algo", ["ppo", "ppo-ma", "ars"])
+@pytest.mark.parametrize("algo", ["ppo", "ppo-ma", "ars", "ars_shares"])
 def test_retraining_a_shipped_config_reproduces_its_prefix(algo, tmp_path):
     """The shipped config, trained from its seed for its first rollout and update, gives the recorded network (the
     same code continues to the full budget; CI runs the prefix): to the bit on one machine, within ``PREFIX_ATOL``

@@ -1,12 +1,14 @@
 # Augmented random search from scratch on the env's allocation action (agents/ars.py; Mania et al. 2018, V2-t):
 # no baseline inside the action. The env runs in its shares_ccl mode (apc_env/envs/allocation.py): the action is
 # one logit per turbine, the env splits the next set point plus the paper's CCL correction by their softmax,
-# capped at each turbine's estimated available power. One linear map shared by every turbine, from its 31
-# `relative` features (its own measurements, the farm's, and its thrust, available power, power, wind estimate,
-# pitch and rotor speed minus the farm mean), outputs its logit; it starts at zero (the uniform split) and learns
-# the balancing from the env's default reward alone. An iteration runs 2 x 16 perturbed maps on 6 episodes each
-# (two per training scenario, the same seeds for all): 832,000 farm steps. Timesteps count farm control steps
-# (0.1 s each). Every field of agents.ars.Args is required; see its docstrings.
+# capped at each turbine's estimated available power. One tanh network (16 units, 529 weights) shared by every
+# turbine, from its 31 `relative` features (its own measurements, the farm's, and its thrust, available power,
+# power, wind estimate, pitch and rotor speed minus the farm mean), outputs its logit; its output layer starts at
+# zero (the uniform split), and it learns the balancing from the env's default reward alone. (A linear map, 32
+# weights, learned faster at first and then stalled near 131 on validation: models/README.md.) An iteration runs
+# 2 x 16 perturbed networks on 6 episodes each (two per training scenario, the same seeds for all): 832,000 farm
+# steps. Timesteps count farm control steps (0.1 s each). Every field of agents.ars.Args is required; see its
+# docstrings.
 version: 1
 algo: ars
 apc_env/WakedFarm-v1:
@@ -27,7 +29,7 @@ apc_env/WakedFarm-v1:
   norm_obs: true
   norm_reward: false
   clip_obs: 10.0
-  net_arch: []
+  net_arch: [16]
   eval_scenarios: [val_easy, val_ccl_saturates, val_tcl_saturates, val_field]
   eval_overrides: {}
   eval_seeds: [10000, 10001, 10002]

@@ -31,7 +31,7 @@ apc_env/WakedFarm-v1:
   eval_every: 524288
   checkpoint_every: 1048576
   keep_checkpoints: 1
-  learning_rate: 0.0001
+  learning_rate: 0.00003
   n_steps: 64
   batch_size: 2048
   n_epochs: 5
@@ -41,5 +41,5 @@ apc_env/WakedFarm-v1:
   ent_coef: 0.0
   vf_coef: 0.5
   max_grad_norm: 0.5
-  log_std_init: -1.0
+  log_std_init: -2.0
   target_kl: null
