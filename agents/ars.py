@@ -51,6 +51,11 @@ from .common import EVAL_SEED_MIN, BaseArgs, mlp_parameters
 from .normalization import NORM_EPSILON, ObsNormalizer, merge_moments, observation_stats
 from .ppo_ma import eval_policy, make_policy  # the shared network acts for each turbine as ppo-ma's does
 
+FINAL_MODELS = ("last", "best_validation")
+"""What a run's model/ holds at the end (Args.final_model)."""
+BEST_DIR = "best_model"
+"""The model folder of the best evaluation so far in a run folder (final_model: best_validation)."""
+
 __all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy",
            "parameter_count"]
 """The script protocol of agents.algos."""
@@ -70,6 +75,11 @@ class Args(BaseArgs):
     acts on normalised features, so one scale fits every input)"""
     use_positions: bool
     """give each turbine its (row, column) position features (as ppo-ma); false zeroes them"""
+    final_model: str
+    """last | best_validation: the network the run's model/ holds at the end, the last iteration's, or the one of
+    the periodic evaluation with the highest validation score (the earliest of equal ones; kept in best_model/
+    as it is found): random search steps as far near an optimum as away from it, so its validation score drifts
+    after its peak, and the selection uses the validation scenarios only"""
 
     def validate(self) -> None:
         super().validate()
@@ -83,6 +93,8 @@ class Args(BaseArgs):
         for key in ("step_size", "noise_std"):
             if getattr(self, key) <= 0:
                 raise ValueError(f"{key}: must be > 0, got {getattr(self, key)}")
+        if self.final_model not in FINAL_MODELS:
+            raise ValueError(f"final_model: expected one of {', '.join(FINAL_MODELS)}, got {self.final_model!r}")
 
     def steps_per_iteration(self) -> int:
         """Farm steps of one iteration: 2 n_directions policies x the episodes of every scenario."""
@@ -374,11 +386,14 @@ def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool =
         trainer.restore(checkpoint)
         print(f"resuming {run.dir} from {checkpoint.path.name} (step {trainer.num_timesteps})")
     build = eval_policy(args)
+    best = _Best(run.dir, trainer.num_timesteps if checkpoint is not None else -1)
 
     def evaluate() -> None:
         trainer.network.set_training_mode(False)
-        run.evaluate_at(trainer.num_timesteps,
-                        lambda layout, sc: build(trainer.network, layout, trainer.normalizer(), sc))
+        row = run.evaluate_at(trainer.num_timesteps,
+                              lambda layout, sc: build(trainer.network, layout, trainer.normalizer(), sc))
+        if args.final_model == "best_validation":
+            best.offer(row, trainer)
 
     per_iteration = args.steps_per_iteration()
     every, ckpt_every = args.eval_every, args.checkpoint_every
@@ -422,10 +437,58 @@ def main(args: Args, out_dir: str | Path, resume: bool = False, progress: bool =
         evaluate()
     if last_ckpt != trainer.num_timesteps:
         run.save_checkpoint(trainer, writer=trainer.save_checkpoint)
-    trainer.save_model(final)
+    if args.final_model == "best_validation":
+        best.install(final)
+    else:
+        trainer.save_model(final)
     _write_timing(run, trainer, sim_s)
     trainer.close()
     return final
+
+
+class _Best:
+    """The best evaluation of a run so far (``final_model: best_validation``): its network in ``best_model/``
+    (written whole, then renamed) and its step and score in ``best_model/best.json``. On a resume from step S,
+    a best found after S (evaluated after the checkpoint, then interrupted) is dropped: the evaluations.csv
+    rows after S are dropped too, and training from S evaluates those steps again."""
+
+    def __init__(self, run_dir: Path, resumed_step: int) -> None:
+        import json
+        import shutil
+
+        self.dir = run_dir / BEST_DIR
+        self.step, self.score = -1, -np.inf
+        meta = self.dir / "best.json"
+        if resumed_step >= 0 and meta.is_file():
+            saved = json.loads(meta.read_text())
+            if int(saved["step"]) <= resumed_step:
+                self.step, self.score = int(saved["step"]), float(saved["score"])
+        if self.step < 0:
+            shutil.rmtree(self.dir, ignore_errors=True)
+
+    def offer(self, row: dict[str, Any], trainer: Trainer) -> None:
+        """Keep the network now if its evaluation ``row`` beats the best so far."""
+        import json
+        import shutil
+
+        if not float(row["score"]) > self.score:
+            return
+        tmp = self.dir.with_name(f".tmp_{BEST_DIR}")
+        shutil.rmtree(tmp, ignore_errors=True)
+        trainer.save_model(tmp)
+        (tmp / "best.json").write_text(json.dumps({"step": int(row["step"]), "score": float(row["score"])}) + "\n")
+        shutil.rmtree(self.dir, ignore_errors=True)
+        tmp.rename(self.dir)
+        self.step, self.score = int(row["step"]), float(row["score"])
+
+    def install(self, final: Path) -> None:
+        """The best network as the run's model folder (``final``; best.json stays in best_model/)."""
+        import shutil
+
+        if self.step < 0:
+            raise RuntimeError(f"final_model best_validation: {self.dir} holds no evaluated network")
+        shutil.rmtree(final, ignore_errors=True)
+        shutil.copytree(self.dir, final, ignore=shutil.ignore_patterns("best.json"))
 
 
 def _write_timing(run: Any, trainer: Trainer, iterate_s: float) -> None:

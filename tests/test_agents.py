@@ -693,14 +693,18 @@ def test_ars_on_the_env_shares_mode_is_evaluated_in_it(tmp_path):
     carries the env keywords, and the CLI's spec builds its env in that mode."""
     from apc_env.app.specs import parse_spec
 
-    config = _tiny("ars", tmp_path, env_action_mode="shares_ccl", action_mode="absolute", net_arch=[])
+    config = _tiny("ars", tmp_path, env_action_mode="shares_ccl", action_mode="absolute", net_arch=[],
+                   final_model="best_validation", step_size=0.2)
     model = train("ars", config, tmp_path / "run", progress=False)
     rows = _rows(model.parent)
     zero = evaluate(_ZeroLogits, _val(), [10000, 10001])
     assert _mean_score(zero) == pytest.approx(float(rows[0]["score"]), rel=1e-12)
-    assert float(rows[-1]["score"]) != float(rows[0]["score"])  # it moved
+    scores = [float(r["score"]) for r in rows]
+    assert len(set(scores)) == len(scores)  # it moved
     res = evaluate(str(model), _val(), [10000, 10001])  # by path: the env is made in shares_ccl
-    assert _mean_score(res) == pytest.approx(float(rows[-1]["score"]), rel=1e-9)
+    assert _mean_score(res) == pytest.approx(max(scores), rel=1e-9)  # final_model: the best evaluation's network
+    best = json.loads((model.parent / "best_model" / "best.json").read_text())
+    assert best["score"] == max(scores) and best["step"] == int(rows[scores.index(max(scores))]["step"])
     assert policy_info(model)["env_kwargs"] == {"version": 1, "action_mode": "shares_ccl"}
     assert parse_spec(str(model)).env_kwargs == {"version": 1, "action_mode": "shares_ccl"}
     layout = gym.make(ENV_ID, scenario=_val()).unwrapped.obs_layout

@@ -40,3 +40,4 @@ apc_env/WakedFarm-v1:
   step_size: 0.01
   noise_std: 0.03
   use_positions: false
+  final_model: best_validation

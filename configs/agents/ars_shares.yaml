@@ -13,7 +13,7 @@ version: 1
 algo: ars
 apc_env/WakedFarm-v1:
   seed: 1
-  total_timesteps: 16640000
+  total_timesteps: 9984000
   torch_threads: 1
   torch_deterministic: true
   scenario: [train_3x3_short, train_waked, train_field]
@@ -38,6 +38,7 @@ apc_env/WakedFarm-v1:
   keep_checkpoints: 1
   n_directions: 16
   top_directions: 8
-  step_size: 0.02
+  step_size: 0.01
   noise_std: 0.03
   use_positions: false
+  final_model: best_validation
