@@ -159,6 +159,19 @@ def read_curve(run: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(f)]
 
 
+def model_row(run: Path) -> dict[str, float]:
+    """The evaluation of the network a run's model/ holds: the row at its ``num_timesteps`` (model.json), which
+    is the last row unless the run kept its best evaluation's network (ARS ``final_model: best_validation``)."""
+    curve = read_curve(run)
+    meta = run / "model" / "model.json"
+    if meta.is_file():
+        step = json.loads(meta.read_text()).get("num_timesteps")
+        rows = [r for r in curve if int(r["step"]) == step]
+        if rows:
+            return rows[-1]
+    return curve[-1]
+
+
 def run_config(run: Path) -> Any:
     from agents.config import read_run_config
 
@@ -198,14 +211,15 @@ def baseline_levels(configs: Sequence[Path], cache: Path) -> dict[str, float]:
 
 
 def validation_aggregate(configs: Sequence[Path], cache: Path) -> dict[str, Any]:
-    """:func:`aggregate` of the runs' **final** evaluations on the validation scenarios (the last row of
-    each ``evaluations.csv``, its ``score:<scenario>`` columns), against the baselines on the same episodes."""
+    """:func:`aggregate` of the evaluations on the validation scenarios of the networks the runs keep (the last
+    row of each ``evaluations.csv``, or the selected one: :func:`model_row`; its ``score:<scenario>`` columns),
+    against the baselines on the same episodes."""
     table: dict[str, dict[str, float]] = {b: dict(v) for b, v in baseline_scores(configs, cache).items()}
     names: dict[str, list[str]] = {}
     for cfg in configs:
         names[Path(cfg).name] = []
         for run in runs_of(cfg):
-            final = read_curve(run)[-1]
+            final = model_row(run)
             name = f"{Path(cfg).name}_seed{run_config(run).seed}"
             table[name] = {k.split(":", 1)[1]: v for k, v in final.items() if k.startswith("score:")}
             names[Path(cfg).name].append(name)
@@ -662,8 +676,8 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(text)
         agg = validation_aggregate(ns.configs, ns.levels)
         seeds = run_config(runs_of(ns.configs[0])[0]).eval_seeds
-        text += "\n" + test_markdown(agg, seeds, "Validation scenarios, the final evaluation of each run")
-        print(test_markdown(agg, seeds, "Validation scenarios, the final evaluation of each run"))
+        text += "\n" + test_markdown(agg, seeds, "Validation scenarios, the evaluation of the network each run keeps (its last, or its selected one)")
+        print(test_markdown(agg, seeds, "Validation scenarios, the evaluation of the network each run keeps (its last, or its selected one)"))
         if ns.table:
             write_atomic(ns.table, text)
     else:
