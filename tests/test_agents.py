@@ -84,6 +84,17 @@ def test_shipped_configs_load(algo):
     assert name == algo and args.total_timesteps > 0
 
 
+@pytest.mark.parametrize("path", sorted(agents_config_dir().glob("*.yaml")), ids=lambda p: p.name)
+def test_every_agent_config_loads(path):
+    """Every config in configs/agents, the shipped ones and the from-scratch and reference ones, loads strictly."""
+    from agents.config import load_agent_config
+
+    algo, args = load_agent_config(path)
+    assert algo in ALGORITHMS and args.total_timesteps > 0
+    if args.env_action_mode != "demand":
+        assert args.action_mode == "absolute" and args.env_kwargs()["action_mode"] == args.env_action_mode
+
+
 def _write(tmp_path, data) -> Path:
     path = tmp_path / "c.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
