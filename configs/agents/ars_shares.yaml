@@ -4,11 +4,13 @@
 # capped at each turbine's estimated available power. One tanh network (16 units, 529 weights) shared by every
 # turbine, from its 31 `relative` features (its own measurements, the farm's, and its thrust, available power,
 # power, wind estimate, pitch and rotor speed minus the farm mean), outputs its logit; its output layer starts at
-# zero (the uniform split), and it learns the balancing from the env's default reward alone. (A linear map, 32
-# weights, learned faster at first and then stalled near 131 on validation: models/README.md.) An iteration runs
-# 2 x 16 perturbed networks on 6 episodes each (two per training scenario, the same seeds for all): 832,000 farm
-# steps. Timesteps count farm control steps (0.1 s each). Every field of agents.ars.Args is required; see its
-# docstrings.
+# zero (the uniform split), and it learns the balancing from the env's default reward alone. Step 0.01, and the
+# model kept is the best evaluation on validation: at step 0.02 the network reached 137.4 at 3.3 M farm steps
+# and fell to 122.3 at 5.0 M (seed 1). A linear map (32 weights, step 0.02) went 127.7, 129.3, 128.9, 130.9 and
+# 139.4 at 1.7 to 8.3 M (one seed, stopped there; models/README.md); the network was chosen over it before its
+# last evaluation was read. An iteration runs 2 x 16 perturbed networks on 6 episodes each (two per training
+# scenario, the same seeds for all): 832,000 farm steps. Timesteps count farm control steps (0.1 s each). Every
+# field of agents.ars.Args is required; see its docstrings.
 version: 1
 algo: ars
 apc_env/WakedFarm-v1:
