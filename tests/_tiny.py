@@ -48,7 +48,7 @@ def tiny_config(algo: str, tmp_path: Path, name: str | None = None, **changes) -
 PREFIX_STEPS = {"ppo": 4096, "ppo-ma": 9216, "ars": 3_328_000, "ars_shares": 832_000}
 """A shipped configuration's first rollout and update (ppo: 64 farms x 64 steps; ppo-ma: 64 farms x 9 agents x 16;
 ars: one iteration, 64 perturbed networks x 4 episodes of each of its three scenarios; ars_shares: one iteration,
-32 perturbed maps x 2 episodes of each)."""
+32 perturbed networks x 2 episodes of each of its three scenarios)."""
 PREFIX_CONFIGS = {"ars_shares": ("ars", "ars_shares.yaml")}
 """A prefix that is not its algorithm's shipped config: name -> (algorithm, config in configs/agents)."""
 

@@ -91,3 +91,16 @@ def test_shifted_conditions_pair_policies_on_the_same_episodes():
     s = rows[0]["scores"]
     assert d[0] == pytest.approx(np.mean(np.array(s["teq_ccl_ff"]) - np.array(s["teq_ccl"])))
     assert "wind_speed_m_s = 17.5" in rep.shifted_markdown(rows, "teq_ccl")
+
+
+def test_feedback_residual_is_the_gain_times_the_thrust_deviation():
+    """Zero gain asks for nothing; the residual scales with the gain on the first step (same observations)."""
+    from apc_env.scenario import load_scenario
+
+    sc = load_scenario("val_easy", episode_s=3.0, eval_start_s=1.0, signal_start_s=1.0)
+    zero = rep.feedback_residual(0.0, [sc], [10000])
+    assert np.all(zero[sc] == 0.0)
+    a, b = rep.feedback_residual(10.0, [sc], [10000]), rep.feedback_residual(20.0, [sc], [10000])
+    n = 9  # the first step's turbines: the same observation for both gains
+    np.testing.assert_allclose(b[sc][:n], 2.0 * a[sc][:n], rtol=1e-12)
+    assert "| 10 |" in rep.feedback_residual_markdown({10.0: {"val_easy": a[sc]}})

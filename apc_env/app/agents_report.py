@@ -45,6 +45,10 @@ configuration is a folder of runs, one per training seed: ``models/NAME/seed1``,
     policies on conditions outside their training scenarios (a scenario with overrides: another
     wind speed, direction or turbulence), each minus the baseline on the same episodes.
 
+``python -m apc_env.app.agents_report feedback-residual --gains 20 40``
+    the correction a residual agent needs room for to act as a fixed thrust feedback on
+    ``teq_ccl_ff`` (its size per turbine and step on the validation scenarios).
+
 ``rliable.library`` (its bootstrap) imports ``arch``, which fails to import with the
 installed pandas (``TypeError: deprecate_kwarg()``); when it does, :func:`interval` uses
 the same stratified resampling (rliable's ``StratifiedBootstrap``: runs drawn with
@@ -587,6 +591,54 @@ def shifted_markdown(rows: list[dict[str, Any]], base: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------- the residual a thrust feedback asks for
+
+def feedback_residual(gain_w_per_n: float, scenarios: Sequence[str], seeds: Sequence[int],
+                      base: str = "teq_ccl_ff") -> dict[str, np.ndarray]:
+    """``{scenario: |residual| (W) of every turbine in service and step}`` of ``base`` plus a fixed zero-sum thrust
+    feedback, demand_i = base_i + g (mean F - F_i) on the measured thrusts F of the turbines in service, run in
+    closed loop on ``scenarios`` x ``seeds``: the correction a residual agent needs room for to act as that
+    feedback (the feedback unbounded, its demands clipped to [0, P_rated] by the env)."""
+    from apc_env.evaluation import evaluate_together
+    from baselines import make_baseline
+
+    seen: dict[str, list[np.ndarray]] = {s: [] for s in scenarios}
+    n = len(seeds)
+
+    class Feedback:
+        name = f"{base}_feedback"
+
+        def __init__(self, layout: Any) -> None:
+            self.base = make_baseline(base, layout)
+            self.layout = layout
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            action, state = self.base.predict(obs, state=state, episode_start=episode_start, deterministic=True)
+            m = self.layout.decode(obs)
+            on = m["in_service"] > 0.5
+            thrust = m["thrust_n"]
+            mean = np.where(on, thrust, 0.0).sum(axis=1, keepdims=True) / np.maximum(on.sum(axis=1, keepdims=True), 1)
+            residual = np.where(on, gain_w_per_n * (mean - thrust), 0.0)
+            for j, sc in enumerate(scenarios):
+                part = residual[j * n:(j + 1) * n]
+                seen[sc].append(np.abs(part[on[j * n:(j + 1) * n]]))
+            return np.clip(action + 2.0 * residual / self.layout.rated_power_w, -1.0, 1.0).astype(np.float32), state
+
+    evaluate_together(Feedback, list(scenarios), list(seeds))
+    return {sc: np.concatenate(v) for sc, v in seen.items()}
+
+
+def feedback_residual_markdown(data: dict[float, dict[str, np.ndarray]]) -> str:
+    lines = ["| gain (W/N) | scenario | median (kW) | 95th percentile (kW) | 99th percentile (kW) | max (kW) | "
+             "share above 100 kW |", "|---|---|---|---|---|---|---|"]
+    for gain, per in data.items():
+        for sc, v in per.items():
+            p50, p95, p99 = np.percentile(v, [50, 95, 99]) / 1e3
+            lines.append(f"| {gain:g} | {sc} | {p50:.0f} | {p95:.0f} | {p99:.0f} | {v.max() / 1e3:.0f} | "
+                         f"{np.mean(v > 1e5):.2f} |")
+    return "\n".join(lines) + "\n"
+
+
 # ---------------------------------------------------------------------------- command line
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -630,7 +682,21 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--base", default="teq_ccl_ff")
     p.add_argument("--table", type=Path, default=None)
     p.add_argument("--json", type=Path, default=None)
+    p = sub.add_parser("feedback-residual", help="the residual a fixed thrust feedback on a baseline asks for")
+    p.add_argument("--gains", type=float, nargs="+", default=[20.0, 40.0], help="feedback gains, W/N")
+    p.add_argument("--scenarios", nargs="+", default=["val_easy", "val_ccl_saturates", "val_tcl_saturates", "val_field"])
+    p.add_argument("--seeds", type=int, nargs="+", default=[10000, 10001, 10002])
+    p.add_argument("--base", default="teq_ccl_ff")
+    p.add_argument("--table", type=Path, default=None)
     ns = parser.parse_args(argv)
+    if ns.command == "feedback-residual":
+        data = {g: feedback_residual(g, ns.scenarios, ns.seeds, ns.base) for g in ns.gains}
+        text = (f"|residual| of {ns.base} plus a fixed thrust feedback g (mean F - F_i), every turbine in service and "
+                f"control step, seeds {', '.join(map(str, ns.seeds))}.\n\n" + feedback_residual_markdown(data))
+        print(text)
+        if ns.table:
+            write_atomic(ns.table, text)
+        return
     if ns.command == "shifted":
         try:
             conditions = [parse_condition(c) for c in ns.condition]
