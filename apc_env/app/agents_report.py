@@ -433,7 +433,7 @@ def efficiency(configs: Sequence[Path], labels: Sequence[str] | None = None,
         budget_steps = [c[-1]["env_steps"] for c in curves_]
         budget_wall = [c[-1]["wall_s"] for c in curves_]
         entry: dict[str, Any] = {"seeds": [run_config(r).seed for r in runs], "budget_steps": budget_steps,
-                                 "budget_wall_s": budget_wall, "final": [c[-1]["score"] for c in curves_],
+                                 "budget_wall_s": budget_wall, "final": [model_row(r)["score"] for r in runs],
                                  "best": [max(row["score"] for row in c) for c in curves_], "levels": {}}
         for level in levels:
             hits = [first_reach(c, level) for c in curves_]
@@ -456,7 +456,7 @@ def efficiency_markdown(data: dict[str, dict[str, Any]]) -> str:
 
     levels = list(next(iter(data.values()))["levels"])
     head = "| configuration | seeds | budget (farm steps) | " + " | ".join(
-        f"farm steps to {lv} (M) | wall time to {lv} (min)" for lv in levels) + " | final score per seed |"
+        f"farm steps to {lv} (M) | wall time to {lv} (min)" for lv in levels) + " | the kept network's score per seed |"
     lines = [head, "|" + "---|" * (4 + 2 * len(levels))]
     for label, d in data.items():
         cells = [label, str(len(d["seeds"])), f"{max(d['budget_steps']):,.0f}"]
@@ -639,6 +639,57 @@ def feedback_residual_markdown(data: dict[float, dict[str, np.ndarray]]) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ---------------------------------------------------------------------------- the test set, batched
+
+def batched_test_rows(specs: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int],
+                      reference_rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Leaderboard rows (``policy, scenario, seed``, provenance, ``score`` and the metrics) of agents on
+    ``scenarios`` x ``seeds``: each agent runs the scenarios of one layout and episode length as one batch
+    (:func:`apc_env.evaluation.evaluate_together`, its network on blocks of one scenario's seeds: the runs of
+    evaluating each scenario alone, bitwise), in the env keywords it carries; scored against
+    ``reference_rows``, the reference's (``ccl_tcl``) leaderboard rows on the same episodes (the committed
+    ``docs/results/leaderboard.csv``'s, or a fresh leaderboard's). One policy call per control step for a
+    whole group is what makes this affordable on a loaded machine: the leaderboard steps each
+    (policy, scenario) pair apart."""
+    from apc_env.app.results import add_scores
+    from apc_env.app.specs import parse_spec
+    from apc_env.evaluation import evaluate_together
+    from apc_env.scenario import load_scenario
+    from apc_env.scoring import REFERENCE_POLICY
+
+    from agents.runner import batch_groups
+
+    loaded = {name: load_scenario(name) for name in scenarios}
+    ref = [dict(r) for r in reference_rows if r["policy"] == REFERENCE_POLICY and r["scenario"] in loaded
+           and int(r["seed"]) in set(seeds)]
+    missing = {(n, s) for n in scenarios for s in seeds} - {(r["scenario"], int(r["seed"])) for r in ref}
+    if missing:
+        raise ValueError(f"reference rows: no {REFERENCE_POLICY} run of {sorted(missing)[0]}")
+    rows: list[dict[str, Any]] = []
+    for spec in specs:
+        ps = parse_spec(spec)
+
+        def factory(layout: Any, ps: Any = ps) -> Any:
+            policy = ps(layout)
+            if hasattr(policy, "block_farms"):
+                policy.block_farms = len(seeds)
+            return policy
+
+        factory.__name__ = ps.name
+        factory.env_kwargs = ps.env_kwargs
+        for group in batch_groups(list(loaded), list(loaded.values())):
+            together = evaluate_together(factory, [loaded[n] for n in group], list(seeds))
+            for name, results in zip(group, together):
+                for r in results:
+                    rows.append({"policy": ps.name, "scenario": name, "seed": r.seed, **r.meta, **r.metrics})
+    for r in ref:
+        for k, v in r.items():
+            if k not in ("policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash",
+                         "score_version", "backend", "numba_version"):
+                r[k] = int(v) if k == "seed" else float(v)
+    return [r for r in add_scores([*ref, *rows]) if r["policy"] != REFERENCE_POLICY]
+
+
 # ---------------------------------------------------------------------------- command line
 
 def main(argv: Sequence[str] | None = None) -> None:
@@ -688,7 +739,24 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--seeds", type=int, nargs="+", default=[10000, 10001, 10002])
     p.add_argument("--base", default="teq_ccl_ff")
     p.add_argument("--table", type=Path, default=None)
+    p = sub.add_parser("test-batched", help="agents on the test scenarios, one batch per layout, scored against "
+                                             "committed reference rows")
+    p.add_argument("agents", nargs="+", help="agents' paths (NAME=PATH)")
+    p.add_argument("--reference", type=Path, default=Path("docs/results/leaderboard.csv"),
+                   help="leaderboard rows holding the reference's runs (default: the committed leaderboard)")
+    p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
+    p.add_argument("--scenarios", nargs="+", default=None, help="default: every test scenario")
+    p.add_argument("--out", type=Path, required=True, help="results.csv to write")
     ns = parser.parse_args(argv)
+    if ns.command == "test-batched":
+        from apc_env.app.results import write_results_csv
+
+        with ns.reference.open() as f:
+            reference = list(csv.DictReader(f))
+        rows = batched_test_rows(ns.agents, ns.scenarios or test_scenarios(), ns.seeds, reference)
+        write_results_csv(rows, ns.out)
+        print(f"{ns.out}: {len(rows)} runs")
+        return
     if ns.command == "feedback-residual":
         data = {g: feedback_residual(g, ns.scenarios, ns.seeds, ns.base) for g in ns.gains}
         text = (f"|residual| of {ns.base} plus a fixed thrust feedback g (mean F - F_i), every turbine in service and "

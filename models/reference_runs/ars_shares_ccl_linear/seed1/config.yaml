@@ -30,3 +30,4 @@ apc_env/WakedFarm-v1:
   step_size: 0.02
   noise_std: 0.03
   use_positions: false
+  final_model: last
