@@ -104,3 +104,25 @@ def test_feedback_residual_is_the_gain_times_the_thrust_deviation():
     n = 9  # the first step's turbines: the same observation for both gains
     np.testing.assert_allclose(b[sc][:n], 2.0 * a[sc][:n], rtol=1e-12)
     assert "| 10 |" in rep.feedback_residual_markdown({10.0: {"val_easy": a[sc]}})
+
+
+def test_batched_test_rows_score_as_evaluate_does(tmp_path):
+    """The batched test path scores a policy as evaluate does on the same episodes, against the reference's rows."""
+    from apc_env.app.specs import evaluate
+    from apc_env.evaluation import evaluate as evaluate_policy
+    from apc_env.scenario import scenarios_dir
+    from baselines import make_baseline
+
+    data = yaml.safe_load((scenarios_dir() / "test_ccl_4x2.yaml").read_text())
+    data.update(name="tiny_4x2", episode_s=20.0, eval_start_s=5.0)
+    data["reference"]["signal_start_s"] = 2.0
+    path = tmp_path / "tiny_4x2.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    ref = [{"policy": "ccl_tcl", "scenario": "tiny_4x2", "seed": r.seed, **r.meta, **r.metrics}
+           for r in evaluate_policy(lambda layout: make_baseline("ccl_tcl", layout), str(path), [0, 1])]
+    ref = [{k: (repr(v) if isinstance(v, float) else v) for k, v in r.items() if not isinstance(v, list)} for r in ref]
+    rows = rep.batched_test_rows(["teq_ccl"], [str(path)], [0, 1], ref)
+    direct = evaluate("teq_ccl", str(path), [0, 1])
+    assert [r["seed"] for r in rows] == [0, 1]
+    for row, r in zip(rows, direct):
+        assert row["score"] == pytest.approx(r.metrics["score"], rel=1e-12)

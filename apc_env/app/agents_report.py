@@ -659,10 +659,10 @@ def batched_test_rows(specs: Sequence[str], scenarios: Sequence[str], seeds: Seq
 
     from agents.runner import batch_groups
 
-    loaded = {name: load_scenario(name) for name in scenarios}
+    loaded = {sc.name: sc for sc in (load_scenario(name) for name in scenarios)}
     ref = [dict(r) for r in reference_rows if r["policy"] == REFERENCE_POLICY and r["scenario"] in loaded
            and int(r["seed"]) in set(seeds)]
-    missing = {(n, s) for n in scenarios for s in seeds} - {(r["scenario"], int(r["seed"])) for r in ref}
+    missing = {(n, s) for n in loaded for s in seeds} - {(r["scenario"], int(r["seed"])) for r in ref}
     if missing:
         raise ValueError(f"reference rows: no {REFERENCE_POLICY} run of {sorted(missing)[0]}")
     rows: list[dict[str, Any]] = []
@@ -686,7 +686,7 @@ def batched_test_rows(specs: Sequence[str], scenarios: Sequence[str], seeds: Seq
         for k, v in r.items():
             if k not in ("policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash",
                          "score_version", "backend", "numba_version"):
-                r[k] = int(v) if k == "seed" else float(v)
+                r[k] = int(v) if k == "seed" else None if v in (None, "") else float(v)
     return [r for r in add_scores([*ref, *rows]) if r["policy"] != REFERENCE_POLICY]
 
 
