@@ -79,7 +79,7 @@ def test_paired_by_tier_differences_and_gap_closed(tmp_path):
 
 
 def test_shifted_conditions_pair_policies_on_the_same_episodes():
-    from apc_env.scenario import load_scenario  # noqa: F401 - the overrides are the scenario's
+    from apc_env.scenario import load_scenario
 
     cond = rep.parse_condition(["val_easy", "episode_s=20.0", "eval_start_s=5.0", "signal_start_s=2.0",
                                 "wind_speed_m_s=17.5"])
@@ -91,6 +91,10 @@ def test_shifted_conditions_pair_policies_on_the_same_episodes():
     s = rows[0]["scores"]
     assert d[0] == pytest.approx(np.mean(np.array(s["teq_ccl_ff"]) - np.array(s["teq_ccl"])))
     assert "wind_speed_m_s = 17.5" in rep.shifted_markdown(rows, "teq_ccl")
+    from apc_env.app.specs import evaluate
+
+    direct = evaluate("teq_ccl_ff", load_scenario(cond[0], **cond[1]), [0, 1])  # the batched runs are evaluate's
+    assert s["teq_ccl_ff"] == pytest.approx([r.metrics["score"] for r in direct], rel=1e-12)
 
 
 def test_feedback_residual_is_the_gain_times_the_thrust_deviation():

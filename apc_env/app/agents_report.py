@@ -561,20 +561,47 @@ def parse_condition(words: Sequence[str]) -> tuple[str, dict[str, Any]]:
 def shifted(policies: Sequence[str], conditions: Sequence[tuple[str, dict[str, Any]]], seeds: Sequence[int],
             base: str) -> list[dict[str, Any]]:
     """Every policy's primary score on each condition (a scenario with overrides, e.g. a wind speed outside
-    the training range) and episode seed, through the one evaluation path, and each policy minus ``base`` on
-    the same episodes (mean over the seeds, bootstrap 95 % CI over them)."""
-    from apc_env.app.specs import evaluate, parse_spec
+    the training range) and episode seed, and each policy minus ``base`` on the same episodes (mean over the
+    seeds, bootstrap 95 % CI over them). Each policy runs the conditions of one layout and episode length as
+    one batch (:func:`apc_env.evaluation.evaluate_together`, its network on blocks of one condition's seeds),
+    in the env keywords it carries; the reference ``ccl_tcl`` likewise, in the default env."""
+    from apc_env.app.specs import parse_spec
+    from apc_env.evaluation import evaluate_together
     from apc_env.scenario import load_scenario
+    from apc_env.scoring import REFERENCE_POLICY, Anchor, score
 
+    from agents.runner import batch_groups
+
+    scs = [load_scenario(name, **overrides) for name, overrides in conditions]
+    keys = list(range(len(scs)))
+
+    def run(spec: str) -> list[np.ndarray | list[dict[str, Any]]]:
+        ps = parse_spec(spec)
+
+        def factory(layout: Any) -> Any:
+            policy = ps(layout)
+            if hasattr(policy, "block_farms"):
+                policy.block_farms = len(seeds)
+            return policy
+
+        factory.__name__ = ps.name
+        factory.env_kwargs = ps.env_kwargs
+        out: list[Any] = [None] * len(scs)
+        for group in batch_groups(keys, scs):
+            for k, results in zip(group, evaluate_together(factory, [scs[k] for k in group], list(seeds))):
+                out[k] = [r.metrics for r in results]
+        return out
+
+    anchors = [Anchor.from_runs(m) for m in run(REFERENCE_POLICY)]
+    scores = {p: [np.array([score(m, a) for m in ms]) for ms, a in zip(run(p), anchors)]
+              for p in [base, *[q for q in policies if q != base]]}
     out = []
-    for name, overrides in conditions:
-        sc = load_scenario(name, **overrides)
-        scores = {p: np.array([r.metrics["score"] for r in evaluate(parse_spec(p), sc, list(seeds))])
-                  for p in [base, *[q for q in policies if q != base]]}
-        row = {"scenario": name, "overrides": overrides, "scores": {p: v.tolist() for p, v in scores.items()}, "diff": {}}
+    for k, (name, overrides) in enumerate(conditions):
+        row = {"scenario": name, "overrides": overrides, "scores": {p: v[k].tolist() for p, v in scores.items()},
+               "diff": {}}
         for p, v in scores.items():
             if p != base:
-                row["diff"][p] = list(interval(np.mean, (v - scores[base])[:, None]))
+                row["diff"][p] = list(interval(np.mean, (v[k] - scores[base][k])[:, None]))
         out.append(row)
     return out
 
