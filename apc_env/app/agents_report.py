@@ -70,9 +70,9 @@ import numpy as np
 
 from ..safeio import atomic_output, write_atomic
 
-NON_LEARNED = ("ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
+NON_LEARNED = ("ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff", "teq_ccl_aw", "teq_tfb")
 """The non-privileged, non-learned baselines an agent must beat (the best of them on the test set)."""
-LEVELS = ("uniform", "ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff")
+LEVELS = ("uniform", "ccl_tcl", "prop_ccl", "teq_ccl", "teq_ccl_ff", "ccl_tcl_ff", "teq_ccl_aw", "teq_tfb")
 """Baselines drawn as levels in the learning curves."""
 REPS = 5000
 """Bootstrap resamples."""
@@ -255,7 +255,8 @@ def plot_curves(data: dict[str, dict[str, Any]], levels: dict[str, float], out: 
 
     fig, (ax, zoom) = plt.subplots(1, 2, figsize=(12, 4.6), dpi=110)
     styles = {"uniform": ("tab:gray", "--"), "ccl_tcl": ("black", ":"), "prop_ccl": ("tab:olive", "-."),
-              "teq_ccl": ("tab:red", "--"), "teq_ccl_ff": ("tab:brown", "-"), "ccl_tcl_ff": ("tab:purple", ":")}
+              "teq_ccl": ("tab:red", "--"), "teq_ccl_ff": ("tab:brown", "-"), "ccl_tcl_ff": ("tab:purple", ":"),
+              "teq_ccl_aw": ("tab:pink", "--"), "teq_tfb": ("tab:green", "-")}
     for a in (ax, zoom):
         for label, d in data.items():
             x = np.asarray(d["env_steps"]) / 1e6
@@ -356,17 +357,18 @@ def aggregate(table: dict[str, dict[str, float]], names: dict[str, list[str]]) -
     def matrix(policies: list[str], tasks: list[str]) -> np.ndarray:
         return np.array([[table[p][t] for t in tasks] for p in policies])
 
-    for b in NON_LEARNED:
+    baselines = [b for b in NON_LEARNED if b in table]  # results written before a baseline existed lack it
+    for b in baselines:
         m = matrix([b], tasks_all)
         out["baselines"][b] = {"iqm": iqm(m), "mean": float(m.mean()), "tasks": len(tasks_all)}
     for cfg, policies in names.items():
         tasks = [t for t in tasks_all if all(t in table[p] for p in policies)]
         agent = matrix(policies, tasks)
-        base = {b: matrix([b], tasks) for b in NON_LEARNED}
-        best = max(NON_LEARNED, key=lambda b: iqm(base[b]))
+        base = {b: matrix([b], tasks) for b in baselines}
+        best = max(baselines, key=lambda b: iqm(base[b]))
         entry = {"runs": len(policies), "tasks": tasks, "iqm": interval(iqm, agent), "mean": interval(np.mean, agent),
                  "best_baseline": best, "per_task_mean": dict(zip(tasks, agent.mean(axis=0).tolist())),
-                 "baselines_on_these_tasks": {b: {"iqm": iqm(base[b]), "mean": float(base[b].mean())} for b in NON_LEARNED}}
+                 "baselines_on_these_tasks": {b: {"iqm": iqm(base[b]), "mean": float(base[b].mean())} for b in baselines}}
         for b in ("ccl_tcl", best):
             entry[f"poi_vs_{b}"] = interval(probability_of_improvement, agent, base[b])
             entry[f"diff_vs_{b}"] = interval(mean_difference, agent - base[b])
