@@ -139,7 +139,8 @@ def test_labelled_agents(tiny_yaml, tmp_path, monkeypatch):
 
     fake = types.ModuleType("agents.loading")
     fake.load_policy = lambda path, layout: make_baseline("ccl", layout)  # stands in for a trained model
-    fake.policy_info = lambda path: {"algo": "ppo-ma", "action_mode": "absolute", "n_turbines": None, "env_id": ENV_ID}
+    fake.policy_info = lambda path: {"algo": "ppo-ma", "action_mode": "absolute", "env_action_mode": "demand",
+                                     "env_kwargs": {"version": 1}, "n_turbines": None, "env_id": ENV_ID}
     monkeypatch.setitem(sys.modules, "agents.loading", fake)
     a, b = tmp_path / "x" / "run" / "model", tmp_path / "y" / "run" / "model"
     for p in (a, b):
