@@ -560,6 +560,22 @@ def parse_condition(words: Sequence[str]) -> tuple[str, dict[str, Any]]:
     return words[0], overrides
 
 
+def _blocked_factory(ps: Any, n_seeds: int) -> Any:
+    """A factory of ``ps``'s policy for :func:`evaluate_together` whose network acts in blocks of one
+    scenario's seeds (``block_farms``), as the leaderboard's runs do, carrying the spec's name and env
+    keywords."""
+
+    def factory(layout: Any) -> Any:
+        policy = ps(layout)
+        if hasattr(policy, "block_farms"):
+            policy.block_farms = n_seeds
+        return policy
+
+    factory.__name__ = ps.name
+    factory.env_kwargs = ps.env_kwargs
+    return factory
+
+
 def shifted(policies: Sequence[str], conditions: Sequence[tuple[str, dict[str, Any]]], seeds: Sequence[int],
             base: str) -> list[dict[str, Any]]:
     """Every policy's primary score on each condition (a scenario with overrides, e.g. a wind speed outside
@@ -578,16 +594,7 @@ def shifted(policies: Sequence[str], conditions: Sequence[tuple[str, dict[str, A
     keys = list(range(len(scs)))
 
     def run(spec: str) -> list[np.ndarray | list[dict[str, Any]]]:
-        ps = parse_spec(spec)
-
-        def factory(layout: Any) -> Any:
-            policy = ps(layout)
-            if hasattr(policy, "block_farms"):
-                policy.block_farms = len(seeds)
-            return policy
-
-        factory.__name__ = ps.name
-        factory.env_kwargs = ps.env_kwargs
+        factory = _blocked_factory(parse_spec(spec), len(seeds))
         out: list[Any] = [None] * len(scs)
         for group in batch_groups(keys, scs):
             for k, results in zip(group, evaluate_together(factory, [scs[k] for k in group], list(seeds))):
@@ -696,21 +703,12 @@ def batched_test_rows(specs: Sequence[str], scenarios: Sequence[str], seeds: Seq
         raise ValueError(f"reference rows: no {REFERENCE_POLICY} run of {sorted(missing)[0]}")
     rows: list[dict[str, Any]] = []
     for spec in specs:
-        ps = parse_spec(spec)
-
-        def factory(layout: Any, ps: Any = ps) -> Any:
-            policy = ps(layout)
-            if hasattr(policy, "block_farms"):
-                policy.block_farms = len(seeds)
-            return policy
-
-        factory.__name__ = ps.name
-        factory.env_kwargs = ps.env_kwargs
+        factory = _blocked_factory(parse_spec(spec), len(seeds))
         for group in batch_groups(list(loaded), list(loaded.values())):
             together = evaluate_together(factory, [loaded[n] for n in group], list(seeds))
             for name, results in zip(group, together):
                 for r in results:
-                    rows.append({"policy": ps.name, "scenario": name, "seed": r.seed, **r.meta, **r.metrics})
+                    rows.append({"policy": factory.__name__, "scenario": name, "seed": r.seed, **r.meta, **r.metrics})
     for r in ref:
         for k, v in r.items():
             if k not in ("policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash",

@@ -207,18 +207,26 @@ def _single_threaded_children() -> Iterator[None]:
 
 
 @contextmanager
+def _sigint_handled(handler: Any) -> Iterator[Any]:
+    """SIGINT goes to ``handler`` inside (in the main thread); yields the handler it replaced, or None
+    outside the main thread (where signals cannot be set and nothing changes)."""
+    try:
+        previous = signal.signal(signal.SIGINT, handler)
+    except ValueError:  # not the main thread
+        yield None
+        return
+    try:
+        yield previous
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+@contextmanager
 def _sigint_ignored() -> Iterator[None]:
     """Ignore SIGINT inside (in the main thread): processes spawned here start ignoring it too,
     and a second Ctrl-C cannot break a cleanup."""
-    try:
-        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:  # not the main thread
+    with _sigint_handled(signal.SIG_IGN):
         yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 @contextmanager
@@ -226,20 +234,13 @@ def _sigint_deferred() -> Iterator[None]:
     """Hold a Ctrl-C that arrives inside until the block is done, then act on it (in the main thread):
     a job's results files are written whole, every pair with all its seeds."""
     held: list[Any] = []
-    try:
-        previous = signal.signal(signal.SIGINT, lambda signum, frame: held.append(frame))
-    except ValueError:  # not the main thread
+    with _sigint_handled(lambda signum, frame: held.append(frame)) as previous:
         yield
-        return
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
-        if held:
-            if callable(previous):
-                previous(signal.SIGINT, held[0])
-            elif previous != signal.SIG_IGN:
-                raise KeyboardInterrupt
+    if held:
+        if callable(previous):
+            previous(signal.SIGINT, held[0])
+        elif previous != signal.SIG_IGN:
+            raise KeyboardInterrupt
 
 
 def _stop_pool(pool: ProcessPoolExecutor) -> None:
