@@ -336,16 +336,17 @@ def score_table(*results_csv: Path) -> dict[str, dict[str, float]]:
     that numpy's vector routines leave different between CPUs; the first file's score is kept)."""
     acc: dict[str, dict[str, list[float]]] = {}
     seen: dict[tuple[str, str, str], float] = {}
+    from apc_env.app.results import read_results_csv
+
     for path in results_csv:
-        with path.open() as f:
-            for r in csv.DictReader(f):
-                key = (r["policy"], r["scenario"], r["seed"])
-                if key in seen:
-                    if not math.isclose(seen[key], float(r["score"]), rel_tol=1e-9, abs_tol=1e-12):
-                        raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {seen[key]}")
-                    continue
-                seen[key] = float(r["score"])
-                acc.setdefault(r["policy"], {}).setdefault(r["scenario"], []).append(float(r["score"]))
+        for r in read_results_csv(path):
+            key = (r["policy"], r["scenario"], r["seed"])
+            if key in seen:
+                if not math.isclose(seen[key], r["score"], rel_tol=1e-9, abs_tol=1e-12):
+                    raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {seen[key]}")
+                continue
+            seen[key] = r["score"]
+            acc.setdefault(r["policy"], {}).setdefault(r["scenario"], []).append(r["score"])
     return {p: {s: float(np.mean(v)) for s, v in d.items()} for p, d in acc.items()}
 
 
@@ -476,15 +477,16 @@ def read_rows(*results_csv: Path) -> dict[tuple[str, str, int], dict[str, Any]]:
     """``{(policy, scenario, seed): {"score", "tier", "group"}}`` of leaderboards' results.csv (the first file's
     row of a repeated key is kept; the scores of a repeat must agree as in :func:`score_table`)."""
     out: dict[tuple[str, str, int], dict[str, Any]] = {}
+    from apc_env.app.results import read_results_csv
+
     for path in results_csv:
-        with Path(path).open() as f:
-            for r in csv.DictReader(f):
-                key = (r["policy"], r["scenario"], int(r["seed"]))
-                if key in out:
-                    if not math.isclose(out[key]["score"], float(r["score"]), rel_tol=1e-9, abs_tol=1e-12):
-                        raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {out[key]['score']}")
-                    continue
-                out[key] = {"score": float(r["score"]), "tier": r["tier"], "group": r["group"]}
+        for r in read_results_csv(path):
+            key = (r["policy"], r["scenario"], r["seed"])
+            if key in out:
+                if not math.isclose(out[key]["score"], r["score"], rel_tol=1e-9, abs_tol=1e-12):
+                    raise ValueError(f"{path}: {key} scored {r['score']}, elsewhere {out[key]['score']}")
+                continue
+            out[key] = {"score": r["score"], "tier": r["tier"], "group": r["group"]}
     return out
 
 
@@ -776,10 +778,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     p.add_argument("--out", type=Path, required=True, help="results.csv to write")
     ns = parser.parse_args(argv)
     if ns.command == "test-batched":
-        from apc_env.app.results import write_results_csv
+        from apc_env.app.results import read_results_csv, write_results_csv
 
-        with ns.reference.open() as f:
-            reference = list(csv.DictReader(f))
+        reference = read_results_csv(ns.reference)
         rows = batched_test_rows(ns.agents, ns.scenarios or test_scenarios(), ns.seeds, reference)
         write_results_csv(rows, ns.out)
         print(f"{ns.out}: {len(rows)} runs")

@@ -14,7 +14,6 @@ re-runs a few committed rows to check that the CSVs still match the code.
 
 from __future__ import annotations
 
-import csv
 import re
 import sys
 from collections.abc import Callable, Sequence
@@ -22,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from ..safeio import write_atomic
-from .results import ceiling_markdown, floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
+from .results import ceiling_markdown, read_results_csv, floors_markdown, headroom_markdown, paired_markdown, reproduction_markdown, tier_markdown
 
 __all__ = ["BLOCKS", "FIGURES_DIR", "ON_REQUEST_CSVS", "PAGES", "RESULTS_DIR", "committed_rows", "generate",
            "read_results_csv", "update_pages",
@@ -32,30 +31,6 @@ REPO = Path(__file__).resolve().parents[2]
 RESULTS_DIR = REPO / "docs" / "results"
 PAGES = (REPO / "README.md", REPO / "docs" / "leaderboard.md", REPO / "docs" / "ceiling.md")
 """The pages that hold generated blocks (a block may stand in several)."""
-_INTS = {"seed"}
-_STRINGS = {"policy", "scenario", "tier", "group", "env_id", "version", "suite", "scenario_hash", "score_version",
-            "backend", "numba_version"}
-
-
-def read_results_csv(path: str | Path) -> list[dict[str, Any]]:
-    """The rows of a ``results.csv`` with their types back (floats exact, empty cells None)."""
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    out = []
-    for row in rows:
-        typed: dict[str, Any] = {}
-        for k, v in row.items():
-            if v == "":
-                typed[k] = None
-            elif k in _INTS:
-                typed[k] = int(v)
-            elif k in _STRINGS:
-                typed[k] = v
-            else:
-                typed[k] = float(v)
-        out.append(typed)
-    return out
-
 
 ON_REQUEST_CSVS: dict[str, str] = {"leaderboard.csv": "ceiling.csv", "validation.csv": "ceiling_validation.csv"}
 """The committed rows of the policies the default leaderboard leaves out (the privileged ``search``, run on

@@ -49,6 +49,7 @@ __all__ = [
     "leaderboard_markdown",
     "summarize",
     "tier_table",
+    "read_results_csv",
     "write_results_csv",
 ]
 
@@ -168,6 +169,20 @@ def write_results_csv(rows: Sequence[Mapping[str, Any]], path: str | Path) -> No
         for r in rows:
             writer.writerow({k: ("" if v is None else repr(v) if isinstance(v, float) else v) for k, v in r.items()})
 
+
+
+_STRING_COLUMNS = frozenset(k for k in (*RUN_KEYS, *META_KEYS) if k != "seed")
+"""The text columns of ``results.csv``; ``seed`` is an integer and every other column a float."""
+
+
+def read_results_csv(path: str | Path) -> list[dict[str, Any]]:
+    """The rows of a ``results.csv`` (:func:`write_results_csv`) with their types back: the identity and
+    provenance columns as text, ``seed`` an integer, the score and metrics floats (exact: they were written
+    with ``repr``), empty cells None. Columns of other names (an older file's) are read as floats."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    return [{k: None if v == "" else int(v) if k == "seed" else v if k in _STRING_COLUMNS else float(v)
+             for k, v in row.items()} for row in rows]
 
 # --------------------------------------------------------------------------- markdown
 
