@@ -34,6 +34,7 @@ import sys
 import tempfile
 import time
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -288,6 +289,22 @@ def _outcome(load, check) -> tuple[str, str]:
         return "FAILED", f"{type(err).__name__}: {str(err)[:300]}"
 
 
+def _mutated_loads(n: int, rng: np.random.Generator, source: Path, prefix: Path, label: str,
+                   load: Callable[[Path], Any], check: Callable[[Any], str]) -> list[dict[str, Any]]:
+    """``n`` copies of ``source``, each mutated once (a seeded draw of :data:`MUTATIONS`), loaded and checked
+    (:func:`_outcome`), timed from the load on; the copy is removed after its try."""
+    out = []
+    for k in range(n):
+        folder = prefix.with_name(f"{prefix.name}_{k}")
+        shutil.copytree(source, folder)
+        what = MUTATIONS[int(rng.integers(len(MUTATIONS)))](folder, rng)
+        t0 = time.perf_counter()
+        kind, detail = _outcome(lambda: load(folder), check)
+        out.append({"what": label + what, "kind": kind, "detail": detail, "seconds": time.perf_counter() - t0})
+        shutil.rmtree(folder)
+    return out
+
+
 def fuzz_models(n: int, seed: int, work: Path) -> list[dict[str, Any]]:
     """``n`` mutations of the shipped folder, each loaded as a policy and asked to act."""
     import gymnasium as gym
@@ -305,17 +322,8 @@ def fuzz_models(n: int, seed: int, work: Path) -> list[dict[str, Any]]:
         ok = np.shape(action) == (len(obs), layout.n_turbines) and np.isfinite(action).all()
         return "" if ok else f"acts with {np.shape(action)} non-finite or misshapen actions"
 
-    rng = np.random.default_rng(seed)
-    out = []
-    for k in range(n):
-        folder = work / f"model_{k}"
-        shutil.copytree(SHIPPED, folder)
-        what = MUTATIONS[int(rng.integers(len(MUTATIONS)))](folder, rng)
-        t0 = time.perf_counter()
-        kind, detail = _outcome(lambda: load_policy(folder, layout), acts)
-        out.append({"what": what, "kind": kind, "detail": detail, "seconds": time.perf_counter() - t0})
-        shutil.rmtree(folder)
-    return out
+    return _mutated_loads(n, np.random.default_rng(seed), SHIPPED, work / "model", "",
+                          lambda folder: load_policy(folder, layout), acts)
 
 
 def fuzz_checkpoint(n: int, seed: int, run: Path, work: Path) -> list[dict[str, Any]]:
@@ -338,17 +346,8 @@ def fuzz_checkpoint(n: int, seed: int, run: Path, work: Path) -> list[dict[str, 
         ok = np.isfinite(actions).all() and np.isfinite(obs).all() and np.isfinite(rewards).all()
         return "" if ok else "a restored run acts or steps non-finitely"
 
-    rng = np.random.default_rng(seed + 1)
-    out = []
-    for k in range(n):
-        folder = work / f"ckpt_{k}"
-        shutil.copytree(ckpt, folder)
-        what = MUTATIONS[int(rng.integers(len(MUTATIONS)))](folder, rng)
-        t0 = time.perf_counter()
-        kind, detail = _outcome(lambda: checkpoint.read(folder, args), resumes)
-        out.append({"what": f"checkpoint {what}", "kind": kind, "detail": detail, "seconds": time.perf_counter() - t0})
-        shutil.rmtree(folder)
-    return out
+    return _mutated_loads(n, np.random.default_rng(seed + 1), ckpt, work / "ckpt", "checkpoint ",
+                          lambda folder: checkpoint.read(folder, args), resumes)
 
 
 def _vm_bytes() -> int:

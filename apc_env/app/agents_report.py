@@ -721,6 +721,15 @@ def batched_test_rows(specs: Sequence[str], scenarios: Sequence[str], seeds: Seq
 
 # ---------------------------------------------------------------------------- command line
 
+def _report(text: str, table: Path | None, data: Any = None, json_path: Path | None = None) -> None:
+    """A report's markdown on stdout and, if asked, in ``table``; its data as JSON in ``json_path``."""
+    print(text)
+    if table:
+        write_atomic(table, text)
+    if json_path:
+        write_atomic(json_path, json.dumps(data, indent=1) + "\n")
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m apc_env.app.agents_report", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", required=True)
@@ -789,9 +798,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         data = {g: feedback_residual(g, ns.scenarios, ns.seeds, ns.base) for g in ns.gains}
         text = (f"|residual| of {ns.base} plus a fixed thrust feedback g (mean F - F_i), every turbine in service and "
                 f"control step, seeds {', '.join(map(str, ns.seeds))}.\n\n" + feedback_residual_markdown(data))
-        print(text)
-        if ns.table:
-            write_atomic(ns.table, text)
+        _report(text, ns.table)
         return
     if ns.command == "shifted":
         try:
@@ -801,20 +808,11 @@ def main(argv: Sequence[str] | None = None) -> None:
         rows = shifted(ns.policies, conditions, ns.seeds, ns.base)
         text = (f"Episode seeds {', '.join(map(str, ns.seeds))}; 95 % CIs: bootstrap over the seeds of the paired "
                 f"differences ({bootstrap_backend()}).\n\n" + shifted_markdown(rows, ns.base))
-        print(text)
-        if ns.table:
-            write_atomic(ns.table, text)
-        if ns.json:
-            write_atomic(ns.json, json.dumps(rows, indent=1) + "\n")
+        _report(text, ns.table, rows, ns.json)
         return
     if ns.command == "efficiency":
         data = efficiency(ns.configs, ns.labels, ns.levels)
-        text = efficiency_markdown(data)
-        print(text)
-        if ns.table:
-            write_atomic(ns.table, text)
-        if ns.json:
-            write_atomic(ns.json, json.dumps(data, indent=1) + "\n")
+        _report(efficiency_markdown(data), ns.table, data, ns.json)
         return
     if ns.command == "compare":
         rows = read_rows(*ns.results)
@@ -825,9 +823,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         text = (f"{', '.join(agents)} against {ns.base}, {ns.group} scenarios; 95 % CIs: stratified bootstrap of the "
                 f"paired differences within scenarios, {REPS} resamples ({bootstrap_backend()}).\n\n"
                 + paired_markdown(data, ns.agent, ns.base, ns.ceiling))
-        print(text)
-        if ns.table:
-            write_atomic(ns.table, text)
+        _report(text, ns.table)
         return
     if ns.command == "curves":
         data = curves(ns.configs, ns.labels)
@@ -838,8 +834,10 @@ def main(argv: Sequence[str] | None = None) -> None:
         print(text)
         agg = validation_aggregate(ns.configs, ns.levels)
         seeds = run_config(runs_of(ns.configs[0])[0]).eval_seeds
-        text += "\n" + test_markdown(agg, seeds, "Validation scenarios, the evaluation of the network each run keeps (its last, or its selected one)")
-        print(test_markdown(agg, seeds, "Validation scenarios, the evaluation of the network each run keeps (its last, or its selected one)"))
+        kept = test_markdown(agg, seeds, "Validation scenarios, the evaluation of the network each run keeps (its last, "
+                                         "or its selected one)")
+        text += "\n" + kept
+        print(kept)
         if ns.table:
             write_atomic(ns.table, text)
     else:
