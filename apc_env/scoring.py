@@ -63,6 +63,7 @@ __all__ = [
     "passes_gate",
     "score",
     "step_reward",
+    "thrust_spread_term",
 ]
 
 SCORE_VERSION = "score-v1"
@@ -145,6 +146,14 @@ def score(metrics: Mapping[str, Any], anchor: Anchor | Mapping[str, Any]) -> flo
     return min(value, 0.0) if not passes_gate(metrics) else value
 
 
+def thrust_spread_term(spread_kn: np.ndarray) -> np.ndarray:
+    """The reward's thrust-spread term of a per-step spread (kN): the score's spread weight over its typical
+    ``ccl_tcl`` size (:data:`LOAD_TERMS`); :func:`step_reward` takes the spread over every turbine, a planner
+    may take it over those in service, as the score's metric does."""
+    spread = LOAD_TERMS[0]
+    return -(spread.weight / spread.step_scale) * spread_kn
+
+
 def step_reward(
     error_w: np.ndarray,
     farm_rated_w: float,
@@ -167,7 +176,7 @@ def step_reward(
     terms = {
         "reward_tracking": -err_pct,
         "reward_gate": -GATE_REWARD_PER_PCT * np.maximum(err_pct - GATE_LIMIT_PCT, 0.0),
-        "reward_thrust_spread": -(spread.weight / spread.step_scale) * spread_kn,
+        "reward_thrust_spread": thrust_spread_term(spread_kn),
         "reward_thrust_rate": -(rate.weight / rate.step_scale) * rate_kn_s,
         "reward_pitch": -(pitch.weight / pitch.step_scale) * pitch_rate,
     }

@@ -41,7 +41,7 @@ import numpy as np
 from apc_env.envs.episodes import REWARD_INFO_KEYS
 from apc_env.envs.observation import demand_to_action
 from apc_env.metrics import Trajectory, compute_metrics
-from apc_env.scoring import LOAD_TERMS
+from apc_env.scoring import LOAD_TERMS, thrust_spread_term
 
 from .base import BaselinePolicy
 
@@ -388,8 +388,7 @@ def spread_term(state: Any) -> np.ndarray:
     m = np.maximum(on.sum(axis=1), 1)
     mean = np.where(on, f, 0.0).sum(axis=1) / m
     spread_kn = np.sqrt(np.where(on, (f - mean[:, None]) ** 2, 0.0).sum(axis=1) / m) * 1e-3
-    term = LOAD_TERMS[0]
-    return -(term.weight / term.step_scale) * spread_kn
+    return thrust_spread_term(spread_kn)
 
 
 def _remaining(env: Any) -> int:
