@@ -231,16 +231,10 @@ def evaluate_together(
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     bound = False
     n = len(seeds)
-    try:  # the env builds only the info it records
-        env = WakedFarmVectorEnv(n * len(bases), scenario=[b for b in bases for _ in seeds], info_keys=keep,
-                                 **env_kwargs)
-    except ValueError as err:
-        if len(bases) > 1 and "farm layouts" in str(err):
-            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} have different farm layouts; "
-                             "evaluate them apart") from None
-        raise
+    # the env builds only the info it records, and refuses scenarios of other farm layouts or control steps
+    env = WakedFarmVectorEnv(n * len(bases), scenario=[b for b in bases for _ in seeds], info_keys=keep, **env_kwargs)
     try:
-        lengths = {sc.n_steps for sc in env.base_scenarios}
+        lengths = {sc.n_steps for sc in env.base_scenarios}  # with env_kwargs' scenario overrides applied
         if len(lengths) > 1:
             raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; "
                              "evaluate them apart")
