@@ -21,6 +21,8 @@ recurrent network's hidden state; ``episode_start`` resets each of them.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import numpy as np
@@ -66,6 +68,28 @@ class MeanAction:
             features = p.pi_features_extractor(torch.as_tensor(np.array(x), device=p.device).float())
             mean = p.action_net(p.mlp_extractor.forward_actor(features))
         return np.clip(mean.cpu().numpy().reshape((-1, *self.shape)), self.low, self.high)
+
+
+@contextmanager
+def one_torch_thread() -> Iterator[None]:
+    """Run the block on one torch intra-op thread, then give the caller back its own count.
+
+    A policy's network acts on a few hundred rows of a small MLP per step, where torch's threads gain nothing,
+    and beside other work they wait for each other: the leaderboard's ARS job of 20 farms took 144.7 s with
+    torch's default 2 threads and 8.4 s with 1, at a load average of 4.8 on 2 cores (`docs/speed.md`). The
+    results are those of one thread, as in the leaderboard's worker processes.
+    """
+    import torch
+
+    saved = torch.get_num_threads()
+    if saved == 1:
+        yield
+        return
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(saved)
 
 
 class _Composed:
@@ -137,7 +161,8 @@ class _Composed:
             frames, x = self.stack.push(frames, x, row_start)
         if self.normalizer is not None:
             x = self.normalizer(x)
-        out, hidden = self._network_blocks(x, hidden, row_start)
+        with one_torch_thread():
+            out, hidden = self._network_blocks(x, hidden, row_start)
         out = np.asarray(out).reshape(b, self.layout.n_turbines)
         action, dispatch_state = self.dispatch.act(batch, dispatch_state, start, out)
         state = (dispatch_state, frames, hidden)

@@ -156,6 +156,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true",
                    help="replace the leaderboard in --out (deletes its runs/, plots/, tables and manifest)")
     p.add_argument("--no-progress", dest="progress", action="store_false", help="no progress bar")
+    p.add_argument("--publish", type=Path, metavar="DIR",
+                   help="when done, copy results.csv into DIR as the committed CSV this set is (docs/results/: "
+                        "leaderboard.csv for the defaults, validation.csv, ceiling.csv, ceiling_validation.csv; "
+                        "refused unless the run is one of those whole sets); then python -m apc_env.app.readme")
     _add_ray_options(p)
     p.set_defaults(handler=_cmd_leaderboard, subparser=p)
 
@@ -425,6 +429,14 @@ def _cmd_leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     seeds = _seed_list(args.seeds) if args.seeds is not None else None
     _checked(check_leaderboard, scenarios, seeds if seeds is not None else DEFAULT_SEEDS, policies, args.out,
              args.workers, resume=args.resume, force=args.force, ray=args.ray, seeds_per_task=args.seeds_per_task)
+    chosen = None
+    if args.publish is not None:
+        from .publish import published_set
+
+        from .outputs import check_output_dir
+
+        chosen = _checked(published_set, policies, scenarios, seeds if seeds is not None else DEFAULT_SEEDS)
+        _checked(check_output_dir, args.publish, prefix="--publish: ")
     _out_dir(args.out)
     try:
         run_leaderboard(scenarios, seeds, policies, args.out, workers=args.workers, progress=args.progress,
@@ -437,6 +449,11 @@ def _cmd_leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser) 
               f"{shlex.join(['apc-bench', *again])}", file=sys.stderr)
         return 130
     print(f"see {args.out / 'leaderboard.md'}")
+    if chosen is not None:
+        from .publish import publish
+
+        written = _checked(publish, args.out / "results.csv", args.publish, chosen)
+        print(f"published {written}; regenerate the pages' tables from it: python -m apc_env.app.readme")
     return 0
 
 

@@ -257,20 +257,50 @@ def _stop_pool(pool: ProcessPoolExecutor) -> None:
                 p.join(timeout=1)
 
 
-def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...], workers: int,
-              on_done: Callable[[list[dict[str, Any]]], None], ray: str | None = None,
-              seeds_per_task: int | None = None, phases: Sequence[Callable[[str], bool]] | None = None,
-              on_phase: Callable[[int], None] | None = None) -> None:
-    """Run the pairs (in this process, on ``workers`` spawned processes, or as Ray tasks when ``ray`` is an
-    address, :mod:`apc_env.app.ray_backend`); ``on_done(rows)`` per finished job.
+@contextmanager
+def _worker_pool(workers: int, n_jobs: int) -> Iterator[ProcessPoolExecutor | None]:
+    """The leaderboard's ``workers`` spawned processes for ``n_jobs`` jobs (None: run in this process), kept for
+    the jobs and then the plots; on any exception inside (KeyboardInterrupt included) they are stopped at once.
+
+    The pool spawns a worker when a job finds none idle, at any submit: the pool lives inside the workers' thread
+    variables (:func:`_single_threaded_children`), and every submit goes through :func:`_submit`.
+    """
+    if workers <= 1 or n_jobs == 0:
+        yield None
+        return
+    with _single_threaded_children():
+        with _sigint_ignored():
+            pool = ProcessPoolExecutor(max_workers=min(workers, n_jobs), mp_context=get_context("spawn"),
+                                       initializer=_ignore_sigint)
+        try:
+            yield pool
+        except BaseException:
+            _stop_pool(pool)
+            raise
+    pool.shutdown(wait=True)
+
+
+def _submit(pool: ProcessPoolExecutor, fn: Callable[..., Any], *args: Any) -> Any:
+    """``pool.submit(fn, *args)`` with SIGINT ignored while a worker it may spawn starts."""
+    with _sigint_ignored():
+        return pool.submit(fn, *args)
+
+
+def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...],
+              on_done: Callable[[list[dict[str, Any]]], None], pool: ProcessPoolExecutor | None = None,
+              ray: str | None = None, seeds_per_task: int | None = None,
+              phases: Sequence[Callable[[str], bool]] | None = None,
+              on_phase: Callable[[int], None] | None = None, workers: int = 1) -> None:
+    """Run the pairs (in this process, on ``pool`` (:func:`_worker_pool`), or as Ray tasks on ``workers`` CPUs
+    when ``ray`` is an address, :mod:`apc_env.app.ray_backend`); ``on_done(rows)`` per finished job.
 
     In this process and on the pool, the pairs run as :func:`group_jobs` (one batch per policy, farm
     layout and episode length). ``phases``: tests on the policy spec splitting the jobs into phases
     run one after the other on the same pool (``on_phase(i)`` when phase i's jobs are all done);
     by default one phase. Ray runs one task per pair (or seed chunk), all at once.
 
-    On any exception in the parent (KeyboardInterrupt included) or in a job, the pool is
-    stopped at once and the exception propagates; what ``on_done`` received is kept.
+    On any exception in the parent (KeyboardInterrupt included) or in a job, the exception propagates
+    (the pool's owner stops it at once); what ``on_done`` received is kept.
     """
     if ray is not None:
         from .ray_backend import run_jobs
@@ -281,31 +311,16 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
     grouped = group_jobs(jobs)
     stages = [[job for job in grouped if test(job[0]) and not any(t(job[0]) for t in phases[:i])]
               for i, test in enumerate(phases)]
-    if workers == 1 or not grouped:
-        for i, stage in enumerate(stages):
+    for i, stage in enumerate(stages):
+        if pool is None:
             for p, group in stage:
                 on_done(_evaluate_group(p, group, seeds))
-            if on_phase is not None:
-                on_phase(i)
-        return
-    # the pool spawns a worker when a job finds none idle, at any submit: every submit happens with the
-    # workers' thread variables set (_single_threaded_children) and SIGINT ignored while it spawns
-    with _single_threaded_children():
-        with _sigint_ignored():
-            pool = ProcessPoolExecutor(max_workers=min(workers, len(grouped)), mp_context=get_context("spawn"),
-                                       initializer=_ignore_sigint)
-        try:
-            for i, stage in enumerate(stages):
-                with _sigint_ignored():
-                    futures = [pool.submit(_evaluate_group, p, group, seeds) for p, group in stage]
-                for fut in as_completed(futures):
-                    on_done(fut.result())
-                if on_phase is not None:
-                    on_phase(i)
-        except BaseException:
-            _stop_pool(pool)
-            raise
-    pool.shutdown(wait=True)
+        else:
+            futures = [_submit(pool, _evaluate_group, p, group, seeds) for p, group in stage]
+            for fut in as_completed(futures):
+                on_done(fut.result())
+        if on_phase is not None:
+            on_phase(i)
 
 
 def _check_inputs(
@@ -574,14 +589,16 @@ def run_leaderboard(
         clock[0] = now
 
     try:
-        _run_jobs(pending, seeds, workers, on_done, ray, seeds_per_task,
-                  phases=[lambda p: parse_spec(p).baseline is not None, lambda p: True], on_phase=on_phase)
-        if ray is not None:
-            phases_s["jobs (ray)"] = round(time.perf_counter() - clock[0], 2)
-        bar.close()
-        t_tables = time.perf_counter()
-        _write_tables(out, runs, policies, policy_names, scenario_names, seeds, skipped)
-        phases_s["tables"] = round(time.perf_counter() - t_tables, 2)
+        with _worker_pool(workers if ray is None else 1, len(group_jobs(pending))) as pool:
+            _run_jobs(pending, seeds, on_done, pool, ray, seeds_per_task,
+                      phases=[lambda p: parse_spec(p).baseline is not None, lambda p: True], on_phase=on_phase,
+                      workers=workers)
+            if ray is not None:
+                phases_s["jobs (ray)"] = round(time.perf_counter() - clock[0], 2)
+            bar.close()
+            t_tables = time.perf_counter()
+            _write_tables(out, runs, policies, policy_names, scenario_names, seeds, skipped, pool)
+            phases_s["tables"] = round(time.perf_counter() - t_tables, 2)
     except KeyboardInterrupt:
         raise LeaderboardInterrupted(len(runs) // len(seeds), len(jobs), out) from None
     finally:
@@ -602,44 +619,66 @@ def run_leaderboard(
 
 
 def _write_tables(out: Path, runs: list[dict[str, Any]], policies: Sequence[str], policy_names: Sequence[str],
-                  scenario_names: Sequence[str], seeds: tuple[int, ...], skipped: list[dict[str, Any]]) -> None:
-    """Scores, then results.csv, leaderboard.md and the plots from every run (``runs`` is sorted and scored in place)."""
+                  scenario_names: Sequence[str], seeds: tuple[int, ...], skipped: list[dict[str, Any]],
+                  pool: ProcessPoolExecutor | None = None) -> None:
+    """Scores, then results.csv, leaderboard.md and the plots from every run (``runs`` is sorted and scored in place).
+
+    With a ``pool``, its workers draw the plots while this process writes the JSONs and tables (matplotlib
+    is most of this phase: 28 figures at about 0.5 s each on an idle machine)."""
     order_p = {n: i for i, n in enumerate(policy_names)}
     order_s = {n: i for i, n in enumerate(scenario_names)}
     runs.sort(key=lambda r: (order_s[r["scenario"]], order_p[r["policy"]], r["seed"]))
     add_scores(runs)
+    specs = [parse_spec(p) for p in policies]
+    privileged = {ps.name for ps in specs if ps.privileged}
+    baselines = {ps.name for ps in specs if ps.baseline is not None}
+    plots = _plot_tasks(runs, scenario_names, out / "plots", privileged)
+    drawing = [] if pool is None else [_submit(pool, fn, *args) for fn, args in plots]
     for i, r in enumerate(runs):
         ordered = {k: r[k] for k in (*RUN_KEYS, *META_KEYS, "score")}
         runs[i] = {**ordered, **r}
         _write_json(_run_path(out, r["scenario"], r["policy"], r["seed"]), runs[i])
     write_results_csv(runs, out / "results.csv")
-    specs = [parse_spec(p) for p in policies]
-    privileged = {ps.name for ps in specs if ps.privileged}
-    baselines = {ps.name for ps in specs if ps.baseline is not None}
     text = leaderboard_markdown(runs, seeds=seeds, privileged=privileged, baselines=baselines)
     if skipped:
         text += "\n## Not run\n\n" + "".join(
             f"- `{parse_spec(k['policy']).name}` on `{k['scenario']}`: {k['reason']}\n" for k in skipped)
     write_atomic(out / "leaderboard.md", text)
+    if pool is None:
+        for fn, args in plots:
+            fn(*args)
+    for fut in drawing:
+        fut.result()
 
+
+def _plot_tasks(runs: Sequence[dict[str, Any]], scenario_names: Sequence[str], plot_dir: Path,
+                privileged: Collection[str]) -> list[tuple[Callable[..., Path], tuple[Any, ...]]]:
+    """The leaderboard's figures as (function, arguments) of :mod:`apc_env.app.plots`, plain data to draw anywhere:
+    one per scenario, the overview, then the Pareto plots (:func:`write_pareto_plots`)."""
     from .plots import leaderboard_overview, leaderboard_scenario_bars
 
     summary = summarize(runs)
-    plot_dir = out / "plots"
-    for name in scenario_names:
-        leaderboard_scenario_bars([e for e in summary if e["scenario"] == name], plot_dir / f"{name}.png")
-    leaderboard_overview(summary, plot_dir / "overview.png")
-    write_pareto_plots(runs, plot_dir, privileged)
+    tasks: list[tuple[Callable[..., Path], tuple[Any, ...]]] = [
+        (leaderboard_scenario_bars, ([e for e in summary if e["scenario"] == name], plot_dir / f"{name}.png"))
+        for name in scenario_names]
+    tasks.append((leaderboard_overview, (summary, plot_dir / "overview.png")))
+    return tasks + _pareto_tasks(runs, plot_dir, privileged)
 
 
 def write_pareto_plots(rows: Sequence[dict[str, Any]], folder: Path, privileged: Collection[str]) -> list[Path]:
     """``pareto_{tier}.png`` and ``pareto_overall.png`` of the held-out test set (``validation_pareto_*`` of the
     validation scenarios) in ``folder``: tracking RMSE against thrust spread, the Pareto front marked
     (:func:`apc_env.app.plots.pareto_plot`)."""
+    return [fn(*args) for fn, args in _pareto_tasks(rows, folder, privileged)]
+
+
+def _pareto_tasks(rows: Sequence[dict[str, Any]], folder: Path,
+                  privileged: Collection[str]) -> list[tuple[Callable[..., Path], tuple[Any, ...]]]:
+    """:func:`write_pareto_plots`' figures as (function, arguments)."""
     from .plots import pareto_plot
     from .results import pareto_points
 
-    written = []
+    tasks: list[tuple[Callable[..., Path], tuple[Any, ...]]] = []
     for group, prefix, label in (("test", "pareto", "held-out test set"), ("validation", "validation_pareto",
                                                                             "validation scenarios")):
         for tier, points in pareto_points(rows, group).items():
@@ -647,5 +686,5 @@ def write_pareto_plots(rows: Sequence[dict[str, Any]], folder: Path, privileged:
             n = len({r["scenario"] for r in rows if r.get("group") == group and (tier == "overall" or r["tier"] == tier)})
             title = (f"{label}, {what} ({n} scenarios): mean over scenarios and seeds\n"
                      "policies that act on every scenario of it; green: no other policy beats it on both axes")
-            written.append(pareto_plot(points, folder / f"{prefix}_{tier}.png", title, sorted(privileged)))
-    return written
+            tasks.append((pareto_plot, (points, folder / f"{prefix}_{tier}.png", title, sorted(privileged))))
+    return tasks

@@ -22,6 +22,7 @@ import csv
 import math
 import zlib
 from collections.abc import Collection, Iterable, Mapping, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -82,6 +83,13 @@ def _values(runs: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
     return np.array([float(r[key]) for r in runs if r.get(key) is not None], dtype=float)
 
 
+@lru_cache(maxsize=None)
+def _t975(dof: int) -> float:
+    """Student's t 97.5 % quantile for ``dof`` degrees of freedom (scipy's ``ppf`` costs about 0.2 ms a call, and a
+    leaderboard's summary asks for it some 12,000 times with a handful of distinct ``dof``)."""
+    return float(stats.t.ppf(0.975, dof))
+
+
 def mean_ci(values: np.ndarray) -> tuple[float, float]:
     """The mean and the half-width of its 95 % Student t interval (NaN half-width for one value)."""
     if values.size == 0:
@@ -89,7 +97,7 @@ def mean_ci(values: np.ndarray) -> tuple[float, float]:
     mean = float(values.mean())
     if values.size < 2:
         return mean, math.nan
-    half = float(stats.t.ppf(0.975, values.size - 1) * values.std(ddof=1) / math.sqrt(values.size))
+    half = float(_t975(values.size - 1) * values.std(ddof=1) / math.sqrt(values.size))
     return mean, half
 
 
