@@ -58,6 +58,7 @@ from .base import cannot_follow, in_service
 from .steady_maps import WIND_GRID_M_S
 from .teq_ccl import TeqCCLFFPolicy
 from .teq_ccl_aw import RateLimitedCompensationLoop
+from .tfb_kernel import FeedbackInputs, FeedbackParams, feedback
 
 SLOPE_POWER_POINTS = 101
 """Demanded powers of the slope table, evenly from 0 to rated."""
@@ -222,8 +223,33 @@ class TeqTFBPolicy(TeqCCLFFPolicy):
             self.slices[key] = slice(offset, offset + size)
             offset += size
         self.state_size = offset
+        assert [self.slices[k].start for k in ("power", "intended", "applied", "error", "lead", "history")] == \
+            [4 + i * n for i in range(6)], "tfb_kernel.feedback reads this state layout"
+        self._params = FeedbackParams(
+            float(self.rated_power_w), float(self.control_dt_s), self.loop_gain, *self.lead, self.cap_fraction,
+            self.headroom_w, self.min_slope_n_per_w, self.delay_margin_s, EchoDelay.TOLERANCE_W,
+            np.ascontiguousarray(WIND_GRID_M_S, dtype=np.float64), self.slopes.power_grid_w,
+            np.ascontiguousarray(self.slopes.slope_n_per_w))
 
     def dispatch(self, meas, state):
+        """:meth:`dispatch_numpy` with everything after the split compiled (:func:`baselines.tfb_kernel.feedback`),
+        to the bit: the compensation loop and the split as there, the feedback farm by farm."""
+        n = self.n_turbines
+        fresh = state[:, 1] == 0.0
+        on = in_service(meas)
+        command_prev = np.where(on, state[:, self.slices["intended"]], 0.0).sum(axis=1)
+        u_p, power = self.loop.update(state[:, 0], state[:, self.slices["power"]], state[:, self.slices["applied"]],
+                                      command_prev, fresh, meas)
+        share = self.split(meas["farm_reference_next_w"] + n * u_p, meas)
+        x = FeedbackInputs(share, power, u_p, self.rate_fraction * self.loop.power_step_w(meas), meas["thrust_n"],
+                           meas["available_power_w"], meas["wind_speed_est_m_s"], meas["power_demand_w"],
+                           meas["saturated"], on, meas["signal_started"], state)
+        demand, out = np.empty(share.shape), np.empty(state.shape)
+        feedback(self._params, x, self.echo_window, demand, out)
+        return demand, out
+
+    def dispatch_numpy(self, meas, state):
+        """The reference: the whole step in numpy (what :meth:`dispatch` computes, to the bit)."""
         n, w = self.n_turbines, self.echo_window
         s = {k: state[:, sl] for k, sl in self.slices.items()}
         b = state.shape[0]

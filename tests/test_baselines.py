@@ -423,6 +423,38 @@ def test_teq_tfb_identifies_the_scada_delay_from_the_echo_of_its_demands(delay_s
     assert same == (delay_s >= tfb.delay_margin_s)
 
 
+@pytest.mark.parametrize("scenario, delay_s", [("paper_13", 0.3), ("test_field_outage", 0.0)])
+def test_teq_tfb_compiled_feedback_is_its_numpy_reference_to_the_bit(scenario, delay_s):
+    """dispatch (tfb_kernel.feedback) and dispatch_numpy give the same demands and state, bit for bit, at every step of
+    an episode where the feedback acts: a SCADA delay it identifies, set points that move, a turbine out of service."""
+    from apc_env.envs import WakedFarmVectorEnv
+    from apc_env.envs.observation import demand_to_action
+    from apc_env.scenario import Scenario
+
+    data = load_scenario(scenario, episode_s=40, eval_start_s=10, signal_start_s=10).to_dict()
+    data["measurement"] = {"setpoint_period_s": 2.0, "scada_delay_s": delay_s, "scada_noise": 0.0}
+    if data.get("outage"):  # the trip inside the 40 s
+        data["outage"]["time_s"], data["randomize"]["outage_time_s"] = 20.0, [15.0, 30.0]
+    env = WakedFarmVectorEnv(3, scenario=Scenario.from_dict(data, source="test"))
+    tfb = make_baseline("teq_tfb", env.obs_layout)
+    obs, _ = env.reset(seed=[0, 1, 2])
+    state = np.zeros((3, tfb.state_size))
+    moved, tripped = 0.0, False
+    for k in range(400):
+        meas = env.obs_layout.decode(np.asarray(obs, dtype=float))
+        tripped |= not meas["in_service"].all()
+        d_ref, s_ref = tfb.dispatch_numpy(meas, state.copy())
+        demand, state_next = tfb.dispatch(meas, state.copy())
+        assert np.array_equal(demand.view(np.int64), d_ref.view(np.int64)), k
+        assert np.array_equal(state_next.view(np.int64), s_ref.view(np.int64)), k
+        moved += float(np.abs(state_next[:, tfb.slices["lead"]]).sum()) if state_next[0, 3] * DT < tfb.delay_margin_s else 0.0
+        state = state_next
+        obs, *_ = env.step(demand_to_action(demand, tfb.rated_power_w).astype(np.float32))
+    env.close()
+    assert moved > 0.0  # the feedback acted: a lead term with the identified delay inside the margin
+    assert tripped == (scenario == "test_field_outage")
+
+
 def test_thrust_slope_map_is_the_steady_maps_derivative():
     """dF/dP at a point is the central difference of the steady solver's thrust; 0 past the greedy power."""
     from apc_env.core import FarmModel, SimParams
