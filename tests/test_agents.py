@@ -767,3 +767,27 @@ def test_ars_update_climbs_a_known_return(tmp_path, monkeypatch):
     assert distance[-1] < 0.5 * distance[0]
     _, shifted = search(1000.0)
     torch.testing.assert_close(shifted, theta, rtol=0, atol=1e-6)
+
+
+def test_a_loaded_agent_acts_on_one_torch_thread_and_gives_the_callers_count_back():
+    """Threads gain nothing on a policy's small batches and cost 17x beside other work (docs/speed.md)."""
+    from apc_env.envs.observation import ObservationLayout
+
+    layout = ObservationLayout(n_turbines=9)
+    policy = load_policy(MODELS / "ars_shares_ccl" / "seed1" / "model", layout)
+    seen = []
+    inner = policy._network
+
+    def spy(*args):
+        seen.append(torch.get_num_threads())
+        return inner(*args)
+
+    policy._network = spy
+    saved = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        obs = np.zeros((3, layout.size), dtype=np.float32)
+        policy.predict(obs)
+        assert seen == [1] and torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(saved)
