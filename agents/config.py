@@ -8,9 +8,10 @@ A file (``configs/agents/{ppo,sac,ppo_ma,rppo,rllib_ppo_ma}.yaml``) reads::
       seed: 1
       ...                          # every field of the script's Args dataclass
 
-Loading is strict (FLORIS ``FromDictMixin.from_dict``): an unknown or a missing key, a
-duplicate key or a value of the wrong type raises ``ValueError`` naming the key. Values
-are plain YAML (``yaml.SafeLoader``): nothing is evaluated. The resolved arguments (after
+Loading is strict (FLORIS ``FromDictMixin.from_dict``), by the package's one loader
+(:mod:`apc_env.loader`, driven by the ``Args`` dataclass's type hints): an unknown or a missing
+key, a duplicate key or a value of the wrong type raises ``ValueError`` naming the file and the
+key. Values are plain YAML (``yaml.SafeLoader``): nothing is evaluated. The resolved arguments (after
 command-line overrides) are written back in the same format as ``config.yaml`` in the run
 directory, so a run can be re-made from its own config and a trained model carries the
 settings (action mode, normalisation) that :mod:`agents.loading` needs.
@@ -19,14 +20,12 @@ settings (action mode, normalisation) that :mod:`agents.loading` needs.
 from __future__ import annotations
 
 import dataclasses
-import math
-import types
-import typing
 from pathlib import Path
 from typing import Any, TypeVar
 
 import yaml
 
+from apc_env.loader import FieldError, Rule, check_keys, convert, load
 from apc_env.safeio import excerpt
 from apc_env.strict import read_yaml as _read_yaml
 
@@ -72,114 +71,36 @@ def load_config(path: str | Path, args_cls: type[T], algo: str | None = None, da
     parsed content, when the caller has read it already (the file is then not read again)."""
     data = read_yaml(path) if data is None else data
     where = f"config '{path}'"
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a mapping at the top level")
-    old = sorted(set(data) & set(OLD_ENV_IDS), key=str)
+    old = sorted(set(data) & set(OLD_ENV_IDS), key=str) if isinstance(data, dict) else []
     if old and ENV_ID not in data:
         raise ValueError(f"{where}: an agent config for {old[0]!r}, which this apc-bench's agents no longer train or "
                          f"load (its observation and reward differ): retrain on {ENV_ID!r}")
-    unknown = sorted(set(data) - {"version", "algo", ENV_ID}, key=str)
-    if unknown:
-        raise ValueError(f"{where}: unknown key {_q(unknown[0])} (expected version, algo and {ENV_ID!r})")
-    for key in ("version", "algo", ENV_ID):
-        if key not in data:
-            raise ValueError(f"{where}: missing key {key!r}")
-    if type(data["version"]) is not int or data["version"] != CONFIG_VERSION:
-        raise ValueError(f"{where}: version: expected {CONFIG_VERSION}, got {excerpt(data['version'], 40)}")
-    if not isinstance(data["algo"], str) or data["algo"] not in ALGORITHMS:
-        raise ValueError(f"{where}: algo: expected one of {', '.join(ALGORITHMS)}, got {excerpt(data['algo'], 40)}")
+    try:
+        check_keys(data, ("version", "algo", ENV_ID))
+        convert(data["version"], int, Rule(choices=(CONFIG_VERSION,)), "version")
+        convert(data["algo"], str, Rule(choices=tuple(ALGORITHMS)), "algo")
+    except FieldError as err:
+        raise ValueError(f"{where}: {err}") from None
     if algo is not None and data["algo"] != algo:
         raise ValueError(f"{where}: algo: the file is for {data['algo']!r}, not {algo!r}")
     return data["algo"], from_dict(args_cls, data[ENV_ID], where=f"{where}: {ENV_ID}")
 
 
 def from_dict(args_cls: type[T], data: Any, where: str = "config") -> T:
-    """Build ``args_cls`` from a dict: every field required, no unknown keys, types checked."""
-    if not isinstance(data, dict):
-        raise ValueError(f"{where}: expected a mapping of hyperparameters, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(args_cls)}
-    for key in data:
-        if key not in fields:
-            raise ValueError(f"{where}: unknown key {_q(key)}")
-    for key in fields:
-        if key not in data:
-            raise ValueError(f"{where}: missing key {key!r}")
-    hints = typing.get_type_hints(args_cls)
-    values = {key: _check_type(f"{where}: {key}", data[key], hints[key]) for key in fields}
-    args = args_cls(**values)
-    check = getattr(args, "validate", None)
-    if check is not None:
-        try:
+    """Build ``args_cls`` from a dict with the package's strict loader (:func:`apc_env.loader.load`: every field
+    required, no unknown key, each value of its field's type), then run its ``validate()`` (ranges)."""
+    try:
+        args = load(args_cls, data)
+        check = getattr(args, "validate", None)
+        if check is not None:
             check()
-        except ValueError as err:
-            raise ValueError(f"{where}: {excerpt(str(err), 300)}") from None
+    except ValueError as err:
+        raise ValueError(f"{where}: {excerpt(str(err), 300)}") from None
     return args
 
 
 def _is_algo(value: Any) -> bool:
     return isinstance(value, str) and value in ALGORITHMS
-
-
-def _q(key: Any) -> str:
-    """A key read from a file, quoted and bounded for a message."""
-    return f"'{excerpt(key, 60)}'" if isinstance(key, str) else excerpt(key, 60)
-
-
-def _check_type(where: str, value: Any, hint: Any) -> Any:
-    """``value`` checked against a field's type (int, float, bool, str, list[...], dict, X | None)."""
-    origin = typing.get_origin(hint)
-    if origin in (typing.Union, types.UnionType):
-        options = typing.get_args(hint)
-        if value is None and type(None) in options:
-            return None
-        errors = []
-        for option in options:
-            if option is type(None):
-                continue
-            try:
-                return _check_type(where, value, option)
-            except ValueError as err:
-                errors.append(str(err))
-        raise ValueError(errors[0] if len(errors) == 1 else f"{where}: {excerpt(value, 60)} matches none of {hint}")
-    if origin is list:
-        if not isinstance(value, list):
-            raise ValueError(f"{where}: expected a list, got {excerpt(value, 60)}")
-        (item,) = typing.get_args(hint)
-        return [_check_type(f"{where}[{i}]", v, item) for i, v in enumerate(value)]
-    if origin is dict or hint is dict:
-        if not isinstance(value, dict):
-            raise ValueError(f"{where}: expected a mapping, got {excerpt(value, 60)}")
-        return dict(value)
-    if hint is bool:
-        if not isinstance(value, bool):
-            raise ValueError(f"{where}: expected true or false, got {excerpt(value, 60)}")
-        return value
-    if hint is int:
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ValueError(f"{where}: expected an integer, got {excerpt(value, 60)}")
-        return value
-    if hint is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            hint = ""
-            if isinstance(value, str):
-                try:
-                    float(value)
-                    hint = " (YAML 1.1 reads 1e-4 as a string: write 0.0001 or 1.0e-4)"
-                except ValueError:
-                    pass
-            raise ValueError(f"{where}: expected a number, got {excerpt(value, 60)}{hint}")
-        try:
-            number = float(value)
-        except OverflowError:
-            number = math.inf
-        if not math.isfinite(number):
-            raise ValueError(f"{where}: expected a finite number, got {excerpt(value, 30)}")
-        return number
-    if hint is str:
-        if not isinstance(value, str):
-            raise ValueError(f"{where}: expected a string, got {excerpt(value, 60)}")
-        return value
-    raise TypeError(f"{where}: unsupported field type {hint}")
 
 
 def to_dict(args: Any) -> dict[str, Any]:

@@ -7,7 +7,10 @@ key, a missing key, a duplicate key, a wrong type, NaN or inf, or a value out
 of range raises ``ValueError`` whose message names the scenario and the
 dotted field, e.g. ``scenario 'x': wind.wind_speed_m_s: must be within
 [3, 25] m/s (...), got 40``.  YAML is parsed by :mod:`apc_env.strict` (a ``yaml.SafeLoader``
-subclass that only adds the duplicate-key check); nothing is evaluated.
+subclass that only adds the duplicate-key check); nothing is evaluated. The checks are the
+package's one loader, :mod:`apc_env.loader`: each field's type hint and its ``rule`` (range,
+unit, why, allowed names) say what it takes, beside the field; each value is checked once,
+when its object is made (from a file, by an override, or in Python).
 
 File format, version 1 (all keys required unless marked optional)::
 
@@ -67,11 +70,10 @@ beside the package, which is the source checkout, also under ``pip install
 
 from __future__ import annotations
 
-import math
 import numbers
 import os
 from collections.abc import Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass, fields, replace
 from importlib import resources
 from pathlib import Path
@@ -81,7 +83,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from apc_env.core import SimParams
-from apc_env.core.farm import CONDITION_RANGES
+from apc_env.core.farm import CONDITION_OPEN_ABOVE, CONDITION_RANGES
+from apc_env.loader import FieldError, Range, Rule, check_fields, checked, convert, field_rule, load, rule, shown, under
 from apc_env.safeio import UnsafeFileError, check_path_text, excerpt
 from apc_env.strict import read_yaml
 from apc_env.signals import AGC_RECORD_S, SYNTHETIC_BANDS_HZ, AgcSignal, Signal, SyntheticSignal, make_signal
@@ -139,134 +142,63 @@ class UnknownOverrideError(TypeError, ValueError):
     """
 
 
-class _FieldError(ValueError):
-    """A config error at a dotted field path; ``str()`` is ``'path: reason'``."""
-
-    def __init__(self, path: str, reason: str) -> None:
-        self.path, self.reason = path, reason
-        super().__init__(f"{path}: {reason}" if path else reason)
-
-    def under(self, prefix: str) -> _FieldError:
-        """The same error one level down, at ``prefix.path``."""
-        return _FieldError(f"{prefix}.{self.path}" if self.path else prefix, self.reason)
-
-
-def _shown(value: Any) -> str:
-    """``value`` for a message: a bounded repr (:func:`apc_env.safeio.excerpt`), never the whole of a large value."""
-    return excerpt(repr(value) if isinstance(value, str) else value, 60)
-
-
-@contextmanager
-def _under(prefix: str) -> Iterator[None]:
-    """Prefix the field path of any ValueError raised inside with ``prefix``."""
-    try:
-        yield
-    except _FieldError as err:
-        raise err.under(prefix) from None
-    except ValueError as err:
-        raise _FieldError(prefix, str(err)) from None
-
-
-def _real(key: str, value: Any) -> float:
-    """``value`` as a finite float (bools and strings are refused)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _FieldError(key, f"must be a number, got {type(value).__name__} {_shown(value)}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise _FieldError(key, f"must be finite, got {out}")
-    return out
-
-
-def _within(key: str, value: Any, lo: float, hi: float, unit: str = "", why: str = "") -> float:
-    """A finite float within [lo, hi]; the message gives unit and reason."""
-    out = _real(key, value)
-    if not lo <= out <= hi:
-        tail = f" ({why})" if why else ""
-        raise _FieldError(key, f"must be within [{lo:g}, {hi:g}]{unit}{tail}, got {out:g}")
-    return out
-
-
-def _positive(key: str, value: Any, unit: str = "") -> float:
-    """A finite float > 0."""
-    out = _real(key, value)
-    if out <= 0.0:
-        raise _FieldError(key, f"must be > 0{unit}, got {out:g}")
-    return out
-
-
-def _integer(key: str, value: Any, lo: int) -> int:
-    """An integer >= lo (a float such as 3.0 is refused)."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise _FieldError(key, f"must be an integer, got {type(value).__name__} {_shown(value)}")
-    if value < lo:
-        raise _FieldError(key, f"must be >= {lo}, got {_shown(value)}")
-    return int(value)
-
-
-def _text(key: str, value: Any) -> str:
-    if not isinstance(value, str):
-        raise _FieldError(key, f"must be a string, got {type(value).__name__} {_shown(value)}")
-    return value
-
-
-def _pair(key: str, value: Any) -> tuple[float, float]:
-    """A ``[low, high]`` range of finite numbers with low <= high."""
-    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) != 2:
-        raise _FieldError(key, f"must be a [low, high] list, got {_shown(value)}")
-    lo, hi = _real(f"{key}[0]", value[0]), _real(f"{key}[1]", value[1])
-    if lo > hi:
-        raise _FieldError(key, f"low must be <= high, got [{lo:g}, {hi:g}]")
-    return lo, hi
-
-
-def _choices(key: str, value: Any, allowed: Sequence[str]) -> tuple[str, ...]:
-    """A non-empty list of distinct names from ``allowed``."""
-    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
-        raise _FieldError(key, f"must be a non-empty list of names from {list(allowed)}, got {_shown(value)}")
-    for item in value:
-        if item not in allowed:
-            raise _FieldError(key, f"unknown name {_shown(item)} (allowed: {', '.join(allowed)})")
-    if len(set(value)) != len(value):
-        raise _FieldError(key, f"names must be distinct, got {list(value)}")
-    return tuple(value)
-
-
-def _check_keys(data: Any, required: Sequence[str], optional: Sequence[str] = ()) -> None:
-    """``data`` is a mapping with every required key and no unknown one."""
-    if not isinstance(data, Mapping):
-        raise _FieldError("", f"must be a mapping of keys ({', '.join(required)}, ...), got {type(data).__name__}")
-    allowed = (*required, *optional)
-    for key in data:
-        if key not in allowed:
-            raise _FieldError(excerpt(str(key), 40), f"unknown key (allowed: {', '.join(allowed)})")
-    for key in required:
-        if key not in data:
-            raise _FieldError(key, "missing key")
-
-
-def _set(obj: Any, name: str, value: Any) -> None:
-    """Normalise a field of a frozen dataclass in ``__post_init__``."""
-    object.__setattr__(obj, name, value)
-
-
 def _check_version(value: Any) -> None:
     """The file format version must be the one this module reads."""
-    if _integer("version", value, 1) != FORMAT_VERSION:
-        raise _FieldError("version", f"unsupported file format version {_shown(value)} (supported: {FORMAT_VERSION})")
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        raise FieldError("version", f"must be an integer, got {type(value).__name__} {shown(value)}")
+    if value != FORMAT_VERSION:
+        raise FieldError("version", f"unsupported file format version {shown(value)} (supported: {FORMAT_VERSION})")
 
 
 def _whole_steps(key: str, duration_s: float, dt_s: float) -> int:
     """``duration_s / dt_s`` as an int, if it is whole (to 1e-6 of a step)."""
     steps = duration_s / dt_s
     if abs(steps - round(steps)) > 1e-6:
-        raise _FieldError(key, f"must be a whole number of control steps of {dt_s:g} s, got {duration_s:g}")
+        raise FieldError(key, f"must be a whole number of control steps of {dt_s:g} s, got {duration_s:g}")
     return round(steps)
+
+
+def _condition(key: str, unit: str, why: str) -> Range:
+    """The core's range of an ambient condition (``apc_env.core.farm.CONDITION_RANGES``, the one owner)."""
+    lo, hi = CONDITION_RANGES[key]
+    return Range(lo, hi, unit, why, hi_open=key in CONDITION_OPEN_ABOVE)
+
+
+_POSITIVE_S = Range(0.0, unit="s", lo_open=True)
+_NON_NEGATIVE_S = Range(0.0, unit="s")
+_FRACTION_OF_RATED = Range(0.0, 1.0, why="a fraction of N P_rated")
+
+
+def _xy(value: Any, **_context: Any) -> tuple[tuple[float, float], ...]:
+    """Explicit turbine positions as a tuple of (x, y): shape (N, 2), finite, distinct."""
+    if isinstance(value, np.ndarray):
+        value = value.tolist()
+    if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
+        raise FieldError("", f"must be a non-empty list of [x, y] pairs, got {shown(value)}")
+    points = []
+    for i, point in enumerate(value):
+        if isinstance(point, (str, bytes)) or not isinstance(point, Sequence) or len(point) != 2:
+            raise FieldError(f"[{i}]", f"must be an [x, y] pair, got {shown(point)}")
+        points.append(tuple(convert(p, float, Rule(), f"[{i}][{j}]") for j, p in enumerate(point)))
+    xy = np.array(points)
+    dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
+    same = np.argwhere(np.triu(dist < 1e-6, k=1))
+    if same.size:
+        i, j = same[0]
+        raise FieldError("", f"turbines {i} and {j} are at the same point {points[i]}")
+    return tuple(points)
+
+
+def _signal(value: Any, base_dir: Path | None = None) -> Signal:
+    """A signal from its spec (``apc_env.signals.make_signal``; a csv path relative to the scenario file's folder)."""
+    return make_signal(value, base_dir=base_dir)
 
 
 # --------------------------------------------------------------------------- sections
 
 
 @dataclass(frozen=True)
+@checked
 class Layout:
     """Turbine positions: a rows x cols grid, or explicit coordinates.
 
@@ -278,47 +210,22 @@ class Layout:
     one of the two forms.
     """
 
-    rows: int | None = None
-    cols: int | None = None
-    spacing_d: float | None = None
-    turbine_xy_m: tuple[tuple[float, float], ...] | None = None
+    rows: int | None = rule(None, range=Range(1))
+    cols: int | None = rule(None, range=Range(1))
+    spacing_d: float | None = rule(None, range=Range(0.0, unit="rotor diameters", lo_open=True))
+    turbine_xy_m: tuple[tuple[float, float], ...] | None = rule(None, parse=_xy)
     rotor_diameter_m: ClassVar[float] = ROTOR_DIAMETER_M
     GRID_KEYS: ClassVar[tuple[str, ...]] = ("rows", "cols", "spacing_d")
 
-    def __post_init__(self) -> None:
+    def _check(self) -> None:
         grid = [k for k in self.GRID_KEYS if getattr(self, k) is not None]
         if self.turbine_xy_m is not None:
             if grid:
-                raise _FieldError(grid[0], "give either rows, cols and spacing_d or turbine_xy_m, not both")
-            _set(self, "turbine_xy_m", self._checked_xy(self.turbine_xy_m))
+                raise FieldError(grid[0], "give either rows, cols and spacing_d or turbine_xy_m, not both")
             return
         for key in self.GRID_KEYS:
             if getattr(self, key) is None:
-                raise _FieldError(key, "missing key (give rows, cols and spacing_d, or turbine_xy_m)")
-        _set(self, "rows", _integer("rows", self.rows, 1))
-        _set(self, "cols", _integer("cols", self.cols, 1))
-        _set(self, "spacing_d", _positive("spacing_d", self.spacing_d, " rotor diameters"))
-
-    @staticmethod
-    def _checked_xy(value: Any) -> tuple[tuple[float, float], ...]:
-        """Explicit positions as a tuple of (x, y): shape (N, 2), finite, distinct."""
-        key = "turbine_xy_m"
-        if isinstance(value, np.ndarray):
-            value = value.tolist()
-        if isinstance(value, (str, bytes)) or not isinstance(value, Sequence) or len(value) == 0:
-            raise _FieldError(key, f"must be a non-empty list of [x, y] pairs, got {_shown(value)}")
-        points = []
-        for i, point in enumerate(value):
-            if isinstance(point, (str, bytes)) or not isinstance(point, Sequence) or len(point) != 2:
-                raise _FieldError(f"{key}[{i}]", f"must be an [x, y] pair, got {_shown(point)}")
-            points.append((_real(f"{key}[{i}][0]", point[0]), _real(f"{key}[{i}][1]", point[1])))
-        xy = np.array(points)
-        dist = np.hypot(*(xy[:, None, :] - xy[None, :, :]).transpose(2, 0, 1))
-        same = np.argwhere(np.triu(dist < 1e-6, k=1))
-        if same.size:
-            i, j = same[0]
-            raise _FieldError(key, f"turbines {i} and {j} are at the same point {points[i]}")
-        return tuple(points)
+                raise FieldError(key, "missing key (give rows, cols and spacing_d, or turbine_xy_m)")
 
     @property
     def is_grid(self) -> bool:
@@ -349,14 +256,11 @@ class Layout:
     @classmethod
     def from_dict(cls, data: Any) -> Layout:
         """Read a ``layout`` block strictly."""
-        if isinstance(data, Mapping) and "turbine_xy_m" in data:
-            _check_keys(data, ("turbine_xy_m",), cls.GRID_KEYS)
-        else:
-            _check_keys(data, cls.GRID_KEYS, ("turbine_xy_m",))
-        return cls(**data)
+        return load(cls, data)
 
 
 @dataclass(frozen=True)
+@checked
 class Wind:
     """Ambient wind at hub height.
 
@@ -364,44 +268,22 @@ class Wind:
     expansion in the wake model; ``fluctuation_intensity`` the standard
     deviation of seeded longitudinal fluctuations (Kaimal spectrum) over the
     mean speed, 0 for a steady inflow.  The seed comes from the env's reset.
+    ``wind_direction_deg`` is where the wind comes from at the start, in [0, 360)
+    (the core's range); a turn may carry it past north (350 to 370: no wrap).
     """
 
-    wind_speed_m_s: float
-    wind_direction_deg: float
-    turbulence_intensity: float
-    fluctuation_intensity: float
-    direction_change_deg: float = 0.0
-    direction_change_start_s: float = 0.0
-    direction_change_duration_s: float = 60.0
+    wind_speed_m_s: float = rule(range=_condition("wind_speed_m_s", "m/s", "the Cp/Ct table and the operating range"))
+    wind_direction_deg: float = rule(range=_condition("wind_direction_deg", "deg", "270 = from the west"))
+    turbulence_intensity: float = rule(range=_condition("turbulence_intensity", "", "a fraction, not a percentage"))
+    fluctuation_intensity: float = rule(range=_condition("fluctuation_intensity", "", "a fraction; 0 disables"))
+    direction_change_deg: float = rule(0.0, range=Range(-90.0, 90.0, "deg", "a turn of the wind"))
+    direction_change_start_s: float = rule(0.0, range=_NON_NEGATIVE_S)
+    direction_change_duration_s: float = rule(60.0, range=_POSITIVE_S)
 
     REQUIRED: ClassVar[tuple[str, ...]] = (
         "wind_speed_m_s", "wind_direction_deg", "turbulence_intensity", "fluctuation_intensity",
     )
     OPTIONAL: ClassVar[tuple[str, ...]] = ("direction_change_deg", "direction_change_start_s", "direction_change_duration_s")
-
-    def __post_init__(self) -> None:
-        change = _within("direction_change_deg", self.direction_change_deg, -90.0, 90.0, " deg", "a turn of the wind")
-        _set(self, "direction_change_deg", change)
-        start = _real("direction_change_start_s", self.direction_change_start_s)
-        if start < 0.0:
-            raise _FieldError("direction_change_start_s", f"must be >= 0 s, got {start:g}")
-        _set(self, "direction_change_start_s", start)
-        _set(self, "direction_change_duration_s",
-             _positive("direction_change_duration_s", self.direction_change_duration_s, " s"))
-        lo, hi = WIND_SPEED_RANGE_M_S
-        why = "the Cp/Ct table and the operating range"
-        _set(self, "wind_speed_m_s", _within("wind_speed_m_s", self.wind_speed_m_s, lo, hi, " m/s", why))
-        direction = _real("wind_direction_deg", self.wind_direction_deg)
-        if not 0.0 <= direction < 360.0:
-            reason = f"must be within [0, 360) deg (270 = from the west), got {direction:g}"
-            raise _FieldError("wind_direction_deg", reason)
-        _set(self, "wind_direction_deg", direction)
-        ti = _within("turbulence_intensity", self.turbulence_intensity, *CONDITION_RANGES["turbulence_intensity"], "",
-                     "a fraction, not a percentage")
-        _set(self, "turbulence_intensity", ti)
-        fi = _within("fluctuation_intensity", self.fluctuation_intensity, *CONDITION_RANGES["fluctuation_intensity"], "",
-                     "a fraction; 0 disables")
-        _set(self, "fluctuation_intensity", fi)
 
     @property
     def turns(self) -> bool:
@@ -421,11 +303,11 @@ class Wind:
     @classmethod
     def from_dict(cls, data: Any) -> Wind:
         """Read a ``wind`` block strictly."""
-        _check_keys(data, cls.REQUIRED, cls.OPTIONAL)
-        return cls(**data)
+        return load(cls, data)
 
 
 @dataclass(frozen=True)
+@checked
 class Outage:
     """One turbine goes out of service (its breaker opens) at ``time_s`` and stays out.
 
@@ -433,26 +315,19 @@ class Outage:
     as a real plant controller receives each turbine's availability.
     """
 
-    turbine: int
-    time_s: float
-
-    def __post_init__(self) -> None:
-        _set(self, "turbine", _integer("turbine", self.turbine, 0))
-        t = _real("time_s", self.time_s)
-        if t < 0.0:
-            raise _FieldError("time_s", f"must be >= 0 s (0: out for the whole episode), got {t:g}")
-        _set(self, "time_s", t)
+    turbine: int = rule(range=Range(0))
+    time_s: float = rule(range=Range(0.0, unit="s", why="0: out for the whole episode"))
 
     def to_dict(self) -> dict[str, Any]:
         return {"turbine": self.turbine, "time_s": self.time_s}
 
     @classmethod
     def from_dict(cls, data: Any) -> Outage:
-        _check_keys(data, ("turbine", "time_s"))
-        return cls(**data)
+        return load(cls, data)
 
 
 @dataclass(frozen=True)
+@checked
 class Measurement:
     """What the farm controller receives, and when: set points and SCADA measurements.
 
@@ -469,27 +344,22 @@ class Measurement:
     Only the observation changes; the physics and the recorded info stay exact.
     """
 
-    setpoint_period_s: float = 0.0
-    scada_delay_s: float = 0.0
-    scada_noise: float = 0.0
+    setpoint_period_s: float = rule(0.0, range=Range(0.0, 60.0, "s"))
+    scada_delay_s: float = rule(0.0, range=Range(0.0, 60.0, "s"))
+    scada_noise: float = rule(0.0, range=Range(0.0, 0.5, why="a relative std"))
 
     KEYS: ClassVar[tuple[str, ...]] = ("setpoint_period_s", "scada_delay_s", "scada_noise")
-
-    def __post_init__(self) -> None:
-        _set(self, "setpoint_period_s", _within("setpoint_period_s", self.setpoint_period_s, 0.0, 60.0, " s"))
-        _set(self, "scada_delay_s", _within("scada_delay_s", self.scada_delay_s, 0.0, 60.0, " s"))
-        _set(self, "scada_noise", _within("scada_noise", self.scada_noise, 0.0, 0.5, "", "a relative std"))
 
     def to_dict(self) -> dict[str, Any]:
         return {k: getattr(self, k) for k in self.KEYS}
 
     @classmethod
     def from_dict(cls, data: Any) -> Measurement:
-        _check_keys(data, (), cls.KEYS)
-        return cls(**data)
+        return load(cls, data)
 
 
 @dataclass(frozen=True)
+@checked
 class Reference:
     """The farm power reference the grid operator asks for.
 
@@ -505,11 +375,11 @@ class Reference:
     r(0) = 0, so the paper scenarios are unchanged.
     """
 
-    initial_fraction: float
-    signal_start_s: float
-    base_fraction: float
-    amplitude_fraction: float
-    signal: Signal
+    initial_fraction: float = rule(range=_FRACTION_OF_RATED)
+    signal_start_s: float = rule(range=_NON_NEGATIVE_S)
+    base_fraction: float = rule(range=_FRACTION_OF_RATED)
+    amplitude_fraction: float = rule(range=_FRACTION_OF_RATED)
+    signal: Signal = rule(parse=_signal)
 
     KEYS: ClassVar[tuple[str, ...]] = (
         "initial_fraction",
@@ -518,16 +388,6 @@ class Reference:
         "amplitude_fraction",
         "signal",
     )
-
-    def __post_init__(self) -> None:
-        for key in ("initial_fraction", "base_fraction", "amplitude_fraction"):
-            _set(self, key, _within(key, getattr(self, key), 0.0, 1.0, "", "a fraction of N P_rated"))
-        start = _real("signal_start_s", self.signal_start_s)
-        if start < 0.0:
-            raise _FieldError("signal_start_s", f"must be >= 0 s, got {start:g}")
-        _set(self, "signal_start_s", start)
-        with _under("signal"):
-            _set(self, "signal", make_signal(self.signal))
 
     def farm_w(self, t_s: ArrayLike, n_turbines: int, rated_power_w: float = RATED_POWER_W) -> np.ndarray:
         """P_ref at times ``t_s`` (s since the episode start), watts.
@@ -552,16 +412,18 @@ class Reference:
     @classmethod
     def from_dict(cls, data: Any, base_dir: Path | None = None) -> Reference:
         """Read a ``reference`` block strictly; a csv signal's path is relative to ``base_dir``."""
-        _check_keys(data, cls.KEYS)
-        with _under("signal"):
-            signal = make_signal(data["signal"], base_dir=base_dir)
-        return cls(**{**data, "signal": signal})
+        return load(cls, data, base_dir=base_dir)
 
 
 # --------------------------------------------------------------------------- randomisation
 
 
+_SIGNAL_KINDS = ("agc", "synthetic")
+"""The signal kinds a draw may take."""
+
+
 @dataclass(frozen=True)
+@checked
 class SignalRandomization:
     """A new reference signal per draw: a kind from ``kinds``, then its parameters.
 
@@ -571,37 +433,20 @@ class SignalRandomization:
     kind comes out, so draws stay aligned across kinds.
     """
 
-    kinds: tuple[str, ...]
-    agc_offset_s: tuple[float, float] | None = None
-    synthetic_styles: tuple[str, ...] | None = None
-    synthetic_seed: tuple[int, int] | None = None
+    kinds: tuple[str, ...] = rule(choices=_SIGNAL_KINDS)
+    agc_offset_s: tuple[float, float] | None = rule(None, range=Range(0.0, AGC_RECORD_S, "s", "the AGC record"))
+    synthetic_styles: tuple[str, ...] | None = rule(None, choices=tuple(SYNTHETIC_BANDS_HZ))
+    synthetic_seed: tuple[int, int] | None = rule(None, range=Range(0))
 
-    KINDS: ClassVar[tuple[str, ...]] = ("agc", "synthetic")
+    KINDS: ClassVar[tuple[str, ...]] = _SIGNAL_KINDS
 
-    def __post_init__(self) -> None:
-        _set(self, "kinds", _choices("kinds", self.kinds, self.KINDS))
+    def _check(self) -> None:
         needs = {"agc": ("agc_offset_s",), "synthetic": ("synthetic_styles", "synthetic_seed")}
         for kind, keys in needs.items():
             for key in keys:
                 if (kind in self.kinds) != (getattr(self, key) is not None):
                     state = "needed" if kind in self.kinds else "not allowed"
-                    raise _FieldError(key, f"{state} when kinds is {list(self.kinds)}")
-        if self.agc_offset_s is not None:
-            lo, hi = _pair("agc_offset_s", self.agc_offset_s)
-            _within("agc_offset_s", lo, 0.0, AGC_RECORD_S, " s", "the AGC record")
-            _within("agc_offset_s", hi, 0.0, AGC_RECORD_S, " s", "the AGC record")
-            _set(self, "agc_offset_s", (lo, hi))
-        if self.synthetic_styles is not None:
-            styles = _choices("synthetic_styles", self.synthetic_styles, tuple(SYNTHETIC_BANDS_HZ))
-            _set(self, "synthetic_styles", styles)
-        if self.synthetic_seed is not None:
-            seeds = self.synthetic_seed
-            if isinstance(seeds, (str, bytes)) or not isinstance(seeds, Sequence) or len(seeds) != 2:
-                raise _FieldError("synthetic_seed", f"must be a [low, high] list of integers, got {_shown(seeds)}")
-            lo_s, hi_s = _integer("synthetic_seed[0]", seeds[0], 0), _integer("synthetic_seed[1]", seeds[1], 0)
-            if lo_s > hi_s:
-                raise _FieldError("synthetic_seed", f"low must be <= high, got [{lo_s}, {hi_s}]")
-            _set(self, "synthetic_seed", (lo_s, hi_s))
+                    raise FieldError(key, f"{state} when kinds is {list(self.kinds)}")
 
     def draw(self, rng: np.random.Generator) -> dict[str, Any]:
         """A concrete signal spec."""
@@ -620,8 +465,7 @@ class SignalRandomization:
     @classmethod
     def from_dict(cls, data: Any) -> SignalRandomization:
         """Read a ``randomize.signal`` block strictly."""
-        _check_keys(data, ("kinds",), ("agc_offset_s", "synthetic_styles", "synthetic_seed"))
-        return cls(**data)
+        return load(cls, data)
 
 
 _RANDOM_FIELDS: tuple[tuple[str, str], ...] = (  # (field, section), in draw order
@@ -637,44 +481,37 @@ _RANDOM_FIELDS: tuple[tuple[str, str], ...] = (  # (field, section), in draw ord
 )
 
 
+def _range_of(cls: type, name: str) -> Any:
+    """A randomised field: a ``[low, high]`` interval whose ends take the range of ``cls.name`` (its one owner)."""
+    return rule(None, range=field_rule(cls, name).range)
+
+
 @dataclass(frozen=True)
+@checked
 class Randomization:
     """Ranges [low, high] drawn uniformly by ``Scenario.draw``; None keeps the value.
 
-    Each end of each range must be a valid value of its field (checked when
-    the scenario is made).  Wind direction ranges must not wrap past 360.
+    Each end of each range must be a valid value of its field (its field's range, checked
+    when the block is made).  Wind direction ranges must not wrap past 360.
     """
 
-    wind_speed_m_s: tuple[float, float] | None = None
-    wind_direction_deg: tuple[float, float] | None = None
-    turbulence_intensity: tuple[float, float] | None = None
-    fluctuation_intensity: tuple[float, float] | None = None
-    base_fraction: tuple[float, float] | None = None
-    amplitude_fraction: tuple[float, float] | None = None
+    wind_speed_m_s: tuple[float, float] | None = _range_of(Wind, "wind_speed_m_s")
+    wind_direction_deg: tuple[float, float] | None = _range_of(Wind, "wind_direction_deg")
+    turbulence_intensity: tuple[float, float] | None = _range_of(Wind, "turbulence_intensity")
+    fluctuation_intensity: tuple[float, float] | None = _range_of(Wind, "fluctuation_intensity")
+    base_fraction: tuple[float, float] | None = _range_of(Reference, "base_fraction")
+    amplitude_fraction: tuple[float, float] | None = _range_of(Reference, "amplitude_fraction")
     signal: SignalRandomization | None = None
-    direction_change_deg: tuple[float, float] | None = None
-    direction_change_start_s: tuple[float, float] | None = None
-    outage_time_s: tuple[float, float] | None = None
-    outage_turbines: tuple[int, ...] | None = None
+    direction_change_deg: tuple[float, float] | None = _range_of(Wind, "direction_change_deg")
+    direction_change_start_s: tuple[float, float] | None = _range_of(Wind, "direction_change_start_s")
+    outage_time_s: tuple[float, float] | None = _range_of(Outage, "time_s")
+    outage_turbines: tuple[int, ...] | None = rule(None, range=Range(0))
 
-    def __post_init__(self) -> None:
-        for key, _ in _RANDOM_FIELDS:
-            if getattr(self, key) is not None:
-                _set(self, key, _pair(key, getattr(self, key)))
+    def _check(self) -> None:
         if (self.outage_time_s is None) != (self.outage_turbines is None):
-            raise _FieldError("outage_turbines", "give outage_turbines and outage_time_s together")
-        if self.outage_turbines is not None:
-            turbines = self.outage_turbines
-            if isinstance(turbines, (str, bytes)) or not isinstance(turbines, Sequence) or not turbines:
-                raise _FieldError("outage_turbines", f"must be a non-empty list of turbine indices, got {_shown(turbines)}")
-            _set(self, "outage_turbines", tuple(_integer(f"outage_turbines[{i}]", t, 0) for i, t in enumerate(turbines)))
-        if isinstance(self.signal, Mapping):
-            with _under("signal"):
-                _set(self, "signal", SignalRandomization.from_dict(self.signal))
-        elif self.signal is not None and not isinstance(self.signal, SignalRandomization):
-            raise _FieldError("signal", f"must be a mapping, got {type(self.signal).__name__}")
+            raise FieldError("outage_turbines", "give outage_turbines and outage_time_s together")
         if all(getattr(self, f.name) is None for f in fields(self)):
-            raise _FieldError("", "must randomise at least one field (or leave the block out)")
+            raise FieldError("", "must randomise at least one field (or leave the block out)")
 
     def ranges(self) -> Iterator[tuple[str, str, tuple[float, float]]]:
         """``(field, section, (low, high))`` of each randomised number, in draw order."""
@@ -695,9 +532,7 @@ class Randomization:
     @classmethod
     def from_dict(cls, data: Any) -> Randomization:
         """Read a ``randomize`` block strictly."""
-        _check_keys(data, (), [f.name for f in fields(cls)])
-        return cls(**data)
-
+        return load(cls, data)
 
 # --------------------------------------------------------------------------- scenario
 
@@ -737,13 +572,13 @@ class Scenario:
     layout: Layout
     wind: Wind
     reference: Reference
-    episode_s: float
-    eval_start_s: float
-    control_dt_s: float
-    version: int = FORMAT_VERSION
+    episode_s: float = rule(range=_POSITIVE_S)
+    eval_start_s: float = rule()
+    control_dt_s: float = rule(range=_POSITIVE_S)
+    version: int = rule(FORMAT_VERSION, required=True)
     randomize: Randomization | None = None
-    tier: str | None = None
-    group: str | None = None
+    tier: str | None = rule(None, choices=TIERS)
+    group: str | None = rule(None, choices=GROUPS)
     outage: Outage | None = None
     measurement: Measurement = Measurement()
 
@@ -758,58 +593,29 @@ class Scenario:
         "eval_start_s",
         "control_dt_s",
     )
+    __checked__: ClassVar[bool] = True
+    """Its ``__post_init__`` checks its fields (``apc_env.loader.load`` leaves them to it)."""
 
     def __post_init__(self) -> None:
-        name = self.name if isinstance(self.name, str) else _shown(self.name)
-        with _named(name):
-            self._validate()
+        with _named(self.name) if isinstance(self.name, str) else nullcontext():
+            _check_version(self.version)  # first: another version has other fields
+            check_fields(self)
+            self._check()
 
-    def _validate(self) -> None:
-        _check_version(self.version)
-        if not _text("name", self.name).strip():
-            raise _FieldError("name", "must not be empty")
-        _text("description", self.description)
-        if self.tier is not None and self.tier not in TIERS:
-            raise _FieldError("tier", f"must be one of {', '.join(TIERS)}, got {_shown(self.tier)}")
-        if self.group is not None and self.group not in GROUPS:
-            raise _FieldError("group", f"must be one of {', '.join(GROUPS)}, got {_shown(self.group)}")
-        for key, cls in (("layout", Layout), ("wind", Wind), ("reference", Reference)):
-            if not isinstance(getattr(self, key), cls):
-                raise _FieldError(key, f"must be a {cls.__name__}, got {type(getattr(self, key)).__name__}")
-        dt = _positive("control_dt_s", self.control_dt_s, " s")
-        episode = _positive("episode_s", self.episode_s, " s")
-        start = _real("eval_start_s", self.eval_start_s)
-        if not 0.0 <= start < episode:
-            raise _FieldError("eval_start_s", f"must be within [0, episode_s = {episode:g}) s, got {start:g}")
-        _whole_steps("episode_s", episode, dt)
-        _whole_steps("eval_start_s", start, dt)
-        for key, value in (("control_dt_s", dt), ("episode_s", episode), ("eval_start_s", start)):
-            _set(self, key, value)
-        if self.outage is not None and not isinstance(self.outage, Outage):
-            raise _FieldError("outage", f"must be an Outage, got {type(self.outage).__name__}")
-        if self.outage is not None and self.outage.turbine >= self.n_turbines:
-            raise _FieldError("outage.turbine", f"must be < {self.n_turbines} (the farm's turbines), got {self.outage.turbine}")
-        if not isinstance(self.measurement, Measurement):
-            raise _FieldError("measurement", f"must be a Measurement, got {type(self.measurement).__name__}")
-        if self.randomize is not None:
-            self._validate_ranges()
-
-    def _validate_ranges(self) -> None:
-        """Each end of each randomised range must make a valid section."""
-        if not isinstance(self.randomize, Randomization):
-            raise _FieldError("randomize", f"must be a Randomization, got {type(self.randomize).__name__}")
-        for key, section, bounds in self.randomize.ranges():
-            for end in bounds:
-                try:
-                    if section == "outage":
-                        Outage(0, end)
-                    else:
-                        replace(getattr(self, section), **{key: end})
-                except _FieldError as err:
-                    raise _FieldError(f"randomize.{key}", err.reason) from None
-        for t in self.randomize.outage_turbines or ():
-            if t >= self.n_turbines:
-                raise _FieldError("randomize.outage_turbines", f"must be < {self.n_turbines}, got {t}")
+    def _check(self) -> None:
+        """What involves several fields: the clocks, and turbine indices within the farm."""
+        if not self.name.strip():
+            raise FieldError("name", "must not be empty")
+        if not 0.0 <= self.eval_start_s < self.episode_s:
+            raise FieldError("eval_start_s", f"must be within [0, episode_s = {self.episode_s:g}) s, got {self.eval_start_s:g}")
+        _whole_steps("episode_s", self.episode_s, self.control_dt_s)
+        _whole_steps("eval_start_s", self.eval_start_s, self.control_dt_s)
+        n = self.n_turbines
+        if self.outage is not None and self.outage.turbine >= n:
+            raise FieldError("outage.turbine", f"must be < {n} (the farm's turbines), got {self.outage.turbine}")
+        for t in (self.randomize.outage_turbines or ()) if self.randomize is not None else ():
+            if t >= n:
+                raise FieldError("randomize.outage_turbines", f"must be < {n}, got {t}")
 
     # ---------------------------------------------------------------- derived
 
@@ -884,7 +690,7 @@ class Scenario:
         for key in given:
             if key not in _OVERRIDES:
                 raise UnknownOverrideError(
-                    f"scenario '{excerpt(self.name, 64)}': got an unexpected keyword argument {_shown(key)}, not a scenario override "
+                    f"scenario '{excerpt(self.name, 64)}': got an unexpected keyword argument {shown(key)}, not a scenario override "
                     f"(allowed: {', '.join(OVERRIDE_KEYS)})"
                 )
         if not given:
@@ -893,11 +699,11 @@ class Scenario:
             by_section: dict[str, dict[str, Any]] = {"wind": {}, "layout": {}, "reference": {}, "": {}}
             for key, value in given.items():
                 by_section[_OVERRIDES[key]][key] = value
-            with _under("wind"):
+            with under("wind"):
                 wind = replace(self.wind, **by_section["wind"])
-            with _under("reference"):
+            with under("reference"):
                 reference = replace(self.reference, **by_section["reference"])
-            with _under("layout"):
+            with under("layout"):
                 layout = self._overridden_layout(by_section["layout"])
             randomize = self._randomize_without(given)
             return replace(self, layout=layout, wind=wind, reference=reference, randomize=randomize, **by_section[""])
@@ -907,14 +713,14 @@ class Scenario:
             return self.layout
         if "turbine_xy_m" in changes:
             if len(changes) > 1:
-                raise _FieldError("turbine_xy_m", "cannot be overridden together with rows, cols or spacing_d")
+                raise FieldError("turbine_xy_m", "cannot be overridden together with rows, cols or spacing_d")
             return Layout(turbine_xy_m=changes["turbine_xy_m"])
         if self.layout.is_grid:
             return replace(self.layout, **changes)
         missing = [k for k in Layout.GRID_KEYS if k not in changes]
         if missing:
             reason = "needed: on an explicit turbine_xy_m layout override rows, cols and spacing_d together"
-            raise _FieldError(missing[0], reason)
+            raise FieldError(missing[0], reason)
         return Layout(**changes)
 
     def _randomize_without(self, given: Mapping[str, Any]) -> Randomization | None:
@@ -956,7 +762,7 @@ class Scenario:
 
     @classmethod
     def from_dict(cls, data: Any, *, base_dir: str | Path | None = None, source: str = "?") -> Scenario:
-        """Read a scenario from a dict in the file format, strictly.
+        """Read a scenario from a dict in the file format, strictly (:func:`apc_env.loader.load`).
 
         ``source`` names the scenario in error messages until its ``name`` is
         known; ``base_dir`` resolves a relative csv signal path.
@@ -965,28 +771,7 @@ class Scenario:
         with _named(name if isinstance(name, str) else source):
             if isinstance(data, Mapping) and "version" in data:  # first: another version has other keys
                 _check_version(data["version"])
-            _check_keys(data, cls.TOP_KEYS, ("randomize", "tier", "group", "outage", "measurement"))
-            _text("name", data["name"])
-            with _under("layout"):
-                layout = Layout.from_dict(data["layout"])
-            with _under("wind"):
-                wind = Wind.from_dict(data["wind"])
-            with _under("reference"):
-                reference = Reference.from_dict(data["reference"], Path(base_dir) if base_dir else None)
-            extra: dict[str, Any] = {}
-            if data.get("outage") is not None:
-                with _under("outage"):
-                    extra["outage"] = Outage.from_dict(data["outage"])
-            if data.get("measurement") is not None:
-                with _under("measurement"):
-                    extra["measurement"] = Measurement.from_dict(data["measurement"])
-            randomize = None
-            if data.get("randomize") is not None:
-                with _under("randomize"):
-                    randomize = Randomization.from_dict(data["randomize"])
-            top = {k: data[k] for k in ("version", "name", "description", "episode_s", "eval_start_s", "control_dt_s")}
-            top.update({k: data[k] for k in ("tier", "group") if k in data})
-        return cls(layout=layout, wind=wind, reference=reference, randomize=randomize, **extra, **top)
+            return load(cls, data, base_dir=Path(base_dir) if base_dir else None)
 
 
 @contextmanager
@@ -1062,7 +847,7 @@ def _resolve_name_or_path(spec: str | os.PathLike[str]) -> Scenario:
     path = Path(spec).expanduser()
     if not isinstance(spec, str) or path.suffix in (".yaml", ".yml") or _exists(path):
         return _read_file(path)  # anything there is read as a file: a FIFO or a device is refused by name
-    raise ValueError(f"unknown scenario {_shown(spec)}; known scenarios: {', '.join(names)} (or give a path to a "
+    raise ValueError(f"unknown scenario {shown(spec)}; known scenarios: {', '.join(names)} (or give a path to a "
                      ".yaml file)")
 
 

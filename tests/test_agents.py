@@ -106,15 +106,15 @@ def test_config_is_strict(tmp_path):
     Args = args_class("ppo")
     bad = copy.deepcopy(base)
     bad[ENV_ID]["learning_rat"] = 1e-3
-    with pytest.raises(ValueError, match="unknown key 'learning_rat'"):
+    with pytest.raises(ValueError, match=r"learning_rat: unknown key \(did you mean 'learning_rate'\?\)"):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     del bad[ENV_ID]["gamma"]
-    with pytest.raises(ValueError, match="missing key 'gamma'"):
+    with pytest.raises(ValueError, match="gamma: missing key"):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     bad[ENV_ID]["n_steps"] = "256"
-    with pytest.raises(ValueError, match="n_steps: expected an integer"):
+    with pytest.raises(ValueError, match="n_steps: must be an integer"):
         load_config(_write(tmp_path, bad), Args)
     for mode, message in (("residual_nope", "residual on 'nope'"), ("residual_oracle", "non-privileged"),
                           ("relative", "expected absolute, incremental or residual_<baseline>")):
@@ -132,7 +132,7 @@ def test_config_is_strict(tmp_path):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     del bad[ENV_ID]["env_action_mode"]
-    with pytest.raises(ValueError, match="missing key 'env_action_mode'"):
+    with pytest.raises(ValueError, match="env_action_mode: missing key"):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     bad[ENV_ID]["eval_seeds"] = [3]
@@ -140,7 +140,7 @@ def test_config_is_strict(tmp_path):
         load_config(_write(tmp_path, bad), Args)
     bad = copy.deepcopy(base)
     bad["extra"] = 1
-    with pytest.raises(ValueError, match="unknown key 'extra'"):
+    with pytest.raises(ValueError, match="extra: unknown key"):
         load_config(_write(tmp_path, bad), Args)
     with pytest.raises(ValueError, match="is for 'ppo', not 'sac'"):
         load_config(_write(tmp_path, base), args_class("sac"), algo="sac")

@@ -98,11 +98,17 @@ _CONDITION_ARRAYS = ("turbine_xy_m", "wind_speed_m_s", "wind_direction_deg", "tu
 
 CONDITION_RANGES: dict[str, tuple[float, float]] = {
     "wind_speed_m_s": (3.0, 25.0),  # cut-in to cut-out, and the range of the Cp/Ct table
-    "wind_direction_deg": (-360.0, 720.0),
+    "wind_direction_deg": (0.0, 360.0),  # meteorological, at t = 0; 360 excluded (CONDITION_OPEN_ABOVE)
     "turbulence_intensity": (0.0, 0.5),
     "fluctuation_intensity": (0.0, 0.5),
 }
-"""The ranges the core accepts for each farm's ambient conditions (the one owner: scenarios check against these)."""
+"""The ranges the core accepts for each farm's ambient conditions (the one owner: scenarios check against these).
+
+The wind direction at the start is an angle in [0, 360): one spelling per direction (so one wind has one
+scenario hash), as met masts and FLORIS write it. Only a turning direction's unwrapped profile
+(``direction_deg``: 350 to 370 turns through north) leaves it, by at most a turn either way."""
+CONDITION_OPEN_ABOVE: frozenset[str] = frozenset({"wind_direction_deg"})
+"""The conditions whose upper bound is excluded (a direction of 360 deg is written 0)."""
 
 
 @dataclass(frozen=True)
@@ -142,8 +148,9 @@ class FarmConditions:
             v = np.broadcast_to(np.asarray(getattr(self, name), dtype=float), (b,)).copy()
             if not np.all(np.isfinite(v)):
                 raise ValueError(f"{name}: must be finite, got {v}")
-            if np.any(v < lo) or np.any(v > hi):
-                raise ValueError(f"{name}: must lie in [{lo}, {hi}], got {v}")
+            open_above = name in CONDITION_OPEN_ABOVE
+            if np.any(v < lo) or np.any(v >= hi if open_above else v > hi):
+                raise ValueError(f"{name}: must lie in [{lo}, {hi}{')' if open_above else ']'}, got {v}")
             object.__setattr__(self, name, v)
         if not np.all(np.isfinite(xy)):
             raise ValueError("turbine_xy_m: must be finite")

@@ -18,9 +18,12 @@ from __future__ import annotations
 
 import dataclasses
 from collections import deque
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+
+from apc_env.loader import FieldError, check_keys
 
 __all__ = ["array_keys", "copy_generator", "core_dataclasses", "from_tree", "to_tree"]
 
@@ -49,34 +52,75 @@ _COPY_SEED = np.random.SeedSequence(0)
 
 def to_tree(value: Any, arrays: dict[str, np.ndarray], path: str = "state") -> Any:
     """A JSON-able tree of ``value``; its arrays go into ``arrays`` under their path."""
-    if value is None or isinstance(value, (bool, int, float, str)):
+    if _is_leaf(value):
         return value
-    if isinstance(value, np.ndarray):
-        if value.dtype.kind not in _SCALAR_KINDS:
-            raise TypeError(f"{path}: cannot save an array of dtype {value.dtype} (numbers and bools only)")
-        arrays[path] = np.ascontiguousarray(value)
-        return {"~array": path}
-    if isinstance(value, np.generic):
-        if value.dtype.kind not in _SCALAR_KINDS:
-            raise TypeError(f"{path}: cannot save a numpy scalar of dtype {value.dtype}")
-        return {"~scalar": value.dtype.name, "~value": value.item()}
-    if isinstance(value, np.random.Generator):
-        return {"~generator": to_tree(value.bit_generator.state, arrays, f"{path}.bit_generator")}
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        fields = {f.name: to_tree(getattr(value, f.name), arrays, f"{path}.{f.name}") for f in dataclasses.fields(value)}
-        return {"~dataclass": type(value).__name__, "~fields": fields}
-    if isinstance(value, deque):
-        return {"~deque": [to_tree(v, arrays, f"{path}[{i}]") for i, v in enumerate(value)], "~maxlen": value.maxlen}
-    if isinstance(value, (list, tuple)):
-        kind = "~list" if isinstance(value, list) else "~tuple"
-        return {kind: [to_tree(v, arrays, f"{path}[{i}]") for i, v in enumerate(value)]}
-    if isinstance(value, dict):
-        bad = [k for k in value if not isinstance(k, str)]
-        if bad:
-            raise TypeError(f"{path}: cannot save a dict with the non-string key {bad[0]!r}")
-        return {"~dict": {k: to_tree(v, arrays, f"{path}.{k}") for k, v in value.items()}}
+    for accepts, save in _SAVERS:
+        if accepts(value):
+            return save(value, arrays, path)
     raise TypeError(f"{path}: cannot save a {type(value).__name__} (apc_env.envs.state supports arrays, numbers, "
                     "dataclasses, containers and numpy Generators)")
+
+
+def _save_array(value: np.ndarray, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    if value.dtype.kind not in _SCALAR_KINDS:
+        raise TypeError(f"{path}: cannot save an array of dtype {value.dtype} (numbers and bools only)")
+    arrays[path] = np.ascontiguousarray(value)
+    return {"~array": path}
+
+
+def _save_scalar(value: np.generic, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    if value.dtype.kind not in _SCALAR_KINDS:
+        raise TypeError(f"{path}: cannot save a numpy scalar of dtype {value.dtype}")
+    return {"~scalar": value.dtype.name, "~value": value.item()}
+
+
+def _save_generator(value: np.random.Generator, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    return {"~generator": to_tree(value.bit_generator.state, arrays, f"{path}.bit_generator")}
+
+
+def _save_dataclass(value: Any, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    fields = {f.name: to_tree(getattr(value, f.name), arrays, f"{path}.{f.name}") for f in dataclasses.fields(value)}
+    return {"~dataclass": type(value).__name__, "~fields": fields}
+
+
+def _save_deque(value: deque, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    return {"~deque": _save_items(value, arrays, path), "~maxlen": value.maxlen}
+
+
+def _save_sequence(value: list | tuple, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    return {"~list" if isinstance(value, list) else "~tuple": _save_items(value, arrays, path)}
+
+
+def _save_items(value: Any, arrays: dict[str, np.ndarray], path: str) -> list[Any]:
+    return [to_tree(v, arrays, f"{path}[{i}]") for i, v in enumerate(value)]
+
+
+def _save_dict(value: dict, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
+    bad = [k for k in value if not isinstance(k, str)]
+    if bad:
+        raise TypeError(f"{path}: cannot save a dict with the non-string key {bad[0]!r}")
+    return {"~dict": {k: to_tree(v, arrays, f"{path}.{k}") for k, v in value.items()}}
+
+
+def _of(*kinds: type) -> Callable[[Any], bool]:
+    return lambda value: isinstance(value, kinds)
+
+
+def _is_instance(value: Any) -> bool:
+    """A dataclass instance (not a dataclass itself)."""
+    return dataclasses.is_dataclass(value) and not isinstance(value, type)
+
+
+_SAVERS: tuple[tuple[Callable[[Any], bool], Callable[[Any, dict[str, np.ndarray], str], Any]], ...] = (
+    (_of(np.ndarray), _save_array),
+    (_of(np.generic), _save_scalar),
+    (_of(np.random.Generator), _save_generator),
+    (_is_instance, _save_dataclass),
+    (_of(deque), _save_deque),
+    (_of(list, tuple), _save_sequence),
+    (_of(dict), _save_dict),
+)
+"""What :func:`to_tree` saves, tried in order (a leaf, a plain JSON value, is itself)."""
 
 
 _MARKERS = {
@@ -136,41 +180,84 @@ def from_tree(tree: Any, arrays: Any, template: Any = None, path: str = "state",
     if _is_leaf(tree):
         return tree
     kind, body = _entry(tree, path)
-    if kind == "~array":
-        if not isinstance(body, str) or body not in arrays:
-            raise ValueError(f"{path}: the array {body!r} is missing")
-        value = np.array(arrays[body])
-        if isinstance(template, np.ndarray) and (value.ndim != template.ndim or value.dtype != template.dtype):
-            raise ValueError(f"{path}: the saved array is {value.dtype} with {value.ndim} axes, the env's "
-                             f"{template.dtype} with {template.ndim}")
-        return value
-    if kind == "~scalar":
-        try:
-            dtype = np.dtype(body) if isinstance(body, str) else None
-        except TypeError:
-            dtype = None
-        if dtype is None or dtype.kind not in _SCALAR_KINDS or not isinstance(tree["~value"], (bool, int, float)):
-            raise ValueError(f"{path}: not a saved number (type {body!r})")
-        return dtype.type(tree["~value"])
-    if kind == "~generator":
-        return _generator(from_tree(body, arrays, None, f"{path}.bit_generator"), template, path)
-    if kind == "~dataclass":
-        return _dataclass(body, tree["~fields"], arrays, template, path, classes)
-    if kind == "~dict":
-        if not isinstance(body, dict):
-            raise ValueError(f"{path}: not a saved mapping")
-        inner = template if isinstance(template, dict) else {}
-        return {k: from_tree(v, arrays, inner.get(k), f"{path}.{k}", classes) for k, v in body.items()}
-    if not isinstance(body, list):
-        raise ValueError(f"{path}: not a saved sequence")
-    inner = list(template) if isinstance(template, (list, tuple, deque)) and len(template) == len(body) else [None] * len(body)
-    items = [from_tree(v, arrays, t, f"{path}[{i}]", classes) for i, (v, t) in enumerate(zip(body, inner))]
-    if kind == "~deque":
-        maxlen = tree["~maxlen"]
-        if maxlen is not None and not isinstance(maxlen, int):
-            raise ValueError(f"{path}: not a saved deque")
-        return deque(items, maxlen=maxlen)
-    return items if kind == "~list" else tuple(items)
+    return _LOADERS[kind](_Saved(tree, body, arrays, template, path, classes))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Saved:
+    """One saved entry being restored: its tree and body, the arrays, the template's value there, the path."""
+
+    tree: dict[str, Any]
+    body: Any
+    arrays: Any
+    template: Any
+    path: str
+    classes: dict[str, type] | None
+
+
+def _load_array(e: _Saved) -> np.ndarray:
+    if not isinstance(e.body, str) or e.body not in e.arrays:
+        raise ValueError(f"{e.path}: the array {e.body!r} is missing")
+    value = np.array(e.arrays[e.body])
+    t = e.template
+    if isinstance(t, np.ndarray) and (value.ndim != t.ndim or value.dtype != t.dtype):
+        raise ValueError(f"{e.path}: the saved array is {value.dtype} with {value.ndim} axes, the env's "
+                         f"{t.dtype} with {t.ndim}")
+    return value
+
+
+def _load_scalar(e: _Saved) -> np.generic:
+    try:
+        dtype = np.dtype(e.body) if isinstance(e.body, str) else None
+    except TypeError:
+        dtype = None
+    if dtype is None or dtype.kind not in _SCALAR_KINDS or not isinstance(e.tree["~value"], (bool, int, float)):
+        raise ValueError(f"{e.path}: not a saved number (type {e.body!r})")
+    return dtype.type(e.tree["~value"])
+
+
+def _load_generator(e: _Saved) -> np.random.Generator:
+    return _generator(from_tree(e.body, e.arrays, None, f"{e.path}.bit_generator"), e.template, e.path)
+
+
+def _load_dataclass(e: _Saved) -> Any:
+    return _dataclass(e.body, e.tree["~fields"], e.arrays, e.template, e.path, e.classes)
+
+
+def _load_dict(e: _Saved) -> dict[str, Any]:
+    if not isinstance(e.body, dict):
+        raise ValueError(f"{e.path}: not a saved mapping")
+    inner = e.template if isinstance(e.template, dict) else {}
+    return {k: from_tree(v, e.arrays, inner.get(k), f"{e.path}.{k}", e.classes) for k, v in e.body.items()}
+
+
+def _load_items(e: _Saved) -> list[Any]:
+    if not isinstance(e.body, list):
+        raise ValueError(f"{e.path}: not a saved sequence")
+    t = e.template
+    inner = list(t) if isinstance(t, (list, tuple, deque)) and len(t) == len(e.body) else [None] * len(e.body)
+    return [from_tree(v, e.arrays, u, f"{e.path}[{i}]", e.classes) for i, (v, u) in enumerate(zip(e.body, inner))]
+
+
+def _load_deque(e: _Saved) -> deque:
+    items = _load_items(e)
+    maxlen = e.tree["~maxlen"]
+    if maxlen is not None and not isinstance(maxlen, int):
+        raise ValueError(f"{e.path}: not a saved deque")
+    return deque(items, maxlen=maxlen)
+
+
+_LOADERS: dict[str, Callable[[_Saved], Any]] = {
+    "~array": _load_array,
+    "~scalar": _load_scalar,
+    "~generator": _load_generator,
+    "~dataclass": _load_dataclass,
+    "~dict": _load_dict,
+    "~list": _load_items,
+    "~tuple": lambda e: tuple(_load_items(e)),
+    "~deque": _load_deque,
+}
+"""How :func:`from_tree` restores each kind of entry (the markers of :data:`_MARKERS`)."""
 
 
 def _generator(state: Any, template: Any, path: str) -> np.random.Generator:
@@ -189,21 +276,14 @@ def _generator(state: Any, template: Any, path: str) -> np.random.Generator:
 
 
 def _dataclass(name: Any, values: Any, arrays: Any, template: Any, path: str, classes: dict[str, type] | None) -> Any:
-    if template is None and classes and name in classes:
-        cls = classes[name]
-    elif not dataclasses.is_dataclass(template) or isinstance(template, type):
-        raise ValueError(f"{path}: the saved {name} has nothing to restore into (the env holds {type(template).__name__})")
-    elif type(template).__name__ != name:
-        raise ValueError(f"{path}: the saved {name} does not fit the env's {type(template).__name__}")
-    else:
-        cls = type(template)
+    cls = _restore_class(name, template, path, classes)
     fields = dataclasses.fields(cls)
     names = [f.name for f in fields]
-    if not isinstance(values, dict) or set(values) != set(names):
-        given = set(values) if isinstance(values, dict) else set()
-        odd = sorted(given - set(names)) or sorted(set(names) - given)
-        raise ValueError(f"{path}: the saved {name} has other fields than this version's ({odd[0] if odd else '?'!r}): "
-                         "it was written by another version of apc_env")
+    try:
+        check_keys(values, names)  # the package's key rule: an unknown or a missing field is named
+    except FieldError as err:
+        raise ValueError(f"{path}: the saved {name} has other fields than this version's ({err}): "
+                         "it was written by another version of apc_env") from None
     restored = {n: from_tree(values[n], arrays, getattr(template, n, None), f"{path}.{n}", classes) for n in names}
     init = {f.name: restored[f.name] for f in fields if f.init}
     try:
@@ -214,6 +294,18 @@ def _dataclass(name: Any, values: Any, arrays: Any, template: Any, path: str, cl
         if not f.init:
             object.__setattr__(obj, f.name, restored[f.name])
     return obj
+
+
+def _restore_class(name: Any, template: Any, path: str, classes: dict[str, type] | None) -> type:
+    """The class a saved dataclass is rebuilt as: the template's (its name must match), or by name from
+    ``classes`` where the template holds None."""
+    if template is None and classes and name in classes:
+        return classes[name]
+    if not dataclasses.is_dataclass(template) or isinstance(template, type):
+        raise ValueError(f"{path}: the saved {name} has nothing to restore into (the env holds {type(template).__name__})")
+    if type(template).__name__ != name:
+        raise ValueError(f"{path}: the saved {name} does not fit the env's {type(template).__name__}")
+    return type(template)
 
 
 def array_keys(tree: Any, path: str = "state") -> set[str]:
