@@ -19,7 +19,7 @@ Each evaluation scores the policy with the primary score (:mod:`apc_env.scoring`
 Scenarios with the same farm layout and episode length run as one batch
 (:func:`apc_env.evaluation.evaluate_together`: one policy call per control step for all of
 them, the network in blocks of one scenario's seeds), which gives bitwise the numbers of
-evaluating each scenario alone at about half the cost. The reference's runs are the same at every evaluation: they are computed once per process or,
+evaluating each scenario alone at about half the cost. The reference's runs are the same at every evaluation: they are computed once per run or,
 when the environment variable ``APC_BENCH_REFERENCE_CACHE`` names a folder, once per
 machine (one JSON of metrics per scenario hash, seed, backend and package version).
 
@@ -72,12 +72,14 @@ def eval_columns(args: Any) -> list[str]:
     return [*EVAL_COLUMNS, *(f"score:{name}" for name in args.eval_scenarios)]
 
 
-def reference_metrics(scenario: Any, seeds: list[int], meta: dict[str, Any]) -> list[dict[str, Any]]:
+def reference_metrics(scenario: Any, seeds: list[int], meta: dict[str, Any],
+                      memo: dict[tuple, list[dict[str, Any]]] | None = None) -> list[dict[str, Any]]:
     """The score reference's (``ccl_tcl``) metrics on ``scenario`` and ``seeds`` (see the module docstring);
-    ``meta`` is the provenance of the runs they are compared with (:func:`apc_env.evaluation.run_meta`)."""
+    ``meta`` is the provenance of the runs they are compared with (:func:`apc_env.evaluation.run_meta`);
+    ``memo`` (a run's own dict) keeps them for the run's next evaluations."""
     import os
 
-    from apc_env.evaluation import _reference_metrics, evaluate
+    from apc_env.evaluation import evaluate
     from apc_env.scoring import REFERENCE_POLICY
     from baselines import make_baseline
 
@@ -87,7 +89,13 @@ def reference_metrics(scenario: Any, seeds: list[int], meta: dict[str, Any]) -> 
     factory.__name__ = REFERENCE_POLICY
     folder = os.environ.get("APC_BENCH_REFERENCE_CACHE")
     if not folder:
-        return _reference_metrics(factory, scenario, seeds, {}, meta)
+        ident = (meta["scenario_hash"], meta["backend"], tuple(seeds))
+        if memo is None or ident not in memo:
+            runs = [r.metrics for r in evaluate(factory, scenario, seeds)]
+            if memo is None:
+                return runs
+            memo[ident] = runs
+        return memo[ident]
     key = "_".join(str(meta[k]) for k in ("scenario_hash", "version", "score_version", "backend", "numba_version"))
     out, missing = {}, []
     for seed in seeds:
@@ -182,6 +190,7 @@ class Run:
         self.session_step0 = 0
         self.eval_seconds = 0.0
         self.ckpt_seconds = 0.0
+        self.reference_runs: dict[tuple, list[dict[str, Any]]] = {}  # the reference's metrics, once per run
         self.resumed_from: Path | None = None
         self.tb_dir = str(self.dir / "tb")
         self.stop_requested = False
@@ -267,7 +276,7 @@ class Run:
         seeds = list(self.args.eval_seeds)
         together = evaluate_together(policy_factory, scenarios, seeds, env_kwargs=self.args.interface_kwargs())
         for scenario, results in zip(scenarios, together):
-            refs = reference_metrics(scenario, seeds, results[0].meta)
+            refs = reference_metrics(scenario, seeds, results[0].meta, self.reference_runs)
             for r, ref in zip(results, refs):
                 r.metrics = {"score": score(r.metrics, ref), **r.metrics}
         return together

@@ -28,7 +28,7 @@ from .envs.episodes import FARM_INFO_KEYS, INFO_KEYS, INTERFACE_KEYWORDS
 from .safeio import write_atomic
 from .envs.registration import ENV_ID
 from .scenario import SUITE_ID, Scenario, load_scenario
-from .scoring import SCORE_VERSION, Anchor, score
+from .scoring import SCORE_VERSION, add_scores
 
 
 RECORDED_KEYS = INFO_KEYS
@@ -173,25 +173,29 @@ def evaluate(
     record: bool = False,
     env_kwargs: dict[str, Any] | None = None,
     progress: bool = False,
-    reference: PolicyFactory | Any | None = None,
+    reference: PolicyFactory | Any | Sequence[RunResult] | None = None,
 ) -> list[RunResult]:
     """Run ``policy`` for one episode of ``scenario`` per seed; return one result per seed.
 
     Metrics (:data:`apc_env.metrics.METRICS`) are computed over the scenario's evaluation
     window, from ``eval_start_s`` to the end. With ``record=True`` each result keeps the
-    per-step ``info`` arrays of :data:`RECORDED_KEYS` (time on axis 0). ``reference`` (a
-    policy or factory of the score's reference, ``ccl_tcl``) adds the primary ``score`` of
-    each run against the reference's anchor on the same scenario and seeds
-    (:func:`apc_env.scoring.score`); reference runs are cached in this process.
+    per-step ``info`` arrays of :data:`RECORDED_KEYS` (time on axis 0). ``reference`` adds the
+    primary ``score`` of each run against the reference's anchor on the same scenario and seeds
+    (:func:`apc_env.scoring.add_scores`, as the leaderboard scores): a policy or factory of the
+    score's reference (``ccl_tcl``), run here on the same episodes, or that reference's results
+    of an earlier call on this scenario and these seeds (to score several policies against one
+    run of the reference: nothing is cached between calls).
     """
     results = evaluate_together(policy, [scenario], seeds, record=record, env_kwargs=env_kwargs,
                                 progress=progress)[0]
     if reference is not None:
         base = load_scenario(scenario) if not isinstance(scenario, Scenario) else scenario
         kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
-        anchor = Anchor.from_runs(_reference_metrics(reference, base, seeds, kwargs, r_meta=results[0].meta))
-        for r in results:
-            r.metrics = {"score": score(r.metrics, anchor), **r.metrics}
+        ref = _reference_runs(reference, base, check_seeds(seeds), kwargs, results[0].meta)
+        rows = add_scores([{"policy": r.policy, "scenario": r.scenario, **r.metrics} for r in results],
+                          reference_rows=[{"policy": r.policy, "scenario": r.scenario, **r.metrics} for r in ref])
+        for r, row in zip(results, rows):
+            r.metrics = {"score": row["score"], **r.metrics}
     return results
 
 
@@ -322,18 +326,28 @@ def _results(name: str, base: Scenario, seeds: list[int], rec: dict[str, np.ndar
     return results
 
 
-_REFERENCE_CACHE: dict[tuple, dict[str, Any]] = {}
-
-
-def _reference_metrics(reference: Any, scenario: Scenario, seeds: list[int], env_kwargs: dict[str, Any],
-                       r_meta: dict[str, Any]) -> list[dict[str, Any]]:
-    """The reference policy's metrics on the same scenario, seeds and backend (cached per process)."""
-    kwargs = {k: v for k, v in env_kwargs.items() if k not in INTERFACE_KEYWORDS}  # the episodes only
-    ident = (policy_factory(reference)[0], r_meta["scenario_hash"], r_meta["backend"], repr(sorted(kwargs.items())))
-    keys = [(*ident, s) for s in seeds]
-    missing = [s for s, k in zip(seeds, keys) if k not in _REFERENCE_CACHE]
+def _reference_runs(reference: Any, scenario: Scenario, seeds: list[int], env_kwargs: dict[str, Any],
+                    meta: dict[str, Any]) -> list[RunResult]:
+    """The reference's runs on the same scenario, seeds and backend: run now (in the episodes' env keywords,
+    not the policy's interface ones: the reference acts in its own mode), or checked to be those of an
+    earlier call (ValueError if they are of another scenario, other seeds or another backend)."""
+    if not _is_results(reference):
+        kwargs = {k: v for k, v in env_kwargs.items() if k not in INTERFACE_KEYWORDS}  # the episodes only
+        return evaluate(reference, scenario, seeds, env_kwargs=kwargs)
+    runs = list(reference)
+    by_seed = {r.seed: r for r in runs}
+    for key in ("scenario_hash", "backend"):
+        other = {r.meta.get(key) for r in runs} - {meta[key]}
+        if other:
+            raise ValueError(f"reference: runs of another {key.replace('_', ' ')} ({sorted(map(str, other))[0]}) than "
+                             f"{scenario.name}'s ({meta[key]}): run the reference on the same scenario and backend")
+    missing = [s for s in seeds if s not in by_seed]
     if missing:
-        runs = evaluate(reference, scenario, missing, env_kwargs=kwargs)
-        for s, r in zip(missing, runs):
-            _REFERENCE_CACHE[(*ident, s)] = r.metrics
-    return [_REFERENCE_CACHE[k] for k in keys]
+        raise ValueError(f"reference: no run of seed {missing[0]} (the reference must run on the seeds scored: {seeds})")
+    return [by_seed[s] for s in seeds]
+
+
+def _is_results(reference: Any) -> bool:
+    """Whether ``reference`` is a sequence of results (rather than a policy or a factory)."""
+    return isinstance(reference, Sequence) and not isinstance(reference, str) and all(
+        isinstance(r, RunResult) for r in reference) and len(reference) > 0

@@ -44,7 +44,7 @@ score does (tested).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,6 +60,7 @@ __all__ = [
     "TRACKING_METRIC",
     "Anchor",
     "LoadTerm",
+    "add_scores",
     "passes_gate",
     "score",
     "step_reward",
@@ -144,6 +145,28 @@ def score(metrics: Mapping[str, Any], anchor: Anchor | Mapping[str, Any]) -> flo
     tracking = float(metrics[TRACKING_METRIC]) - anchor.tracking_mae_pct
     value = 100.0 - 100.0 * cost - POINTS_PER_PCT * tracking
     return min(value, 0.0) if not passes_gate(metrics) else value
+
+
+def add_scores(rows: Iterable[dict[str, Any]], reference: str = REFERENCE_POLICY,
+               reference_rows: Iterable[Mapping[str, Any]] | None = None) -> list[dict[str, Any]]:
+    """Every row (a run's metrics with its ``scenario`` and ``policy``) with its ``score`` against the reference's
+    anchor on its scenario: the one scoring path (the leaderboard's tables, ``evaluate(reference=...)``, Ray).
+
+    The anchor of a scenario is that of the reference's runs on it (:meth:`Anchor.from_runs`): the rows
+    of ``reference_rows`` if given (the reference run apart, on the same seeds), else the rows of the
+    policy named ``reference`` among ``rows`` (a table's own seeds). A row of a scenario where the
+    reference did not run gets ``score`` None.
+    """
+    rows = list(rows)
+    pool = [r for r in rows if r["policy"] == reference] if reference_rows is None else list(reference_rows)
+    runs: dict[str, list[Mapping[str, Any]]] = {}
+    for r in pool:
+        runs.setdefault(r["scenario"], []).append(r)
+    anchors = {sc: Anchor.from_runs(ref) for sc, ref in runs.items()}
+    for r in rows:
+        anchor = anchors.get(r["scenario"])
+        r["score"] = None if anchor is None else score(r, anchor)
+    return rows
 
 
 def thrust_spread_term(spread_kn: np.ndarray) -> np.ndarray:

@@ -35,7 +35,7 @@ from typing import Any
 from .. import __version__
 from ..evaluation import META_KEYS, RunResult
 from ..scenario import Scenario, load_scenario
-from ..scoring import REFERENCE_POLICY, Anchor, score
+from ..scoring import REFERENCE_POLICY, add_scores
 
 __all__ = ["LOCAL", "RAY_HINT", "RayConnectionError", "check_ray", "chunks", "cluster", "evaluate_on_ray", "run_jobs", "run_trials"]
 
@@ -223,10 +223,9 @@ def evaluate_on_ray(policy: str, scenario: Scenario, seeds: Sequence[int], *, ad
     run_jobs(jobs, seeds, rows.append, address=address, num_cpus=num_cpus, seeds_per_task=seeds_per_task)
     ref = next(r for r in rows if r[0]["policy"] == REFERENCE_POLICY)
     mine = next((r for r in rows if r is not ref), ref)
-    anchor = Anchor.from_runs(ref)
     results = [_result(r) for r in mine]
-    for r in results:
-        r.metrics = {"score": score(r.metrics, anchor), **r.metrics}
+    for r, row in zip(results, add_scores([dict(r) for r in mine], reference_rows=ref)):
+        r.metrics = {"score": row["score"], **r.metrics}
     return results
 
 

@@ -3,8 +3,8 @@
 Rows are the results JSONs of single runs (one per policy, scenario and seed). This module
 turns them into what the leaderboard writes:
 
-- :func:`add_scores`: the primary score of every row against the reference policy's anchor
-  on its scenario (:func:`apc_env.scoring.score`): ``ccl_tcl``'s mean is exactly 100;
+- :func:`add_scores` (:func:`apc_env.scoring.add_scores`, the one scoring path): the primary score of
+  every row against the reference policy's anchor on its scenario (:func:`apc_env.scoring.score`): ``ccl_tcl``'s mean is exactly 100;
 - :func:`summarize`: per (scenario, policy), the mean and the 95 % confidence half-width
   (Student t over seeds) of the score and of every scalar metric;
 - :func:`tier_table`: per (policy, tier) of a group (the held-out test set by default), the
@@ -34,7 +34,7 @@ from ..evaluation import META_KEYS
 from ..metrics import METRICS, SCALAR_METRICS, TABLE_METRICS
 from ..safeio import atomic_output
 from ..scenario import SUITE_ID, TIERS
-from ..scoring import GATE_LIMIT_PCT, GATE_METRIC, REFERENCE_POLICY, SCORE_VERSION, Anchor, passes_gate, score
+from ..scoring import GATE_LIMIT_PCT, GATE_METRIC, REFERENCE_POLICY, SCORE_VERSION, add_scores, passes_gate
 
 __all__ = [
     "BOOTSTRAP_SAMPLES",
@@ -60,23 +60,6 @@ ROW_KEYS: tuple[str, ...] = (*RUN_KEYS, *META_KEYS, "score", *SCALAR_METRICS)
 """The columns of ``results.csv``: identity, provenance, the primary score, every scalar metric."""
 BOOTSTRAP_SAMPLES = 2000
 """Resamples of the stratified bootstrap (fixed generator seed: the tables are reproducible)."""
-
-
-def add_scores(rows: Iterable[dict[str, Any]], reference: str = REFERENCE_POLICY) -> list[dict[str, Any]]:
-    """Every row with its ``score`` against the reference's anchor on its scenario (the reference's runs on
-    the table's seeds of that scenario, :class:`apc_env.scoring.Anchor`).
-
-    A row of a scenario where the reference did not run gets ``score`` None.
-    """
-    rows = list(rows)
-    anchors = {}
-    for sc in dict.fromkeys(r["scenario"] for r in rows):
-        ref = [r for r in rows if r["scenario"] == sc and r["policy"] == reference]
-        anchors[sc] = Anchor.from_runs(ref) if ref else None
-    for r in rows:
-        anchor = anchors[r["scenario"]]
-        r["score"] = None if anchor is None else score(r, anchor)
-    return rows
 
 
 def _values(runs: Sequence[Mapping[str, Any]], key: str) -> np.ndarray:
