@@ -48,6 +48,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, TypeVar
 
+import numpy as np
+
 from apc_env.safeio import excerpt
 
 __all__ = ["FieldError", "Range", "Rule", "check_fields", "check_keys", "checked", "field_rule", "load", "rule", "under"]
@@ -135,46 +137,67 @@ class Rule:
     choices: tuple[Any, ...] | None = None
     parse: Callable[..., Any] | None = None
     required: bool = False
+    key: str | None = None
 
 
 def rule(default: Any = dataclasses.MISSING, *, range: Range | None = None, choices: Sequence[Any] | None = None,  # noqa: A002
-         parse: Callable[..., Any] | None = None, required: bool = False) -> Any:
+         parse: Callable[..., Any] | None = None, required: bool = False, key: str | None = None) -> Any:
     """A dataclass field with its rule: ``wind_speed_m_s: float = rule(range=Range(3, 25, "m/s", "why"))``.
 
     ``range`` bounds a number (or each number of an interval or a list), ``choices`` the allowed
     values (names: of each item of a list), ``parse(value, **context)`` builds a field that is
     given as a spec (it must return an already-built value unchanged), ``required`` makes a field
-    with a default required in a file all the same (a format version).
+    with a default required in a file all the same (a format version), ``key`` is the field's key
+    in a file and in messages when it cannot be its name (``from``, a Python keyword).
     """
-    meta = {"rule": Rule(range, None if choices is None else tuple(choices), parse, required)}
+    meta = {"rule": Rule(range, None if choices is None else tuple(choices), parse, required, key)}
     return dataclasses.field(default=default, metadata=meta)
 
 
 def field_rule(cls: type, name: str) -> Rule:
     """The rule of field ``name`` of ``cls`` (an empty rule if it has none): for a field that takes another's range."""
-    return _plan(cls)[name][1]
+    return next(f.rule for f in _plan(cls).values() if f.name == name)
+
+
+@dataclass(frozen=True)
+class _Field:
+    """A field as the loader sees it: its name, its resolved type hint, its rule, whether a file must give it."""
+
+    name: str
+    hint: Any
+    rule: Rule
+    required: bool
+
+    def convert(self, value: Any, path: str) -> Any:
+        """:func:`convert` of a value of this field."""
+        return convert(value, self.hint, self.rule, path)
 
 
 @functools.cache
-def _plan(cls: type) -> dict[str, tuple[Any, Rule, bool]]:
-    """Per field of ``cls``: (resolved type hint, rule, required in a file); computed once per class."""
+def _plan(cls: type) -> dict[str, _Field]:
+    """The fields of ``cls`` by their key in a file, computed once per class."""
     hints = typing.get_type_hints(cls)
-    return {f.name: (hints[f.name], f.metadata.get("rule", Rule()),
-                     f.metadata.get("rule", Rule()).required or (
-                         f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING))
-            for f in dataclasses.fields(cls) if f.init}
+    out = {}
+    for f in dataclasses.fields(cls):
+        if not f.init:
+            continue
+        rl = f.metadata.get("rule", Rule())
+        no_default = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+        out[rl.key or f.name] = _Field(f.name, hints[f.name], rl, rl.required or no_default)
+    return out
 
 
 # --------------------------------------------------------------------------- keys and loading
 
 
-def check_keys(data: Any, required: Sequence[str], optional: Sequence[str] = ()) -> None:
-    """``data`` is a mapping with every required key and no unknown one (FieldError naming the key)."""
+def check_keys(data: Any, required: Sequence[str], optional: Sequence[str] = (), also: Sequence[str] = ()) -> None:
+    """``data`` is a mapping with every required key and no unknown one (FieldError naming the key); the keys
+    ``also`` (read by the caller) are allowed too, and listed first."""
     if not isinstance(data, Mapping):
-        keys = [*required, *optional]
+        keys = [*also, *required, *optional]
         listed = ", ".join(keys[:4]) + (", ..." if len(keys) > 4 else "")
         raise FieldError("", f"must be a mapping of keys ({listed}), got {type(data).__name__}")
-    allowed = (*required, *optional)
+    allowed = (*also, *required, *optional)
     for key in data:
         if key not in allowed:
             raise FieldError(excerpt(str(key), 40), f"unknown key ({_allowed(str(key), allowed)})")
@@ -208,21 +231,25 @@ def _is_checked(cls: type) -> bool:
     return bool(getattr(cls, "__checked__", False))
 
 
-def load(cls: type[T], data: Any, path: str = "", **context: Any) -> T:
+def load(cls: type[T], data: Any, path: str = "", *, ignore: Sequence[str] = (), **context: Any) -> T:
     """An instance of the dataclass ``cls`` from the mapping ``data``, strictly (see the module docstring).
 
+    ``ignore``: keys the caller has read already (a ``kind`` that chose ``cls``), allowed and left out.
     ``context`` (e.g. ``base_dir``) is passed to the fields' parsers, here and in nested dataclasses.
     """
-    with under(path):
-        plan = _plan(cls)
-        check_keys(data, [n for n, (_, _, req) in plan.items() if req], [n for n, (_, _, req) in plan.items() if not req])
-        values = {}
-        for name, value in data.items():
-            hint, rl, _ = plan[name]
-            values[name] = _prepare(value, hint, rl, name, context)
-        if not _is_checked(cls):
-            values = {n: convert(v, plan[n][0], plan[n][1], n) for n, v in values.items()}
-        return cls(**values)
+    if path:
+        with under(path):
+            return load(cls, data, ignore=ignore, **context)
+    plan = _plan(cls)
+    check_keys(data, [k for k, f in plan.items() if f.required], [k for k, f in plan.items() if not f.required], ignore)
+    values = {}
+    for key, value in data.items():
+        if key in ignore:
+            continue
+        f = plan[key]
+        value = _prepare(value, f.hint, f.rule, key, context)
+        values[f.name] = value if _is_checked(cls) else convert(value, f.hint, f.rule, key)
+    return cls(**values)
 
 
 def _prepare(value: Any, hint: Any, rl: Rule, path: str, context: dict[str, Any]) -> Any:
@@ -251,11 +278,30 @@ def _dataclass_of(hint: Any) -> type | None:
 
 def check_fields(obj: Any) -> None:
     """Check and normalise every field of the dataclass instance ``obj`` in place (frozen ones too)."""
-    for name, (hint, rl, _) in _plan(type(obj)).items():
-        value = getattr(obj, name)
-        out = convert(value, hint, rl, name)
+    for key, f in _plan(type(obj)).items():
+        value = getattr(obj, f.name)
+        out = _fast(value, f.hint, f.rule) if type(value) in _FAST else convert(value, f.hint, f.rule, key)
+        if out is _SLOW:
+            out = convert(value, f.hint, f.rule, key)
         if out is not value:
-            object.__setattr__(obj, name, out)
+            object.__setattr__(obj, f.name, out)
+
+
+_FAST = (float, int, str, bool)
+_SLOW = object()
+
+
+def _fast(value: Any, hint: Any, rl: Rule) -> Any:
+    """``value`` itself when it is a plain float, int, str or bool that its field takes as it is and within the
+    field's range (the common case: an already-checked value, re-checked by ``dataclasses.replace``); else a
+    marker that sends it through :func:`convert`, which gives the message."""
+    if rl.parse is not None or rl.choices is not None or type(value) is not hint:
+        return _SLOW
+    if rl.range is not None and type(value) is not str and not rl.range.contains(value):
+        return _SLOW
+    if type(value) is float and not math.isfinite(value):
+        return _SLOW
+    return value
 
 
 def convert(value: Any, hint: Any, rl: Rule, path: str) -> Any:
@@ -397,6 +443,9 @@ def _mapping(value: Any, hint: Any, rl: Rule, path: str) -> dict[str, Any]:
 
 
 def _is_list(value: Any) -> bool:
+    """A list, a tuple or a 1-d array (not a string, not a mapping)."""
+    if isinstance(value, np.ndarray):
+        return value.ndim == 1
     return not isinstance(value, (str, bytes, Mapping)) and isinstance(value, Sequence)
 
 

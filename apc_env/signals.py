@@ -27,8 +27,9 @@ synthetic  style (fast|slow), seed, duration_s*    seeded regulation-like noise
 csv        path, column*                           a user file, interpolated
 ========== ======================================= ==============================
 
-``make_signal(spec)`` validates a spec strictly: an unknown or missing key, a
-wrong type, NaN or inf raises ``ValueError`` naming the key and the kind.
+``make_signal(spec)`` validates a spec strictly, with the package's one loader
+(:mod:`apc_env.loader`: each field's type and range beside it): an unknown or missing key,
+a wrong type, NaN or inf, a value out of range raises ``ValueError`` naming the key and the kind.
 """
 
 from __future__ import annotations
@@ -36,8 +37,7 @@ from __future__ import annotations
 import csv
 import io
 import math
-import numbers
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cache, lru_cache
 from importlib import resources
@@ -47,6 +47,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from apc_env.loader import FieldError, Range, checked, load, rule
 from apc_env.safeio import UnsafeFileError, excerpt, read_regular
 
 __all__ = [
@@ -106,36 +107,41 @@ def _fail(kind: str, key: str, reason: str) -> ValueError:
     return ValueError(f"signal kind '{kind}': {key}: {reason}")
 
 
-def _real(kind: str, key: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
-    """``value`` as a finite float within [lo, hi], else a ValueError naming ``key``."""
-    if isinstance(value, bool) or not isinstance(value, numbers.Real):
-        raise _fail(kind, key, f"must be a number, got {type(value).__name__} {_shown(value)}")
-    out = float(value)
-    if not math.isfinite(out):
-        raise _fail(kind, key, f"must be finite, got {out}")
-    if (lo is not None and out < lo) or (hi is not None and out > hi):
-        lo_s, hi_s = ("-inf" if lo is None else f"{lo:g}"), ("inf" if hi is None else f"{hi:g}")
-        raise _fail(kind, key, f"must be within [{lo_s}, {hi_s}], got {out:g}")
-    return out
-
-
-def _reals(kind: str, key: str, values: Any) -> tuple[float, ...]:
-    """A non-empty list of finite numbers as a tuple of floats."""
-    if isinstance(values, (str, bytes)) or not isinstance(values, (Sequence, np.ndarray)):
-        raise _fail(kind, key, f"must be a list of numbers, got {type(values).__name__}")
-    if len(values) == 0:
-        raise _fail(kind, key, "must not be empty")
-    return tuple(_real(kind, f"{key}[{i}]", v) for i, v in enumerate(values))
-
-
 def _clock(t_s: ArrayLike) -> np.ndarray:
     """Signal time as a float array, with t < 0 mapped to 0 (r(t < 0) = r(0))."""
     return np.maximum(np.asarray(t_s, dtype=float), 0.0)
 
 
 def _set(obj: Any, name: str, value: Any) -> None:
-    """Normalise a field of a frozen dataclass in ``__post_init__``."""
+    """Set a derived field of a frozen dataclass in ``__post_init__``."""
     object.__setattr__(obj, name, value)
+
+
+def _path_text(value: Any, **_context: Any) -> str | Path:
+    """A csv signal's path: a string (or a ``Path``), read when the signal is made."""
+    if not isinstance(value, (str, Path)):
+        raise FieldError("", f"must be a string, got {type(value).__name__}")
+    return value
+
+
+def _kind_error(kind: str, err: FieldError) -> ValueError:
+    """A field error of a signal, prefixed with ``signal kind 'kind': ``."""
+    return _fail(kind, err.path, err.reason) if err.path else ValueError(f"signal kind '{kind}': {err.reason}")
+
+
+def _checked_signal(cls: type) -> type:
+    """:func:`apc_env.loader.checked`, its errors naming the signal's kind."""
+    checked(cls)
+    check = cls.__post_init__
+
+    def __post_init__(self: Any) -> None:  # noqa: N807 - the dataclass hook
+        try:
+            check(self)
+        except FieldError as err:
+            raise _kind_error(self.kind, err) from None
+
+    cls.__post_init__ = __post_init__
+    return cls
 
 
 # --------------------------------------------------------------------------- tables
@@ -250,6 +256,7 @@ def synthetic_series(style: str, seed: int, duration_s: float) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class AgcSignal:
     """The AGC test record (see ``agc_record``), linearly interpolated.
 
@@ -263,10 +270,7 @@ class AgcSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ()
     OPTIONAL: ClassVar[tuple[str, ...]] = ("offset_s",)
 
-    offset_s: float = 0.0
-
-    def __post_init__(self) -> None:
-        _set(self, "offset_s", _real(self.kind, "offset_s", self.offset_s, 0.0, AGC_RECORD_S))
+    offset_s: float = rule(0.0, range=Range(0.0, AGC_RECORD_S, "s", "the AGC record"))
 
     def value(self, t_s: ArrayLike) -> np.ndarray:
         """r(t) = record(t + offset_s); held at the ends of the record."""
@@ -279,6 +283,7 @@ class AgcSignal:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class ConstantSignal:
     """A constant level, e.g. a plain derate (r = 0 keeps P_ref at the base)."""
 
@@ -286,10 +291,7 @@ class ConstantSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ("level",)
     OPTIONAL: ClassVar[tuple[str, ...]] = ()
 
-    level: float
-
-    def __post_init__(self) -> None:
-        _set(self, "level", _real(self.kind, "level", self.level))
+    level: float = rule()
 
     def value(self, t_s: ArrayLike) -> np.ndarray:
         """``level`` everywhere."""
@@ -301,6 +303,7 @@ class ConstantSignal:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class StepsSignal:
     """Piecewise constant: ``levels[k]`` from ``times_s[k]`` until the next time.
 
@@ -311,20 +314,17 @@ class StepsSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ("times_s", "levels")
     OPTIONAL: ClassVar[tuple[str, ...]] = ()
 
-    times_s: tuple[float, ...]
-    levels: tuple[float, ...]
+    times_s: tuple[float, ...] = rule()
+    levels: tuple[float, ...] = rule()
 
-    def __post_init__(self) -> None:
-        times = _reals(self.kind, "times_s", self.times_s)
-        levels = _reals(self.kind, "levels", self.levels)
+    def _check(self) -> None:
+        times, levels = self.times_s, self.levels
         if len(times) != len(levels):
-            raise _fail(self.kind, "levels", f"needs one level per time: {len(levels)} levels, {len(times)} times")
+            raise FieldError("levels", f"needs one level per time: {len(levels)} levels, {len(times)} times")
         if times[0] != 0.0:
-            raise _fail(self.kind, "times_s", f"must start at 0, got {times[0]:g}")
+            raise FieldError("times_s", f"must start at 0, got {times[0]:g}")
         if any(b <= a for a, b in zip(times, times[1:])):
-            raise _fail(self.kind, "times_s", "must be strictly increasing")
-        _set(self, "times_s", times)
-        _set(self, "levels", levels)
+            raise FieldError("times_s", "must be strictly increasing")
 
     def value(self, t_s: ArrayLike) -> np.ndarray:
         """The level of the last step at or before t."""
@@ -337,6 +337,7 @@ class StepsSignal:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class RampSignal:
     """``from`` until ``start_s``, linear to ``to`` over ``duration_s``, then ``to``."""
 
@@ -344,19 +345,10 @@ class RampSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ("start_s", "duration_s", "from", "to")
     OPTIONAL: ClassVar[tuple[str, ...]] = ()
 
-    start_s: float
-    duration_s: float
-    from_level: float
-    to_level: float
-
-    def __post_init__(self) -> None:
-        _set(self, "start_s", _real(self.kind, "start_s", self.start_s, 0.0))
-        duration = _real(self.kind, "duration_s", self.duration_s, 0.0)
-        if duration <= 0.0:
-            raise _fail(self.kind, "duration_s", f"must be > 0, got {duration:g}")
-        _set(self, "duration_s", duration)
-        _set(self, "from_level", _real(self.kind, "from", self.from_level))
-        _set(self, "to_level", _real(self.kind, "to", self.to_level))
+    start_s: float = rule(range=Range(0.0, unit="s"))
+    duration_s: float = rule(range=Range(0.0, unit="s", lo_open=True))
+    from_level: float = rule(key="from")
+    to_level: float = rule(key="to")
 
     def value(self, t_s: ArrayLike) -> np.ndarray:
         """The ramp at t."""
@@ -375,6 +367,7 @@ class RampSignal:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class SyntheticSignal:
     """A seeded regulation-like signal (see ``synthetic_series``), 1 s samples.
 
@@ -388,18 +381,9 @@ class SyntheticSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ("style", "seed")
     OPTIONAL: ClassVar[tuple[str, ...]] = ("duration_s",)
 
-    style: str
-    seed: int
-    duration_s: float = 3600.0
-
-    def __post_init__(self) -> None:
-        if self.style not in SYNTHETIC_BANDS_HZ:
-            raise _fail(self.kind, "style", f"must be one of {sorted(SYNTHETIC_BANDS_HZ)}, got {_shown(self.style)}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, numbers.Integral) or self.seed < 0:
-            raise _fail(self.kind, "seed", f"must be a non-negative integer, got {_shown(self.seed)}")
-        _set(self, "seed", int(self.seed))
-        duration = _real(self.kind, "duration_s", self.duration_s, 1.0, 86400.0)
-        _set(self, "duration_s", duration)
+    style: str = rule(choices=sorted(SYNTHETIC_BANDS_HZ))
+    seed: int = rule(range=Range(0))
+    duration_s: float = rule(3600.0, range=Range(1.0, 86400.0, "s"))
 
     def value(self, t_s: ArrayLike) -> np.ndarray:
         """The series, linearly interpolated between its 1 s samples."""
@@ -412,6 +396,7 @@ class SyntheticSignal:
 
 
 @dataclass(frozen=True)
+@_checked_signal
 class CsvSignal:
     """A user file with a ``time_s`` column and a value column, interpolated.
 
@@ -428,28 +413,25 @@ class CsvSignal:
     REQUIRED: ClassVar[tuple[str, ...]] = ("path",)
     OPTIONAL: ClassVar[tuple[str, ...]] = ("column",)
 
-    path: str
+    path: str = rule(parse=_path_text)
     column: str | None = None
     _t: np.ndarray = field(init=False, repr=False, compare=False)
     _r: np.ndarray = field(init=False, repr=False, compare=False)
 
-    def __post_init__(self) -> None:
-        if not isinstance(self.path, (str, Path)):
-            raise _fail(self.kind, "path", f"must be a string, got {type(self.path).__name__}")
-        if self.column is not None and not isinstance(self.column, str):
-            raise _fail(self.kind, "column", f"must be a string, got {type(self.column).__name__}")
+    def _check(self) -> None:
+        """Read the file (its path's errors under ``path``)."""
         try:
             path = Path(self.path).expanduser().resolve()
             text = read_regular(path, MAX_CSV_BYTES, "signal file").decode()
         except (UnsafeFileError, OSError) as err:
-            raise _fail(self.kind, "path", str(err) if isinstance(err, UnsafeFileError) else
-                        f"cannot read {_shown(str(self.path))}: {err.strerror or err}") from None
+            raise FieldError("path", str(err) if isinstance(err, UnsafeFileError) else
+                             f"cannot read {_shown(str(self.path))}: {err.strerror or err}") from None
         except UnicodeDecodeError:
-            raise _fail(self.kind, "path", f"{_shown(str(path))} is not a text file (not CSV)") from None
+            raise FieldError("path", f"{_shown(str(path))} is not a text file (not CSV)") from None
         try:
             t, r = _parse_table(text, str(path), self.column)
         except ValueError as err:
-            raise _fail(self.kind, "path", str(err)) from None
+            raise FieldError("path", str(err)) from None
         _set(self, "path", str(path))
         _set(self, "_t", t)
         _set(self, "_r", r)
@@ -471,9 +453,6 @@ SIGNAL_KINDS: dict[str, type] = {
 }
 """Each signal kind's class, by the spec's ``kind``."""
 
-_FIELD_OF_KEY = {"from": "from_level", "to": "to_level"}
-
-
 def make_signal(spec: Mapping[str, Any] | Signal, *, base_dir: str | Path | None = None) -> Signal:
     """Make a signal from a spec dict such as ``{"kind": "agc", "offset_s": 0}``.
 
@@ -493,14 +472,10 @@ def make_signal(spec: Mapping[str, Any] | Signal, *, base_dir: str | Path | None
     cls = SIGNAL_KINDS.get(kind) if isinstance(kind, str) else None
     if cls is None:
         raise ValueError(f"signal: kind: unknown kind {_shown(kind)} (one of: {known})")
-    params = {k: v for k, v in spec.items() if k != "kind"}
-    allowed = cls.REQUIRED + cls.OPTIONAL
-    for key in params:
-        if key not in allowed:
-            raise _fail(kind, str(key), f"unknown key (allowed: kind, {', '.join(allowed)})")
-    for key in cls.REQUIRED:
-        if key not in params:
-            raise _fail(kind, key, "missing key")
-    if cls is CsvSignal and base_dir is not None and isinstance(params["path"], str):
+    params = dict(spec)
+    if cls is CsvSignal and base_dir is not None and isinstance(params.get("path"), str):
         params["path"] = str(Path(base_dir) / Path(params["path"]).expanduser())
-    return cls(**{_FIELD_OF_KEY.get(k, k): v for k, v in params.items()})
+    try:
+        return load(cls, params, ignore=("kind",))
+    except FieldError as err:
+        raise _kind_error(kind, err) from None

@@ -128,3 +128,18 @@ def test_the_wind_direction_range_has_one_owner() -> None:
     turning = FarmConditions(xy, [12.0], [350.0], [0.08], [0.0], direction_times_s=[[0.0, 10.0]],
                              direction_deg=[[350.0, 370.0]])  # a turn past north is not wrapped
     assert np.all(turning.turning)
+
+
+def test_a_field_may_have_another_key_and_a_caller_may_read_one() -> None:
+    """A file's key that cannot be a field's name (``from``), and a key the caller read (``kind``)."""
+
+    @dataclass(frozen=True)
+    @checked
+    class Ramp:
+        from_level: float = rule(key="from")
+
+    assert load(Ramp, {"kind": "ramp", "from": 1}, ignore=("kind",)) == Ramp(1.0)
+    with pytest.raises(FieldError, match=r"^from: must be a number, got str 'x'$"):
+        load(Ramp, {"from": "x"})
+    with pytest.raises(FieldError, match=r"^from_level: unknown key \(allowed: kind, from\)$"):
+        load(Ramp, {"from_level": 1}, ignore=("kind",))

@@ -221,9 +221,9 @@ def test_csv_missing_file(tmp_path: Path) -> None:
         ({"kind": "constant", "level": True}, "level: must be a number"),
         ({"kind": "constant", "level": float("inf")}, "level: must be finite"),
         ({"kind": "synthetic", "style": "medium", "seed": 1}, "style: must be one of"),
-        ({"kind": "synthetic", "style": "fast", "seed": 1.5}, "seed: must be a non-negative integer"),
-        ({"kind": "synthetic", "style": "fast", "seed": -1}, "seed: must be a non-negative integer"),
-        ({"kind": "steps", "times_s": "0 5", "levels": [0, 1]}, "times_s: must be a list of numbers"),
+        ({"kind": "synthetic", "style": "fast", "seed": 1.5}, "seed: must be an integer, got float 1.5"),
+        ({"kind": "synthetic", "style": "fast", "seed": -1}, "seed: must be >= 0, got -1"),
+        ({"kind": "steps", "times_s": "0 5", "levels": [0, 1]}, "times_s: must be a non-empty list of numbers"),
     ],
 )
 def test_make_signal_is_strict(spec: dict, match: str) -> None:
