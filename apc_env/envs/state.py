@@ -313,19 +313,36 @@ def array_keys(tree: Any, path: str = "state") -> set[str]:
     if _is_leaf(tree):
         return set()
     kind, body = _entry(tree, path)
-    if kind == "~array":
-        if not isinstance(body, str):
-            raise ValueError(f"{path}: not a saved array reference")
-        return {body}
-    if kind == "~scalar":
-        return set()
-    if kind == "~generator":
-        return array_keys(body, f"{path}.bit_generator")
-    if kind in ("~dataclass", "~dict"):
-        values = tree["~fields"] if kind == "~dataclass" else body
-        if not isinstance(values, dict):
-            raise ValueError(f"{path}: not a saved mapping")
-        return set().union(*(array_keys(v, f"{path}.{k}") for k, v in values.items()))
+    return _REFERRED[kind](tree, body, path)
+
+
+def _array_ref(tree: dict[str, Any], body: Any, path: str) -> set[str]:
+    if not isinstance(body, str):
+        raise ValueError(f"{path}: not a saved array reference")
+    return {body}
+
+
+def _mapping_refs(tree: dict[str, Any], body: Any, path: str) -> set[str]:
+    values = tree["~fields"] if "~fields" in tree else body
+    if not isinstance(values, dict):
+        raise ValueError(f"{path}: not a saved mapping")
+    return set().union(*(array_keys(v, f"{path}.{k}") for k, v in values.items()))
+
+
+def _sequence_refs(tree: dict[str, Any], body: Any, path: str) -> set[str]:
     if not isinstance(body, list):
         raise ValueError(f"{path}: not a saved sequence")
     return set().union(*(array_keys(v, f"{path}[{i}]") for i, v in enumerate(body)))
+
+
+_REFERRED: dict[str, Callable[[dict[str, Any], Any, str], set[str]]] = {
+    "~array": _array_ref,
+    "~scalar": lambda tree, body, path: set(),
+    "~generator": lambda tree, body, path: array_keys(body, f"{path}.bit_generator"),
+    "~dataclass": _mapping_refs,
+    "~dict": _mapping_refs,
+    "~list": _sequence_refs,
+    "~tuple": _sequence_refs,
+    "~deque": _sequence_refs,
+}
+"""The array keys each kind of entry refers to (the markers of :data:`_MARKERS`)."""
