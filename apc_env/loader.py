@@ -15,7 +15,9 @@ and whether a field with a default must still be given in a file. Then
   with :func:`checked` runs it in ``__post_init__``, before its own cross-field ``_check``: every
   instance, whether read from a file, overridden by a keyword or built in Python, holds checked
   values, and each value is checked once, where its object is made. :func:`load` of a class that
-  is not ``checked`` (the agents' ``Args``) converts the values itself before building it.
+  is not ``checked`` (the agents' ``Args``) converts the values itself before building it;
+- :func:`check_keys` is the key rule alone, for data whose classes come from elsewhere (a saved
+  env state's dataclasses, :mod:`apc_env.envs.state`; an agent config's top level).
 
 Every failure is a :class:`FieldError`, a ``ValueError`` whose text is ``dotted.path: reason``,
 e.g. ``wind.wind_speed_m_s: must be within [3, 25] m/s (the Cp/Ct table and the operating
@@ -24,8 +26,9 @@ Nothing is evaluated: values are numbers, strings, lists and mappings of a safe 
 (:mod:`apc_env.strict`), and classes come from the type hints, never from the data.
 
 Why not pydantic 2 or cattrs (both maintained, both installable): the value of these files'
-messages is the physics they carry (unit, range, why the bound), which either library needs a
-custom validator or hook for at nearly every field, and their errors (pydantic's
+messages is the physics they carry (unit, range, why the bound): either library checks a bound
+(pydantic's ``Field(ge=3, le=25)``) but says it without unit or reason, so nearly every field would
+need a custom validator, hook or message, and their errors (pydantic's
 ``ValidationError`` list, cattrs' exception groups) would be re-worded into the one-line form
 anyway. pydantic's models would duplicate the frozen dataclasses the physics and the envs use
 (or its dataclass decorator would change their construction), and either would be a new runtime
