@@ -158,7 +158,7 @@ def mlp_parameters(sizes: list[int]) -> int:
 
 def env_version() -> int:
     """The version of the env the agents train on (the config's env-id block)."""
-    from apc_env.envs.registration import env_version as version
+    from apc_env.registration import env_version as version
 
     from .config import ENV_ID
 

@@ -26,16 +26,16 @@ from typing import Any, TypeVar
 import yaml
 
 from apc_env.loader import FieldError, Rule, check_keys, convert, load
+from apc_env.registration import ENV_ID, ENV_ID_V0
 from apc_env.safeio import excerpt
 from apc_env.strict import read_yaml as _read_yaml
 
 from .algos import ALGORITHMS
 
-ENV_ID = "apc_env/WakedFarm-v1"
-"""The env id whose block a config file must hold (``apc_env.envs.registration.ENV_ID``): agents train on
-the scored task. (Agents of ``apc_env/WakedFarm-v0``, the first version, are not loaded any more: their
-observation and reward differ; retrain them on v1.)"""
-OLD_ENV_IDS = ("apc_env/WakedFarm-v0",)
+# ENV_ID (:mod:`apc_env.registration`, its one owner): the env id whose block a config file must hold; agents
+# train on the scored task. (Agents of ``apc_env/WakedFarm-v0``, the first version, are not loaded any more:
+# their observation and reward differ; retrain them on v1.)
+OLD_ENV_IDS = (ENV_ID_V0,)
 CONFIG_VERSION = 1
 """Format version of the agent config files."""
 

@@ -195,7 +195,7 @@ def network_inputs(algo: str, args: Any, action_shape: tuple[int, ...]) -> int:
     for a shared network, the farm's for a single-agent one (of ``action_shape[0]`` turbines), times
     ``frame_stack``."""
     from apc_env.envs.observation import ObservationLayout
-    from apc_env.envs.registration import env_version
+    from apc_env.registration import env_version
 
     from .algos import algorithm
     from .config import ENV_ID

@@ -10,7 +10,7 @@ from typing import Any
 
 __version__ = "0.1.0"
 
-from apc_env.envs.registration import register_envs  # noqa: E402  (gymnasium only)
+from apc_env.registration import register_envs  # noqa: E402  (gymnasium only)
 
 register_envs()
 

@@ -26,7 +26,7 @@ from .core import check_memory
 from .metrics import Trajectory, compute_metrics
 from .envs.episodes import FARM_INFO_KEYS, INFO_KEYS, INTERFACE_KEYWORDS
 from .safeio import write_atomic
-from .envs.registration import ENV_ID
+from .registration import ENV_ID
 from .scenario import SUITE_ID, Scenario, load_scenario
 from .scoring import SCORE_VERSION, add_scores
 
@@ -86,7 +86,7 @@ def scenario_hash(scenario: Scenario) -> str:
 
 def run_meta(scenario: Scenario, env: Any) -> dict[str, Any]:
     """The provenance of runs of ``scenario`` in ``env`` (see :data:`META_KEYS`)."""
-    from .envs.registration import ENV_IDS
+    from .registration import ENV_IDS
 
     sim = env.model.sim
     backend = getattr(sim, "backend", "numpy")

@@ -16,7 +16,7 @@ from apc_env.envs import WakedFarmEnv
 from apc_env.envs.allocation import (
     ACTION_MODES, ccl_gain, ccl_update, share_weights, shares_to_demand, water_fill,
 )
-from apc_env.envs.registration import ENV_ID
+from apc_env.registration import ENV_ID
 from apc_env.scenario import load_scenario
 
 P_RATED = 5e6

@@ -14,7 +14,7 @@ import pytest
 import apc_env
 from apc_env.envs import WakedFarmVectorEnv
 
-from apc_env.envs.registration import ENV_ID
+from apc_env.registration import ENV_ID
 KW = {"scenario": "train_3x3_short", "episode_s": 10.0, "eval_start_s": 0.0}  # randomised, with fluctuations
 
 TRAJECTORY_HASH_CODE = """

@@ -15,7 +15,7 @@ from apc_env.envs import WakedFarmEnv, action_to_demand, demand_to_action
 from apc_env.scenario import load_scenario, scenarios_dir
 
 from apc_env.envs.episodes import REWARD_INFO_KEYS, REWARD_INFO_KEYS_V0
-from apc_env.envs.registration import ENV_ID, ENV_ID_V0
+from apc_env.registration import ENV_ID, ENV_ID_V0
 from apc_env.scoring import step_reward
 
 SHORT = {"episode_s": 20.0, "eval_start_s": 0.0}  # 200 steps

@@ -1,9 +1,11 @@
 """The layers, read statically: the library never imports upward, and no module imports itself through a cycle.
 
-Bottom to top: ``apc_env`` (core, then envs / scenario / signals / metrics / scoring /
-evaluation), ``baselines``, ``agents``, then the application ``apc_env.app``. Imports are read
-with ``ast`` (every ``import`` statement, also the lazy ones inside functions), so a lazy
-upward import fails here even though a runtime check would pass.
+Bottom to top, one layer per part: ``apc_env.core`` (the physics), the domain (strict files, signals,
+scenarios, metrics, the score, the env ids), ``apc_env.envs``, the evaluation path, ``baselines``,
+``agents``, then the application ``apc_env.app``. Imports are read with ``ast`` (every ``import``
+statement, also the lazy ones inside functions), so a lazy upward import fails here even though a
+runtime check would pass; and a fresh interpreter shows what each low import really loads
+(:func:`test_lower_layers_load_no_env_at_run_time`).
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ PACKAGES = ("apc_env", "baselines", "agents")
 LAYER = {
     "apc_env.core": 0,
     "apc_env": 1, "apc_env.strict": 1, "apc_env.safeio": 1, "apc_env.signals": 1, "apc_env.scenario": 1,
-    "apc_env.metrics": 1, "apc_env.scoring": 1,
+    "apc_env.metrics": 1, "apc_env.scoring": 1, "apc_env.registration": 1,
     "apc_env.envs": 2,
     "apc_env.evaluation": 3,
     "baselines": 4,
@@ -28,9 +30,9 @@ LAYER = {
     "apc_env.app": 6,
 }
 """A module's layer: the longest matching prefix. Bottom to top: the physics core; the domain (strict
-files, signals, scenarios, metrics, the score); the envs; the evaluation path; baselines; agents; the
-application. The package's ``__init__`` (layer 1) reaches the envs' registration only (checked apart,
-in :func:`test_package_init_registers_only`)."""
+files, signals, scenarios, metrics, the score, the env ids); the envs; the evaluation path; baselines;
+agents; the application. The package's ``__init__`` (layer 1) imports the ids' registration only (checked
+apart, in :func:`test_package_init_registers_only`)."""
 
 
 def _modules() -> dict[str, Path]:
@@ -123,36 +125,40 @@ def _module_level_imports(path: Path) -> set[str]:
 
 
 def test_package_init_registers_only():
-    """``apc_env/__init__`` imports the ids' registration (gymnasium only) when it runs, and the PettingZoo
-    env only inside its module ``__getattr__``."""
+    """``apc_env/__init__`` imports the ids' registration (:mod:`apc_env.registration`, gymnasium only) when
+    it runs, and the PettingZoo env only inside its module ``__getattr__``."""
     path = MODULES["apc_env"]
     eager = _module_level_imports(path) - {"__future__", "typing"}
     assert eager == {"apc_env"}, eager
     tree = ast.parse(path.read_text())
     top = {ast.unparse(n) for n in tree.body if isinstance(n, (ast.Import, ast.ImportFrom))}
-    assert top == {"from typing import Any", "from apc_env.envs.registration import register_envs"}, top
+    assert top == {"from typing import Any", "from apc_env.registration import register_envs"}, top
+    registration = _module_level_imports(MODULES["apc_env.registration"]) - {"__future__"}
+    assert registration == {"gymnasium"}, registration
 
 
 IMPORT_CHECK = """
 import sys, importlib
 importlib.import_module({module!r})
-envs = sorted(m for m in sys.modules if m.startswith("apc_env.envs.") and m != "apc_env.envs.registration")
+envs = sorted(m for m in sys.modules if m == "apc_env.envs" or m.startswith("apc_env.envs."))
 bad = envs + [m for m in ("pettingzoo", "apc_env.scenario", "torch", "baselines", "agents") if m in sys.modules]
 print(",".join(bad))
 """
 
 
-@pytest.mark.parametrize("module", ["apc_env", "apc_env.core", "apc_env.metrics", "apc_env.scoring", "apc_env.signals"])
+@pytest.mark.parametrize("module", ["apc_env", "apc_env.core", "apc_env.metrics", "apc_env.scoring", "apc_env.signals",
+                                    "apc_env.registration"])
 def test_lower_layers_load_no_env_at_run_time(module):
-    """What an import really pulls in, in a fresh interpreter: the physics, the metrics and the score load
-    no adapter, no PettingZoo and no scenario layer (the static test above reads imports; this runs them)."""
+    """What an import really pulls in, in a fresh interpreter: the package (its ids registered), the physics,
+    the metrics and the score load no module of ``apc_env.envs`` (not even the package), no PettingZoo and no
+    scenario layer (the static test above reads imports; this runs them)."""
     out = subprocess.run([sys.executable, "-c", IMPORT_CHECK.format(module=module)], capture_output=True,
                          text=True, check=True, cwd=REPO)
     assert out.stdout.strip() == "", f"import {module} loads {out.stdout.strip()}"
 
 
 def test_import_apc_env_registers_the_ids():
-    code = ("import gymnasium, apc_env; from apc_env.envs.registration import ENV_IDS; "
+    code = ("import gymnasium, apc_env; from apc_env.registration import ENV_IDS; "
             "assert all(i in gymnasium.registry for i in ENV_IDS); "
             "env = apc_env.parallel_env(scenario='paper_13'); print(env.possible_agents[0])")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)

@@ -14,7 +14,7 @@ import apc_env  # noqa: F401
 from apc_env.envs import WakedFarmEnv, WakedFarmVectorEnv
 
 from apc_env.envs.episodes import REWARD_INFO_KEYS
-from apc_env.envs.registration import ENV_ID
+from apc_env.registration import ENV_ID
 SHORT = {"episode_s": 10.0, "eval_start_s": 0.0}  # 100 steps
 
 

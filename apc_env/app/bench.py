@@ -23,7 +23,7 @@ import numba
 import numpy as np
 
 from ..core import FarmConditions, FarmModel, SimParams, grid_layout
-from ..envs.registration import ENV_ID
+from ..registration import ENV_ID
 
 
 def _median(fn: Callable[[], float], repeats: int) -> float:

@@ -55,7 +55,7 @@ from typing import Any
 
 
 from .. import __version__
-from ..envs.registration import ENV_IDS
+from ..registration import ENV_IDS
 from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, scenario_hash
 from ..metrics import METRIC_KEYS
 from ..safeio import UnsafeFileError, excerpt, read_regular, write_atomic

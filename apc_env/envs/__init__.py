@@ -1,6 +1,7 @@
 """Gymnasium, vector and PettingZoo adapters over the batched farm core (no physics here).
 
-- ``WakedFarmEnv``: the single-agent env, registered as ``apc_env/WakedFarm-v0``.
+- ``WakedFarmEnv``: the single-agent env, registered as ``apc_env/WakedFarm-v1`` (and ``-v0``) by
+  :mod:`apc_env.registration`.
 - ``WakedFarmVectorEnv``: the native batched ``gymnasium.vector.VectorEnv`` (its vector
   entry point).
 - ``WakedFarmParallelEnv``: the PettingZoo ``ParallelEnv`` (made by ``apc_env.parallel_env``;
@@ -20,13 +21,13 @@ _HOME = {
     "FARM_INFO_KEYS": "episodes", "INFO_KEYS": "episodes", "REWARD_INFO_KEYS": "episodes", "TURBINE_INFO_KEYS": "episodes",
     "WakedFarmEnv": "gym_env", "ObservationLayout": "observation", "action_to_demand": "observation",
     "demand_to_action": "observation", "WakedFarmParallelEnv": "parallel_env",
-    "ENV_ID": "registration", "register_envs": "registration", "WakedFarmVectorEnv": "vector_env",
+    "WakedFarmVectorEnv": "vector_env",
 }
-"""Where each public name lives: imported on first use (PEP 562), so that importing the package, or
-its registration module from ``apc_env/__init__``, loads no adapter, PettingZoo or scenario layer."""
+"""Where each public name lives: imported on first use (PEP 562), so that importing the package loads
+no adapter, PettingZoo or scenario layer. The ids (``ENV_ID``, ``register_envs``) live in
+:mod:`apc_env.registration`, which ``import apc_env`` runs without loading this package."""
 
 __all__ = [
-    "ENV_ID",
     "FARM_INFO_KEYS",
     "INFO_KEYS",
     "REWARD_INFO_KEYS",
@@ -37,7 +38,6 @@ __all__ = [
     "WakedFarmVectorEnv",
     "action_to_demand",
     "demand_to_action",
-    "register_envs",
 ]
 
 

@@ -1,4 +1,9 @@
-"""Gymnasium registration of ``apc_env/WakedFarm-v1`` and ``-v0`` (bump the version when results could change)."""
+"""Gymnasium registration of ``apc_env/WakedFarm-v1`` and ``-v0`` (bump the version when results could change).
+
+The one owner of the ids. String entry points, so registering needs gymnasium and nothing else:
+``import apc_env`` runs :func:`register_envs` without loading :mod:`apc_env.envs`, PettingZoo or the
+scenario layer; they load when an env is made.
+"""
 
 from __future__ import annotations
 
