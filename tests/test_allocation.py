@@ -70,6 +70,7 @@ def test_water_fill_equals_the_level_split_and_is_row_independent():
 def test_compiled_split_equals_numpy_bitwise(ccl):
     """:func:`apc_env.envs.fused.shares_demand` against :mod:`apc_env.envs.allocation` on random farms with
     every edge case (outages, nothing available, beyond the caps, negative commands, blocked farms)."""
+    from apc_env.core.records import as_record
     from apc_env.envs import fused
     from apc_env.envs.allocation import SATURATED_DEMAND, cannot_follow
 
@@ -92,10 +93,11 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     u_next, got = np.empty(b), np.empty((b, n))
     meas = np.stack([cap, saturated, applied, on]).astype(float)[None]  # a SCADA ring of one sample, SHARES_SOURCES order
     sources = np.array([[fused.SRC_MEAS, k] for k in range(4)])
-    consts = np.array([gain, dt, P_RATED, P_RATED * SATURATED_DEMAND])
+    consts = as_record(fused.SharesConstants(gain, dt, P_RATED, P_RATED * SATURATED_DEMAND))
     no_block = np.zeros((1, 1, 1))
-    fused.shares_demand(np.exp(logits), no_block, no_block.astype(bool), meas, np.zeros(b, np.int64), sources, steps,
-                        signal_start, np.full(b, 100, np.int64), ref_now, power, table, start, total, params, consts,
+    shown = (no_block, no_block.astype(bool), meas, np.zeros(b, np.int64))
+    clock = (steps, signal_start, np.full(b, 100, np.int64), np.full(b, 0.01))
+    fused.shares_demand(np.exp(logits), shown, sources, clock, ref_now, power, (table, start, total, params), consts,
                         ccl, u_p, u_next, got)
     if ccl:
         blocked = cannot_follow(saturated, applied, on, P_RATED).all(axis=1)

@@ -25,7 +25,7 @@ from __future__ import annotations
 import os
 import threading
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, NamedTuple
 
 import llvmlite.binding as llvm
 import numba
@@ -37,11 +37,14 @@ from .controller import (
 )
 from .estimator import EstimatorLaw, available_power_w, estimator_update
 from .numba_cache import invalidate_stale_cache
+from .records import as_record, unpack
 from .slabs import call_threaded, parallel_tasks, slab_bounds, slab_count
 from .steady import BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S, pitch_grid_rad
 from .state import CTL, FLAG, TRIP_TOL_S, WAKE, FarmState
-from .turbine import cp_at, cp_ct_at, rotor_torque_thrust, table_cell
+from .turbine import TableGrid, cp_at, cp_ct_at, rotor_torque_thrust, table_cell
 from .wake import gauss, jensen
+from .wake.gauss import GaussConstants
+from .wake.jensen import JensenConstants
 from .wake.geometry import point_classes
 from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
 
@@ -76,44 +79,114 @@ _SAT, _INS = FLAG["saturated"], FLAG["in_service"]
 _FPREV, _FNEXT, _WTICK, _WRATE = WAKE["wind_factor_prev"], WAKE["wind_factor_next"], WAKE["wind_tick"], WAKE["wind_rate"]
 _TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"]
 
-_N_CONTROL = 44
 _CHUNK_FARMS = 32  # farms per thread task of the parallel wake tick (farms differ in cost: small tasks balance)
-_N_WAKE = 20
 
 
-def control_constants(m: "FarmModel") -> np.ndarray:
-    """Every scalar the control kernel needs, in the order :func:`_control_farms` reads them."""
+class ControlConstants(NamedTuple):
+    """Every constant of the control step (SI): the rotor's and the clocks', and the laws' own NamedTuples."""
+
+    rotor_radius_m: float
+    generator_efficiency: float
+    gearbox_ratio: float
+    q_coef: float  # 0.5 rho pi R^2
+    filter_alpha: float  # the generator-speed filter's step
+    torque_step_nm: float  # the torque rate limit over one physics substep
+    dt_over_j: float  # physics substep / drivetrain inertia
+    n_substeps: int
+    steps_per_wake_tick: int
+    control_dt_s: float
+    rated_power_w: float
+    saturation_margin: float
+    curve: TorqueCurve
+    pitch: PitchLaw
+    estimator: EstimatorLaw
+    grid: TableGrid
+
+
+class WakeConstants(NamedTuple):
+    """Every constant of the wake tick (SI): the clocks, advection, and the models' own NamedTuples."""
+
+    steps_per_wake_tick: int
+    control_dt_s: float
+    wake_dt_s: float
+    advection_factor: float
+    overlap_threshold_m_s: float
+    diameter_m: float
+    wake_turbulence_gain: float
+    sample_dt_s: float  # the inflow series' sample step
+    gauss: GaussConstants
+    jensen: JensenConstants
+    crespo: CrespoConstants
+    model_id: int  # the velocity model's ``kernel_id`` (-1: none, the tick runs on the numpy path)
+
+
+class WakeArrays(NamedTuple):
+    """The state the wake tick reads and writes (:class:`~.state.FarmState`'s arrays)."""
+
+    hist: np.ndarray  # (2, L, B, N) the Ct and TI history
+    head: np.ndarray  # (B,) each farm's newest history slot
+    ctl: np.ndarray  # the control block
+    wake: np.ndarray  # the wake block
+    stream_m: np.ndarray  # (B, N) positions along the initial wind
+    cross_m: np.ndarray  # (B, N) and across it
+    time_s: np.ndarray  # (B,)
+
+
+class WakeInflow(NamedTuple):
+    """Each farm's conditions and random series (:class:`~.farm.FarmConditions`, the state's series)."""
+
+    turbine_xy_m: np.ndarray  # (B, N, 2)
+    wind_speed_m_s: np.ndarray  # (B,)
+    turbulence_intensity: np.ndarray  # (B,)
+    direction_times_s: np.ndarray  # (B, K) (a dummy without a turn)
+    direction_deg: np.ndarray  # (B, K)
+    turning: np.ndarray  # (B,) the farm's direction changes
+    wake_xi: np.ndarray  # (S, B, N) unit wake-turbulence series (empty: off)
+    fluct: np.ndarray  # (B, lanes, S) ambient fluctuations (empty: none)
+    fluct_lane: np.ndarray  # (B, N) each rotor's lane
+    fluct_offset_s: np.ndarray  # (B, N) each rotor's advection lead
+
+
+class RotorPoints(NamedTuple):
+    """The rotor's points and their classes of equal r^2 (:func:`~.wake.geometry.point_classes`)."""
+
+    points: np.ndarray  # (P, 2)
+    members: np.ndarray
+    starts: np.ndarray
+
+
+def control_constants(m: "FarmModel") -> ControlConstants:
+    """Every constant the control kernels need."""
     t, c, sim = m.sim.turbine, m.sim.controller, m.sim
-    head = [t.rotor_radius_m, t.generator_efficiency, t.gearbox_ratio, m.q_coef, m.filter_alpha, m.torque_step,
-            m.dt_over_j, sim.n_substeps, sim.steps_per_wake_tick, sim.control_dt_s, t.rated_power_w,
-            c.saturation_margin]
-    out = np.array(head + list(m.curve) + list(m.pitch_law) + list(m.estimator_law)
-                   + list(m.table.kernel_constants()), dtype=float)
-    assert out.size == _N_CONTROL
-    return out
+    return ControlConstants(
+        t.rotor_radius_m, t.generator_efficiency, t.gearbox_ratio, m.q_coef, m.filter_alpha, m.torque_step,
+        m.dt_over_j, sim.n_substeps, sim.steps_per_wake_tick, sim.control_dt_s, t.rated_power_w,
+        c.saturation_margin, m.curve, m.pitch_law, m.estimator_law, m.table.grid,
+    )
 
 
-def wake_constants(m: "FarmModel") -> np.ndarray:
-    """Every scalar the wake kernel needs, in the order :func:`_wake_farms` reads them."""
+def wake_constants(m: "FarmModel") -> WakeConstants:
+    """Every constant the wake kernel needs."""
     sim, w = m.sim, m.sim.wake
-    g, j, cr = gauss.constants(w), jensen.constants(w), m.crespo
-    out = np.array([sim.steps_per_wake_tick, sim.control_dt_s, sim.wake_dt_s, w.advection_factor,
-                    w.overlap_threshold_m_s, m.diameter_m, w.wake_turbulence_gain, sim.inflow.sample_dt_s,
-                    *g, *j, *cr, m.wake_model.kernel_id], dtype=float)
-    assert out.size == _N_WAKE
-    return out
+    kernel_id = m.wake_model.kernel_id
+    return WakeConstants(
+        sim.steps_per_wake_tick, sim.control_dt_s, sim.wake_dt_s, w.advection_factor, w.overlap_threshold_m_s,
+        m.diameter_m, w.wake_turbulence_gain, sim.inflow.sample_dt_s, gauss.constants(w), jensen.constants(w),
+        m.crespo, -1 if kernel_id is None else kernel_id,
+    )
 
 
 # ---------------------------------------------------------------------- control step
 @njit(cache=True, error_model="numpy")
-def _positions(c, rotor, wind, wind_offset, pitch, lo, hi, cell, fu, fw):  # pragma: no cover - compiled
+def _positions(k, rotor, wind, wind_offset, pitch, lo, hi, cell, fu, fw):  # pragma: no cover - compiled
     """Table cells of turbines ``lo .. hi - 1`` at tip-speed ratio ``rotor[t] R / wind[t - wind_offset]``
-    and ``pitch[t]``, into scratch rows indexed from ``lo``: index arithmetic only, SIMD."""
-    radius = c[0]
+    and ``pitch[t]``, into scratch rows indexed from ``lo``: index arithmetic only, SIMD.
+    ``k``: the :class:`ControlConstants` (as in every control kernel)."""
+    radius, grid = k.rotor_radius_m, k.grid
     for s in range(np.uint64(hi - lo)):  # unsigned indices: no negative-index wrap, so affine to LLVM
         t = np.uint64(lo) + s
         tsr = rotor[t] * (radius / wind[t - np.uint64(wind_offset)])
-        cell[s], fu[s], fw[s] = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch[t])
+        cell[s], fu[s], fw[s] = table_cell(grid, tsr, pitch[t])
 
 
 @njit(cache=True)
@@ -130,9 +203,9 @@ def _gather_cp(coeffs, n, cell, fu, fw, cp):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _prepare(c, wind_tick, wind_rate, phase, demand, dem_out, lo, hi, wind, power_over_eta):  # pragma: no cover
+def _prepare(k, wind_tick, wind_rate, phase, demand, dem_out, lo, hi, wind, power_over_eta):  # pragma: no cover
     """The rotor wind between wake ticks and the clipped demands of turbines ``lo .. hi - 1``, SIMD."""
-    eta, rated_power = c[1], c[10]
+    eta, rated_power = k.generator_efficiency, k.rated_power_w
     for s in range(np.uint64(hi - lo)):
         t = np.uint64(lo) + s
         wind[s] = wind_tick[t] + wind_rate[t] * phase[s]
@@ -149,17 +222,16 @@ def _clamp_rotor(rotor, lo, hi):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _substep(c, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, greedy, track):  # pragma: no cover
+def _substep(k, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, greedy, track):  # pragma: no cover
     """One physics substep of turbines ``lo .. hi - 1`` of the flat (F, B N) blocks, ``src`` -> ``dst``;
     the per-turbine inputs (``wind`` ...) are scratch rows indexed from ``lo``.
 
     The table values ``cp`` come from the caller (a gather the vectoriser cannot version),
     so this loop has no data-dependent loads and compiles to SIMD over turbines.
     """
-    filter_alpha, torque_step, dt_over_j, gearbox = c[4], c[5], c[6], c[2]
-    curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
-    law = PitchLaw(c[21], c[22], c[23], c[24], c[25], c[26], c[27], c[28])
-    q_coef, feathered = c[3], law.max_pitch_rad
+    filter_alpha, torque_step, dt_over_j, gearbox = k.filter_alpha, k.torque_step_nm, k.dt_over_j, k.gearbox_ratio
+    curve, law = k.curve, k.pitch
+    q_coef, feathered = k.q_coef, law.max_pitch_rad
     rotor_in, gen_filt_in, torque_in, pitch_in, pitch_int_in = src[_RS], src[_GSF], src[_TQ], src[_PITCH], src[_PINT]
     rotor_out, gen_filt_out, torque_out, pitch_out, pitch_int_out = dst[_RS], dst[_GSF], dst[_TQ], dst[_PITCH], dst[_PINT]
     for s in range(np.uint64(hi - lo)):  # unsigned indices: no negative-index wrap, so affine to LLVM
@@ -184,11 +256,10 @@ def _substep(c, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, gree
 
 
 @njit(cache=True, error_model="numpy")
-def _estimate(c, src, dst, flags, lo, hi, wind, cp_est, ct, out_of_service, greedy, track):  # pragma: no cover
+def _estimate(k, src, dst, flags, lo, hi, wind, cp_est, ct, out_of_service, greedy, track):  # pragma: no cover
     """The estimator and the step's measurements of turbines ``lo .. hi - 1`` (as :func:`_substep`)."""
-    eta, gearbox, q_coef, margin = c[1], c[2], c[3], c[11]
-    curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
-    est = EstimatorLaw(c[29], c[30], c[31], c[32], c[33], c[34], c[35], c[36], c[37])
+    eta, gearbox, q_coef, margin = k.generator_efficiency, k.gearbox_ratio, k.q_coef, k.saturation_margin
+    curve, est = k.curve, k.estimator
     rotor, torque, pitch = dst[_RS], dst[_TQ], dst[_PITCH]
     est_speed_in, est_int_in, wind_est_in = src[_EW], src[_EI], src[_VEST]
     est_speed_out, est_int_out, wind_est_out = dst[_EW], dst[_EI], dst[_VEST]
@@ -216,7 +287,7 @@ _BLOCK_TURBINES = 512  # turbines per pass of the control kernel: its scratch ro
 
 
 @njit(cache=True, error_model="numpy")
-def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
+def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, params, coeffs):  # pragma: no cover
     """One control step of farms ``b0 .. b1 - 1``, a block of farms at a time.
 
     Each block makes passes over its turbines: the wind and demands, the table cells, the
@@ -224,9 +295,12 @@ def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c
     with the measurements. Only the gathers (data-dependent loads) are scalar loops; every
     other pass reads contiguous rows and compiles to SIMD (see :func:`vectorizer_options`).
     Each turbine still sees the same operations in the same order as the numpy reference,
-    so the bits are unchanged.
+    so the bits are unchanged. ``params``: the :class:`ControlConstants` as a record
+    (:func:`~.records.as_record`), made a NamedTuple here, per slab of farms (numba's parallel loops
+    cannot take one from outside).
     """
-    n_substeps, k, control_dt = int(c[7]), int(c[8]), c[9]
+    k = unpack(params[0])
+    n_substeps, per_tick, control_dt = k.n_substeps, k.steps_per_wake_tick, k.control_dt_s
     nt = old.shape[2]
     per_block = max(1, _BLOCK_TURBINES // nt)
     size = min(per_block, b1 - b0) * nt
@@ -244,26 +318,26 @@ def _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c
         lo, hi = f0 * nt, f1 * nt
         n = hi - lo
         for b in range(f0, f1):  # the per-farm clock, and the demands (any layout) as a row
-            farm_phase = float(steps[b] % k)
+            farm_phase = float(steps[b] % per_tick)
             limit = time_s[b] + TRIP_TOL_S
             for i in range(nt):
                 s = (b - f0) * nt + i
                 phase[s] = farm_phase
                 parked[s] = 1.0 if trip[b, i] <= limit else 0.0
                 dem_in[s] = demand[b, i]
-        _prepare(c, wind_tick, wind_rate, phase, dem_in, dst[_DEM], lo, hi, wind, p_over_eta)
-        _positions(c, src[_RS], wind, lo, src[_PITCH], lo, hi, cell, fu, fw)
+        _prepare(k, wind_tick, wind_rate, phase, dem_in, dst[_DEM], lo, hi, wind, p_over_eta)
+        _positions(k, src[_RS], wind, lo, src[_PITCH], lo, hi, cell, fu, fw)
         _gather(coeffs, n, cell, fu, fw, cp, ct)
-        _substep(c, src, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
+        _substep(k, src, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
         for _ in range(n_substeps - 1):
-            _positions(c, rotor, wind, lo, pitch, lo, hi, cell, fu, fw)
+            _positions(k, rotor, wind, lo, pitch, lo, hi, cell, fu, fw)
             _gather(coeffs, n, cell, fu, fw, cp, ct)
-            _substep(c, dst, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
+            _substep(k, dst, dst, lo, hi, wind, cp, p_over_eta, parked, greedy, track)
         _clamp_rotor(rotor, lo, hi)
-        _positions(c, rotor, src[_VEST], 0, pitch, lo, hi, cell, fu, fw)
+        _positions(k, rotor, src[_VEST], 0, pitch, lo, hi, cell, fu, fw)
         cp_est = phase  # the phase row is free once the wind is computed: it takes the estimator's Cp
         _gather_cp(coeffs, n, cell, fu, fw, cp_est)
-        _estimate(c, src, dst, flg, lo, hi, wind, cp_est, ct, parked, greedy, track)
+        _estimate(k, src, dst, flg, lo, hi, wind, cp_est, ct, parked, greedy, track)
     for b in range(b0, b1):
         steps[b] += 1
         time_s[b] += control_dt
@@ -278,16 +352,16 @@ def _finite(demand):  # pragma: no cover - compiled
 
 
 @njit(cache=True)
-def _control_serial(old, new, flags, demand, wake, steps, time_s, trip, c, coeffs):  # pragma: no cover
+def _control_serial(old, new, flags, demand, wake, steps, time_s, trip, params, coeffs):  # pragma: no cover
     """Status: -1 (a demand is NaN or inf; nothing stepped), 1 (farm 0's wake tick is due), 0."""
     if not _finite(demand):
         return -1
-    _control_farms(0, old.shape[1], old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
-    return 1 if steps[0] % int(c[8]) == 0 else 0
+    _control_farms(0, old.shape[1], old, new, flags, demand, wake, steps, time_s, trip, params, coeffs)
+    return 1 if steps[0] % params[0].steps_per_wake_tick == 0 else 0
 
 
 @njit(cache=True, parallel=True)
-def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coeffs, n_tasks):  # pragma: no cover
+def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, params, coeffs, n_tasks):  # pragma: no cover
     """:func:`_control_serial` in ``n_tasks`` slabs of farms over numba's threads."""
     if not _finite(demand):
         return -1
@@ -295,8 +369,8 @@ def _control_parallel(old, new, flags, demand, wake, steps, time_s, trip, c, coe
     count = slab_count(bsz, n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, bsz, count)
-        _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, c, coeffs)
-    return 1 if steps[0] % int(c[8]) == 0 else 0
+        _control_farms(b0, b1, old, new, flags, demand, wake, steps, time_s, trip, params, coeffs)
+    return 1 if steps[0] % params[0].steps_per_wake_tick == 0 else 0
 
 
 # ---------------------------------------------------------------------- wake tick
@@ -332,16 +406,19 @@ def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  #
 
 
 @njit(cache=True)
-def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
-                xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover - compiled
-    """One wake tick of the farms ``farms[lo:hi]``; the block rows are taken once as views.
-    ``turning[b]``: farm b's direction changes (its pairs along the direction at emission)."""
-    k, control_dt, wake_dt, advection, overlap_threshold = int(c[0]), c[1], c[2], c[3], c[4]
-    diameter, gain, sample_dt = c[5], c[6], c[7]
-    gc = gauss.GaussConstants(c[8], c[9], c[10], c[11], c[12], c[13])
-    jc = jensen.JensenConstants(c[14])
-    cr = CrespoConstants(c[15], c[16], c[17], c[18])
-    model_id = int(c[19])
+def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - compiled
+    """One wake tick of the farms ``farms[lo:hi]``: ``s`` the :class:`WakeArrays`, ``inflow`` the
+    :class:`WakeInflow`, ``wc`` the :class:`WakeConstants`, ``rotor`` the :class:`RotorPoints`; the
+    arrays and block rows are taken once as locals. ``turning[b]``: farm b's direction changes (its
+    pairs along the direction at emission)."""
+    k, control_dt, wake_dt, advection = wc.steps_per_wake_tick, wc.control_dt_s, wc.wake_dt_s, wc.advection_factor
+    overlap_threshold, diameter, gain, sample_dt = wc.overlap_threshold_m_s, wc.diameter_m, wc.wake_turbulence_gain, wc.sample_dt_s
+    gc, jc, cr, model_id = wc.gauss, wc.jensen, wc.crespo, wc.model_id
+    hist, head, ctl, wake, stream, cross, time_s = s.hist, s.head, s.ctl, s.wake, s.stream_m, s.cross_m, s.time_s
+    xy, speed, ti0, turning = inflow.turbine_xy_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
+    dir_t, dir_d = inflow.direction_times_s, inflow.direction_deg
+    xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
+    points, members, starts = rotor.points, rotor.members, rotor.starts
     length = hist.shape[1]
     ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
     f_prev, f_next, w_tick, w_rate = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE]
@@ -464,21 +541,27 @@ def _wake_farms(farms, lo, hi, hist, head, ctl, wake, stream, cross, xy, speed, 
 
 
 @njit(cache=True)
-def _wake_serial(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
-                 xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
-    _wake_farms(farms, 0, farms.size, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
-                xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts)
+def _wake_chunk(farms, lo, hi, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """:func:`_wake_farms` of ``farms[lo:hi]`` from plain tuples and the record (made NamedTuples here,
+    per chunk: numba's parallel loops cannot take one from outside)."""
+    _wake_farms(farms, lo, hi, WakeArrays(*state), WakeInflow(*inflow), unpack(params[0]), RotorPoints(*rotor))
+
+
+@njit(cache=True)
+def _wake_serial(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """One wake tick of ``farms``: ``state``, ``inflow`` and ``rotor`` the fields of :class:`WakeArrays`,
+    :class:`WakeInflow` and :class:`RotorPoints` as plain tuples (numba types a plain tuple in its C
+    dispatcher, a NamedTuple in Python), ``params`` the :class:`WakeConstants` as a record."""
+    _wake_chunk(farms, 0, farms.size, state, inflow, params, rotor)
 
 
 @njit(cache=True, parallel=True)
-def _wake_parallel(farms, hist, head, ctl, wake, stream, cross, xy, speed, ti0, dir_t, dir_d, turning,
-                   xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members, starts):  # pragma: no cover
+def _wake_parallel(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """:func:`_wake_serial` in chunks of farms over numba's threads."""
     n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
         lo = n * _CHUNK_FARMS
-        _wake_farms(farms, lo, min(lo + _CHUNK_FARMS, farms.size), hist, head, ctl, wake, stream, cross, xy, speed,
-                    ti0, dir_t, dir_d, turning, xi, fluct, fluct_lane, fluct_offset, time_s, c, points, members,
-                    starts)
+        _wake_chunk(farms, lo, min(lo + _CHUNK_FARMS, farms.size), state, inflow, params, rotor)
 
 
 # ---------------------------------------------------------------------- steady state (reset)
@@ -488,25 +571,26 @@ STEADY_KEYS = ("rotor_speed_rad_s", "pitch_rad", "gen_torque_nm", "power_w", "th
 
 @njit(cache=True, error_model="numpy")
 def _steady_aero(c, coeffs, rotor_speed, wind, pitch):  # pragma: no cover - compiled
-    """:func:`~.turbine.aero_torque_thrust` of one rotor: (torque, thrust, Ct)."""
-    tsr = rotor_speed * c[0] / wind
-    cell, fu, fw = table_cell(c[38], c[39], c[40], c[41], c[42], c[43], tsr, pitch)
+    """:func:`~.turbine.aero_torque_thrust` of one rotor: (torque, thrust, Ct); ``c`` the :class:`ControlConstants`."""
+    tsr = rotor_speed * c.rotor_radius_m / wind
+    cell, fu, fw = table_cell(c.grid, tsr, pitch)
     cp, ct = cp_ct_at(coeffs, cell, fu, fw)
-    torque, thrust = rotor_torque_thrust(c[3], rotor_speed, wind, cp, ct)
+    torque, thrust = rotor_torque_thrust(c.q_coef, rotor_speed, wind, cp, ct)
     return torque, thrust, ct
 
 
 @njit(cache=True, error_model="numpy")
-def steady_points(c, coeffs, grid, steps, min_speed, wind, demand, out, sat):  # pragma: no cover - compiled
+def steady_points(params, coeffs, grid, steps, min_speed, wind, demand, out, sat):  # pragma: no cover - compiled
     """:func:`~.steady.steady_operating_point` of each turbine of the flat rows ``wind`` and
-    ``demand`` (W), into ``out`` (:data:`STEADY_KEYS`, M) and ``sat`` (M,).
+    ``demand`` (W), into ``out`` (:data:`STEADY_KEYS`, M) and ``sat`` (M,); ``params`` the
+    :class:`ControlConstants` as a record, ``grid`` the pitch grid of the bisection.
 
     The same operations on scalars, in the same order, so the bits are numpy's. Each turbine
     runs only the bisection of its own branch (numpy runs both and selects one).
     """
-    eta, gearbox, margin = c[1], c[2], c[11]
-    curve = TorqueCurve(c[12], c[13], c[14], c[15], c[16], c[17], c[18], c[19], c[20])
-    law = PitchLaw(c[21], c[22], c[23], c[24], c[25], c[26], c[27], c[28])
+    c = unpack(params[0])
+    eta, gearbox, margin = c.generator_efficiency, c.gearbox_ratio, c.saturation_margin
+    curve, law = c.curve, c.pitch
     fine = law.min_pitch_rad
     gen_rated = law.rated_gen_speed_rad_s
     rotor_rated = gen_rated / gearbox
@@ -580,11 +664,11 @@ class KernelSet:
     """The kernels bound to one :class:`~apc_env.core.FarmModel`'s constants."""
 
     def __init__(self, m: "FarmModel") -> None:
-        self.control = control_constants(m)
-        self.wake = wake_constants(m)
+        self.control = as_record(control_constants(m))
+        self.wake = as_record(wake_constants(m))
         self.coeffs = np.ascontiguousarray(m.table.coeffs)
-        self.points = np.ascontiguousarray(m.points, dtype=float)
-        self.point_members, self.point_starts = point_classes(self.points)
+        points = np.ascontiguousarray(m.points, dtype=float)
+        self.rotor = tuple(RotorPoints(points, *point_classes(points)))  # plain: see _wake_serial
         self.num_threads = m.sim.num_threads
         if self.num_threads > 1:
             check_num_threads(self.num_threads)
@@ -636,9 +720,10 @@ class KernelSet:
             fluct, lane, offset = _EMPTY_FLUCT, _EMPTY_LANE, _EMPTY_F2
         else:
             fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
-        args = (farms, state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m,
-                cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, cond.turning,
-                xi, fluct, lane, offset, state.time_s, self.wake, self.points, self.point_members, self.point_starts)
+        arrays = (state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m, state.time_s)
+        inflow = (cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, cond.turning,
+                  xi, fluct, lane, offset)
+        args = (farms, arrays, inflow, self.wake, self.rotor)
         threads = self.threads(farms.size)
         if threads > 1:
             call_threaded(threads, _wake_parallel, *args)

@@ -152,7 +152,7 @@ def direction_geometry(m: "FarmModel", state: FarmState, mask: np.ndarray | None
     ux, uy = flow_axes(direction_at_deg(times, dirs, emitted_s))
     dx = rx * ux + ry * uy
     dy = -rx * uy + ry * ux
-    return pairs_from_offsets(m.wake_model, m.wake_constants, dx, dy, b, j, i, nt, u_adv,
+    return pairs_from_offsets(m.wake_model, m.wake_constants, dx, dy, (b, j, i), nt, u_adv,
                               cond.turbulence_intensity[b], m.points, m.sim.wake_dt_s, m.diameter_m)
 
 

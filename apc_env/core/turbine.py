@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
+from typing import NamedTuple
 
 import numpy as np
 
@@ -54,6 +55,17 @@ class TurbineParams:
     def drivetrain_inertia_kg_m2(self) -> float:
         """Inertia at the low-speed shaft: rotor plus generator reflected through the gearbox."""
         return self.rotor_inertia_kg_m2 + self.gearbox_ratio**2 * self.generator_inertia_kg_m2
+
+
+class TableGrid(NamedTuple):
+    """The uniform grid of an :class:`AeroTable`, as its scalar lookup (:func:`table_cell`) reads it."""
+
+    tsr0: float
+    inv_dtsr: float
+    pitch0_rad: float
+    inv_dpitch_rad: float
+    n_tsr: float
+    n_pitch: float
 
 
 def _read_rosco_table(text: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -104,9 +116,11 @@ class AeroTable:
         ct = g[..., 4] + fu * (g[..., 5] + fw * g[..., 7]) + fw * g[..., 6]
         return cp, ct
 
-    def kernel_constants(self) -> np.ndarray:
-        """(tsr0, 1/dtsr, pitch0, 1/dpitch, n_tsr, n_pitch) as floats, for :func:`cp_ct_at`."""
-        return np.array([self.tsr0, 1.0 / self.dtsr, self.pitch0_rad, 1.0 / self.dpitch_rad, self.n_tsr, self.n_pitch])
+    @property
+    def grid(self) -> TableGrid:
+        """The grid as :func:`table_cell` reads it (floats)."""
+        return TableGrid(float(self.tsr0), 1.0 / self.dtsr, float(self.pitch0_rad), 1.0 / self.dpitch_rad,
+                         float(self.n_tsr), float(self.n_pitch))
 
     def lookup_cp(self, tsr: np.ndarray, pitch_rad: np.ndarray) -> np.ndarray:
         """Power coefficient only (the estimator needs no thrust)."""
@@ -182,8 +196,7 @@ def rotor_torque_thrust(q_coef: float, rotor_speed_rad_s, wind_speed_m_s, cp, ct
 
 
 @generic
-def table_cell(tsr0: float, inv_dtsr: float, pitch0: float, inv_dpitch: float, n_tsr: float, n_pitch: float,
-               tsr: float, pitch_rad: float) -> tuple[float, float, float]:
+def table_cell(grid: TableGrid, tsr: float, pitch_rad: float) -> tuple[float, float, float]:
     """Cell index (a whole float) and fractions of one (tsr, pitch) query: the scalar form of
     :meth:`AeroTable.lookup`.
 
@@ -192,11 +205,11 @@ def table_cell(tsr0: float, inv_dtsr: float, pitch0: float, inv_dpitch: float, n
     formed in floats and converted once, as numpy does. Float-only, so a loop of these
     compiles to SIMD.
     """
-    u = min(max((tsr - tsr0) * inv_dtsr, 0.0), n_tsr - 1.000001)
-    w = min(max((pitch_rad - pitch0) * inv_dpitch, 0.0), n_pitch - 1.000001)
+    u = min(max((tsr - grid.tsr0) * grid.inv_dtsr, 0.0), grid.n_tsr - 1.000001)
+    w = min(max((pitch_rad - grid.pitch0_rad) * grid.inv_dpitch_rad, 0.0), grid.n_pitch - 1.000001)
     i = np.floor(u)
     j = np.floor(w)
-    return i * (n_pitch - 1.0) + j, u - i, w - j
+    return i * (grid.n_pitch - 1.0) + j, u - i, w - j
 
 
 @generic

@@ -20,6 +20,7 @@ import numpy as np
 
 from apc_env.core import FarmConditions, FarmModel, FarmState, SimParams
 from apc_env.core.merge import take_farms
+from apc_env.core.records import as_record
 from apc_env.core.slabs import call_threaded, parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scenario import Scenario, load_scenario
@@ -224,14 +225,13 @@ class EpisodeBatch:
 
         spread, rate, pitch = LOAD_TERMS
         dt = self.control_dt_s
-        consts = {
-            "err_pct_per_w": 100.0 / self.farm_rated_w, "gate_coef": -GATE_REWARD_PER_PCT,
-            "gate_limit_pct": GATE_LIMIT_PCT, "spread_coef": -(spread.weight / spread.step_scale),
-            "rate_coef": -(rate.weight / rate.step_scale), "pitch_coef": -(pitch.weight / pitch.step_scale),
-            "kn_per_n_per_s": 1e-3 / dt, "per_s": 1.0 / dt, "deg_per_rad": _RAD_TO_DEG,
-        }
-        self._reward_consts = np.array([consts[k] for k in fused_kernels.REWARD_CONSTANTS])
-        self._step_rows = np.array([CTL["power_w"], CTL["thrust_n"], CTL["pitch_rad"]], dtype=np.int64)
+        self._reward_plan = as_record(fused_kernels.RewardPlan(
+            power_row=CTL["power_w"], thrust_row=CTL["thrust_n"], pitch_row=CTL["pitch_rad"],
+            err_pct_per_w=100.0 / self.farm_rated_w, gate_coef=-GATE_REWARD_PER_PCT, gate_limit_pct=GATE_LIMIT_PCT,
+            spread_coef=-(spread.weight / spread.step_scale), rate_coef=-(rate.weight / rate.step_scale),
+            pitch_coef=-(pitch.weight / pitch.step_scale), kn_per_n_per_s=1e-3 / dt, per_s=1.0 / dt,
+            deg_per_rad=_RAD_TO_DEG,
+        ))
         exact = [(fused_kernels.SRC_FLAGS, FLAG[key]) if key in FLAG else (fused_kernels.SRC_CTL, CTL[key])
                  for key in TURBINE_INFO_FOR_OBS]
         self._scada_sources = np.array(exact, dtype=np.int64)  # what SCADA samples
@@ -240,8 +240,8 @@ class EpisodeBatch:
             sources.append((fused_kernels.SRC_FLAGS, FLAG["in_service"]))
         if self.layout.privileged:
             sources += [(fused_kernels.SRC_CTL, CTL[k]) for k in PRIVILEGED_STATE_FIELDS]
-        self._obs_sources = np.array(sources, dtype=np.int64)
-        self._obs_inv_scale = np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64)
+        self._obs_plan = (np.array(sources, dtype=np.int64), np.ascontiguousarray(self.layout.inv_scale, dtype=np.float64),
+                          self._lags, len(self.layout.farm_features))  # a fused.ObservationPlan, plain
         self._per_step = 1.0 / self.n_steps  # each farm's 1 / n_steps, as the numpy path divides
         self._no_meas = np.zeros((1, 1, 1, 1))  # no SCADA ring: the observation reads the state
         self._no_slots = np.zeros(self.num, dtype=np.int64)
@@ -249,9 +249,18 @@ class EpisodeBatch:
         shown = {k: sources[TURBINE_INFO_FOR_OBS.index(k)] for k in fused_kernels.SHARES_SOURCES[:3]}
         shown["in_service"] = (fused_kernels.SRC_FLAGS, FLAG["in_service"])
         self._shares_sources = np.array([shown[k] for k in fused_kernels.SHARES_SOURCES], dtype=np.int64)
-        consts = {"gain": self._ccl_gain, "dt_s": self.control_dt_s, "rated_w": self.rated_power_w,
-                  "blocked_w": self.rated_power_w * SATURATED_DEMAND}  # as the numpy path computes them
-        self._shares_consts = np.array([consts[k] for k in fused_kernels.SHARES_CONSTANTS])
+        self._shares_consts = as_record(fused_kernels.SharesConstants(  # as the numpy path computes them
+            gain=self._ccl_gain, dt_s=self.control_dt_s, rated_w=self.rated_power_w,
+            blocked_w=self.rated_power_w * SATURATED_DEMAND))
+
+    def _clock(self) -> tuple:
+        """The fields of a :class:`.fused.Clock` (a plain tuple: the kernels take it so)."""
+        return self.steps, self.signal_start_step, self.n_steps, self._per_step
+
+    def _shown(self) -> tuple:
+        """The fields of a :class:`.fused.Shown`: the SCADA's ring, or the state's blocks alone."""
+        meas, slots = self.scada.ring_slots() if self.scada.active else (self._no_meas, self._no_slots)
+        return self.state.ctl, self.state.flags, meas, slots
 
     # ------------------------------------------------------------------ saved state
     EPISODE_STATE: tuple[str, ...] = (
@@ -380,15 +389,12 @@ class EpisodeBatch:
         """:meth:`shares_demand` of clipped logits (B, N) (:func:`.fused.clip_logits`, overwritten) in one
         compiled pass (:func:`.fused.shares_demand`), bitwise: the exponentials are numpy's."""
         self._check_running()
-        s, ref = self.state, self.reference
-        meas, slots = self.scada.ring_slots() if self.scada.active else (self._no_meas, self._no_slots)
         ccl = self.action_mode == "shares_ccl"
         u_next = np.empty(self.num) if ccl else self.ccl_u_w
         demand = np.empty(self._action_shape)
         fused_kernels.shares_demand(
-            np.exp(logits, out=logits), s.ctl, s.flags, meas, slots, self._shares_sources, self.steps, self.signal_start_step,
-            self.n_steps, self.farm_reference_now_w, self.farm_power_w, ref.table_w, ref.start_s, ref.initial_w,
-            ref.params, self._shares_consts, ccl, self.ccl_u_w, u_next, demand,
+            np.exp(logits, out=logits), self._shown(), self._shares_sources, self._clock(), self.farm_reference_now_w,
+            self.farm_power_w, self.reference.arrays(), self._shares_consts, ccl, self.ccl_u_w, u_next, demand,
         )
         self.ccl_u_w = u_next  # a new array (shares_ccl): a saved state's is never written into
         return demand
@@ -464,26 +470,22 @@ class EpisodeBatch:
         farm = np.empty((3 + fused_kernels.N_REWARD_TERMS, num))
         power, ref, reward, terms = farm[0], farm[1], farm[2], farm[3:]
         prev_thrust, prev_pitch = np.empty((2, *self._action_shape))
-        ref_table = self.reference
-        step_args = (state.ctl, self._step_rows, self.steps, ref_table.table_w, ref_table.start_s, ref_table.initial_w,
-                     ref_table.params, self._reward_consts, self._prev_thrust_n, self._prev_pitch_rad, prev_thrust,
-                     prev_pitch, power, ref, reward, terms)
+        out = (self._prev_thrust_n, self._prev_pitch_rad, prev_thrust, prev_pitch, power, ref, reward, terms)
+        clock, reference, plan = self._clock(), self.reference.arrays(), self._reward_plan
         threads = self.model.threads(num)
         obs = None
         if not self.scada.active:  # both kernels in one call
             obs = np.empty((num, self.layout.size), np.float32)
-            obs_args = (state.flags, self._no_meas, self._no_slots, self._obs_sources, self._obs_inv_scale,
-                        self.signal_start_step,
-                        self._lags, self.n_steps, self._per_step, len(self.layout.farm_features), obs)
+            args = (self._shown(), clock, reference, plan, out, self._obs_plan, obs)
             if threads > 1:
-                call_threaded(threads, fused_kernels.after_step_observe_parallel, *step_args, *obs_args,
-                              parallel_tasks(threads))
+                call_threaded(threads, fused_kernels.after_step_observe_parallel, *args, parallel_tasks(threads))
             else:
-                fused_kernels.after_step_observe(*step_args, *obs_args)
+                fused_kernels.after_step_observe(*args)
         elif threads > 1:
-            call_threaded(threads, fused_kernels.after_step_parallel, *step_args, parallel_tasks(threads))
+            call_threaded(threads, fused_kernels.after_step_parallel, state.ctl, clock, reference, plan, out,
+                          parallel_tasks(threads))
         else:
-            fused_kernels.after_step(*step_args)
+            fused_kernels.after_step(state.ctl, clock, reference, plan, out)
         self._prev_thrust_n, self._prev_pitch_rad = prev_thrust, prev_pitch
         self.farm_power_w, self.farm_reference_now_w, self.reward = power, ref, reward
         self.reward_terms = dict(zip(self.reward_keys, terms))
@@ -535,12 +537,8 @@ class EpisodeBatch:
 
     def _observation_fused(self) -> np.ndarray:
         """:meth:`observation` in one compiled pass (:func:`.fused.observation`)."""
-        s, ref_table = self.state, self.reference
-        meas, slots = self.scada.ring_slots() if self.scada.active else (self._no_meas, self._no_slots)
         out = np.empty((self.num, self.layout.size), np.float32)
-        args = (s.ctl, s.flags, meas, slots, self._obs_sources, self._obs_inv_scale, self.steps, self.signal_start_step,
-                self._lags, self.n_steps, self._per_step, self.farm_power_w, ref_table.table_w, ref_table.start_s,
-                ref_table.initial_w, ref_table.params, len(self.layout.farm_features), out)
+        args = (self._shown(), self._clock(), self.reference.arrays(), self._obs_plan, self.farm_power_w, out)
         threads = self.model.threads(self.num)
         if threads > 1:
             call_threaded(threads, fused_kernels.observation_parallel, *args, parallel_tasks(threads))
@@ -674,6 +672,10 @@ class ReferenceTable:
         self._any_hold, self._all_hold = bool(self.hold.any()), bool(self.hold.all())
 
     ARRAYS: tuple[str, ...] = ("table_w", "start_s", "initial_w")
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The fields of a :class:`.fused.Reference` (a plain tuple: the kernels take it so)."""
+        return self.table_w, self.start_s, self.initial_w, self.params
 
     def state_dict(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in self.ARRAYS}

@@ -15,23 +15,100 @@ time); at many farms they make a dozen passes over (B, N) temporaries.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from numba import njit, prange
 
-from apc_env.core import slabs
+from apc_env.core import records, slabs
 from apc_env.core.numba_cache import invalidate_stale_cache
+from apc_env.core.records import unpack
 from apc_env.core.slabs import slab_bounds, slab_count
 
-invalidate_stale_cache(__file__, [Path(slabs.__file__)], "apc_fused")  # its kernels inline the slab rule
+invalidate_stale_cache(__file__, [Path(slabs.__file__), Path(records.__file__)], "apc_fused")  # inlined there
 
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
 boolean ``flags`` block, or of the SCADA measurements (delayed and noisy)."""
-REWARD_CONSTANTS = ("err_pct_per_w", "gate_coef", "gate_limit_pct", "spread_coef", "rate_coef", "pitch_coef",
-                    "kn_per_n_per_s", "per_s", "deg_per_rad")
-"""The order of the reward's constants in the array the step kernel takes."""
 N_REWARD_TERMS = 5
+
+
+class RewardPlan(NamedTuple):
+    """The ``ctl`` rows the reward reads and its constants, computed once as the numpy path computes them
+    (handed to the kernels as a record, :func:`~apc_env.core.records.as_record`)."""
+
+    power_row: int
+    thrust_row: int
+    pitch_row: int
+    err_pct_per_w: float
+    gate_coef: float
+    gate_limit_pct: float
+    spread_coef: float
+    rate_coef: float
+    pitch_coef: float
+    kn_per_n_per_s: float
+    per_s: float
+    deg_per_rad: float
+
+
+class SharesConstants(NamedTuple):
+    """:func:`shares_demand`'s constants: the CCL gain and step, rated power, and the demand from which a
+    turbine cannot follow (:func:`~.allocation.cannot_follow`)."""
+
+    gain: float
+    dt_s: float
+    rated_w: float
+    blocked_w: float
+
+
+class Reference(NamedTuple):
+    """A :class:`~.episodes.ReferenceTable`'s arrays, as :func:`set_point_w` reads them."""
+
+    table_w: np.ndarray  # (B, S) each farm's set points
+    start_s: np.ndarray  # (B,) the signal's start
+    initial_w: np.ndarray  # (B,) the set point before it
+    params: np.ndarray  # (B, 4) each farm's (dt, 1 / table dt, size, hold)
+
+
+class Clock(NamedTuple):
+    """Each farm's place in its episode."""
+
+    steps: np.ndarray  # (B,) control steps since the reset (the step kernels advance it)
+    signal_start_step: np.ndarray  # (B,)
+    n_steps: np.ndarray  # (B,) the episode's length
+    per_step: np.ndarray  # (B,) 1 / n_steps
+
+
+class Shown(NamedTuple):
+    """Where the measurements a policy sees are read: the state's blocks, or the SCADA's ring."""
+
+    ctl: np.ndarray
+    flags: np.ndarray
+    meas: np.ndarray  # (R, K, B, N) the SCADA ring (a dummy without SCADA)
+    slots: np.ndarray  # (B,) farm b's sample in ``meas[slots[b]]``
+
+
+class ObservationPlan(NamedTuple):
+    """Where each observation feature comes from and how it is scaled."""
+
+    sources: np.ndarray  # (K, 2) each per-turbine feature's block (``SRC_*``) and row
+    inv_scale: np.ndarray  # (D,) obs = value * inv_scale
+    lags: np.ndarray  # the reference lags (0, 1, 10, 50, -1: now, three lags, next)
+    n_farm: int  # farm features: 8 (v0) or 9 (v1)
+
+
+class StepOut(NamedTuple):
+    """What :func:`after_step` writes: this step's thrust and pitch (the next step's previous ones),
+    the farm power, set point, reward and its terms (5, B)."""
+
+    prev_thrust: np.ndarray
+    prev_pitch: np.ndarray
+    next_thrust: np.ndarray
+    next_pitch: np.ndarray
+    farm_power_w: np.ndarray
+    farm_reference_w: np.ndarray
+    reward: np.ndarray
+    terms: np.ndarray
 
 
 MAX_FARM_TURBINES = 128
@@ -143,9 +220,10 @@ def row_sum(a: np.ndarray) -> float:
 
 
 @njit(cache=True)
-def set_point_w(table_w, start_s, initial_w, ref_params, b, step) -> float:
-    """Farm b's set point at control step ``step`` (:meth:`ReferenceTable.at`, one value);
-    ``ref_params[b]`` = the farm's (dt, 1 / table dt, size, hold)."""
+def set_point_w(ref, b, step) -> float:
+    """Farm b's set point at control step ``step`` (:meth:`ReferenceTable.at`, one value) of the
+    :class:`Reference` ``ref``."""
+    table_w, start_s, initial_w, ref_params = ref.table_w, ref.start_s, ref.initial_w, ref.params
     dt_s, inv_table_dt, size, hold = ref_params[b, 0], ref_params[b, 1], np.int64(ref_params[b, 2]), ref_params[b, 3] != 0.0
     rel = step * dt_s - start_s[b]
     pos = (rel if rel >= 0.0 else 0.0) * inv_table_dt
@@ -165,13 +243,14 @@ def set_point_w(table_w, start_s, initial_w, ref_params, b, step) -> float:
 
 
 @njit(cache=True)
-def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                      prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):
+def _after_step_farms(b0, b1, ctl, clock, ref, plan, out):
     """:func:`after_step` for farms ``b0 .. b1 - 1``."""
-    p_row, f_row, th_row = rows[0], rows[1], rows[2]
-    err_pct_per_w, gate_coef, gate_limit = consts[0], consts[1], consts[2]
-    spread_coef, rate_coef, pitch_coef = consts[3], consts[4], consts[5]
-    kn_per_n_per_s, per_s, deg_per_rad = consts[6], consts[7], consts[8]
+    p_row, f_row, th_row = plan.power_row, plan.thrust_row, plan.pitch_row
+    err_pct_per_w, gate_coef, gate_limit = plan.err_pct_per_w, plan.gate_coef, plan.gate_limit_pct
+    spread_coef, rate_coef, pitch_coef = plan.spread_coef, plan.rate_coef, plan.pitch_coef
+    kn_per_n_per_s, per_s, deg_per_rad = plan.kn_per_n_per_s, plan.per_s, plan.deg_per_rad
+    steps, prev_thrust, prev_pitch, next_thrust, next_pitch = clock.steps, out.prev_thrust, out.prev_pitch, out.next_thrust, out.next_pitch
+    farm_power_w, farm_reference_w, reward, terms = out.farm_power_w, out.farm_reference_w, out.reward, out.terms
     n = ctl.shape[2]
     work = np.empty(n)
     # a farm's rows are copied into these, not sliced: a view per farm costs more than its sums
@@ -183,8 +262,8 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
             thrust[i] = ctl[f_row, b, i]
             pitch[i] = ctl[th_row, b, i]
         power = farm_sum(work, n)
-        ref = set_point_w(table_w, start_s, initial_w, ref_params, b, steps[b])
-        err_pct = abs(ref - power) * err_pct_per_w
+        set_point = set_point_w(ref, b, steps[b])
+        err_pct = abs(set_point - power) * err_pct_per_w
         mean = farm_sum(thrust, n) / n
         for i in range(n):
             d = thrust[i] - mean
@@ -208,13 +287,15 @@ def _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref
             next_thrust[b, i] = thrust[i]
             next_pitch[b, i] = pitch[i]
         farm_power_w[b] = power
-        farm_reference_w[b] = ref
+        farm_reference_w[b] = set_point
 
 
 @njit(cache=True)
-def _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
-                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):
+def _observation_farms(b0, b1, shown, clock, ref, plan, farm_power_w, out):
     """:func:`observation` for farms ``b0 .. b1 - 1``."""
+    ctl, flags, meas, slots = shown.ctl, shown.flags, shown.meas, shown.slots
+    sources, inv_scale, lags, n_farm = plan.sources, plan.inv_scale, plan.lags, plan.n_farm
+    steps, signal_start_step, n_steps, per_step = clock.steps, clock.signal_start_step, clock.n_steps, clock.per_step
     n = ctl.shape[2]
     n_feat = sources.shape[0]
     refs = np.empty(lags.size)
@@ -242,7 +323,7 @@ def _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, step
         for j in range(lags.size):
             s = steps[b] - lags[j]
             s = 0 if s < 0 else (last if s > last else s)
-            refs[j] = set_point_w(table_w, start_s, initial_w, ref_params, b, s)
+            refs[j] = set_point_w(ref, b, s)
         farm[0] = refs[0]
         farm[1] = farm_power_w[b]
         farm[2] = refs[0] - farm_power_w[b]
@@ -297,86 +378,75 @@ def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pra
 
 
 # ---------------------------------------------------------------------- entry points
+# Called from Python with plain tuples of arrays (the fields of the NamedTuples above, in order) and the
+# constants as records: numba types both in its C dispatcher, a NamedTuple in Python at ~0.3 us an array.
+# The NamedTuples are made per slab of farms (numba's parallel loops cannot take one from outside).
 @njit(cache=True)
-def after_step(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-               next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms):  # pragma: no cover
+def _after_step_slab(b0, b1, ctl, clock, ref, plan, out):  # pragma: no cover
+    _after_step_farms(b0, b1, ctl, Clock(*clock), Reference(*ref), unpack(plan[0]), StepOut(*out))
+
+
+@njit(cache=True)
+def _observation_slab(b0, b1, shown, clock, ref, plan, farm_power_w, out):  # pragma: no cover
+    _observation_farms(b0, b1, Shown(*shown), Clock(*clock), Reference(*ref), ObservationPlan(*plan), farm_power_w, out)
+
+
+@njit(cache=True)
+def after_step(ctl, clock, ref, plan, out):  # pragma: no cover
     """Everything :meth:`EpisodeBatch.step` computes after the core (v1), in place.
 
-    ``rows`` = the ``ctl`` rows of power, thrust and pitch; ``ref_params`` (B, 4) = each farm's
-    (dt, 1 / table dt, size, hold); ``consts`` in :data:`REWARD_CONSTANTS` order. Advances ``steps``, writes
-    the farm power and set point, the reward terms (``terms`` (5, B)) and their sum, and
-    this step's thrust and pitch into ``next_*`` (the next step's ``prev_*``).
+    ``clock``, ``ref``, ``out``: the fields of :class:`Clock`, :class:`Reference` and :class:`StepOut`;
+    ``plan`` the :class:`RewardPlan` record. Advances the steps, writes the farm power and set point,
+    the reward terms and their sum, and this step's thrust and pitch (the next step's previous ones).
     """
-    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
-                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+    _after_step_slab(0, ctl.shape[1], ctl, clock, ref, plan, out)
 
 
 @njit(cache=True, parallel=True)
-def after_step_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-                        next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
-                        n_tasks):  # pragma: no cover
+def after_step_parallel(ctl, clock, ref, plan, out, n_tasks):  # pragma: no cover
     """:func:`after_step` over farms in numba's threads, in ``n_tasks`` slabs (farms are independent:
     the same bits)."""
     count = slab_count(ctl.shape[1], n_tasks)
     for n in prange(count):
         b0, b1 = slab_bounds(n, ctl.shape[1], count)
-        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
+        _after_step_slab(b0, b1, ctl, clock, ref, plan, out)
 
 
 @njit(cache=True)
-def observation(ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags, n_steps, per_step,
-                farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out):  # pragma: no cover
-    """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`).
-
-    ``meas`` (R, K, B, N): the SCADA ring, farm b's measurements in ``meas[slots[b]]`` (a dummy and
-    never read without SCADA); ``sources`` (K, 2): each per-turbine feature's block (``SRC_*``) and row; ``lags`` the
-    reference lags (0, 1, 10, 50, -1: now, three lags, next); ``n_steps`` and ``per_step``
-    (B,): each farm's episode length and its inverse; ``n_farm`` 8 (v0) or 9 (v1).
-    """
-    _observation_farms(0, ctl.shape[1], ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
-                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+def observation(shown, clock, ref, plan, farm_power_w, out):  # pragma: no cover
+    """The (B, D) float32 observation into ``out`` (:meth:`EpisodeBatch.observation`); ``shown``,
+    ``clock``, ``ref``, ``plan``: the fields of :class:`Shown`, :class:`Clock`, :class:`Reference`,
+    :class:`ObservationPlan`."""
+    _observation_slab(0, out.shape[0], shown, clock, ref, plan, farm_power_w, out)
 
 
 @njit(cache=True, parallel=True)
-def observation_parallel(ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags, n_steps,
-                         per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out,
-                         n_tasks):  # pragma: no cover
+def observation_parallel(shown, clock, ref, plan, farm_power_w, out, n_tasks):  # pragma: no cover
     """:func:`observation` over farms in numba's threads, in ``n_tasks`` slabs."""
-    count = slab_count(ctl.shape[1], n_tasks)
+    count = slab_count(out.shape[0], n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, ctl.shape[1], count)
-        _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
-                           n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        b0, b1 = slab_bounds(n, out.shape[0], count)
+        _observation_slab(b0, b1, shown, clock, ref, plan, farm_power_w, out)
 
 
 @njit(cache=True)
-def after_step_observe(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust, prev_pitch,
-                       next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms, flags, meas, slots,
-                       sources, inv_scale, signal_start_step, lags, n_steps, per_step, n_farm, out):  # pragma: no cover
+def after_step_observe(shown, clock, ref, plan, step_out, obs_plan, out):  # pragma: no cover
     """:func:`after_step` then :func:`observation` in one call (one dispatch, not two); only when the
     observation reads the state itself (no SCADA between the two)."""
-    _after_step_farms(0, ctl.shape[1], ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts,
-                      prev_thrust, prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-    _observation_farms(0, ctl.shape[1], ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
-                       n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+    _after_step_slab(0, out.shape[0], shown[0], clock, ref, plan, step_out)
+    _observation_slab(0, out.shape[0], shown, clock, ref, obs_plan, step_out[4], out)
 
 
 @njit(cache=True, parallel=True)
-def after_step_observe_parallel(ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                                prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms,
-                                flags, meas, slots, sources, inv_scale, signal_start_step, lags, n_steps,
-                                per_step, n_farm, out, n_tasks):  # pragma: no cover
+def after_step_observe_parallel(shown, clock, ref, plan, step_out, obs_plan, out, n_tasks):  # pragma: no cover
     """:func:`after_step` then :func:`observation`, farm by farm in one threaded pass of ``n_tasks``
     slabs (one barrier, not two); only when the observation reads the state itself (no SCADA
     between the two)."""
-    count = slab_count(ctl.shape[1], n_tasks)
+    count = slab_count(out.shape[0], n_tasks)
     for n in prange(count):
-        b0, b1 = slab_bounds(n, ctl.shape[1], count)
-        _after_step_farms(b0, b1, ctl, rows, steps, table_w, start_s, initial_w, ref_params, consts, prev_thrust,
-                          prev_pitch, next_thrust, next_pitch, farm_power_w, farm_reference_w, reward, terms)
-        _observation_farms(b0, b1, ctl, flags, meas, slots, sources, inv_scale, steps, signal_start_step, lags,
-                           n_steps, per_step, farm_power_w, table_w, start_s, initial_w, ref_params, n_farm, out)
+        b0, b1 = slab_bounds(n, out.shape[0], count)
+        _after_step_slab(b0, b1, shown[0], clock, ref, plan, step_out)
+        _observation_slab(b0, b1, shown, clock, ref, obs_plan, step_out[4], out)
 
 
 # ---------------------------------------------------------------------- the allocation action
@@ -398,9 +468,10 @@ def clip_logits(action, bound, out):  # pragma: no cover
 
 
 @njit(cache=True, inline="always")
-def _read_shown(ctl, flags, meas, slots, sources, b, out) -> None:
-    """Farm b's measurements of ``sources`` (K, 2) into ``out`` (K, N), as the observation reads them:
-    a ``ctl`` row, a flag (0 or 1) or the SCADA's sample (the ring ``meas``, farm b's in ``meas[slots[b]]``)."""
+def _read_shown(shown, sources, b, out) -> None:
+    """Farm b's measurements of ``sources`` (K, 2) into ``out`` (K, N), as the observation reads them from
+    the :class:`Shown` ``shown``: a ``ctl`` row, a flag (0 or 1) or the SCADA's sample."""
+    ctl, flags, meas, slots = shown.ctl, shown.flags, shown.meas, shown.slots
     n = out.shape[1]
     for k in range(sources.shape[0]):
         src, row = sources[k, 0], sources[k, 1]
@@ -418,41 +489,42 @@ def _read_shown(ctl, flags, meas, slots, sources, b, out) -> None:
 
 SHARES_SOURCES = ("available_power_w", "saturated", "power_demand_w", "in_service")
 """The measurements :func:`shares_demand` reads, in the order of its ``sources``."""
-SHARES_CONSTANTS = ("gain", "dt_s", "rated_w", "blocked_w")
-"""The order of :func:`shares_demand`'s constants: the CCL gain and step, rated power, and the demand
-from which a turbine cannot follow (:func:`~.allocation.cannot_follow`)."""
 
 
 @njit(cache=True)
-def shares_demand(exp_logits, ctl, flags, meas, slots, sources, steps, signal_start_step, n_steps, reference_now,
-                  farm_power_w, table_w, start_s, initial_w, ref_params, consts, ccl, u_p, u_next,
+def shares_demand(exp_logits, shown, sources, clock, reference_now, farm_power_w, ref, params, ccl, u_p, u_next,
                   out):  # pragma: no cover
     """The ``shares`` demands (W) of every farm into ``out`` (B, N), bitwise as
     :meth:`~.episodes.EpisodeBatch.shares_demand` computes them with :mod:`.allocation`.
 
-    ``exp_logits`` (B, N): exp of the clipped logits; ``sources`` (:data:`SHARES_SOURCES`): where
+    ``exp_logits`` (B, N): exp of the clipped logits; ``shown``, ``clock``, ``ref``: the fields of
+    :class:`Shown`, :class:`Clock` and :class:`Reference`; ``params`` the :class:`SharesConstants`
+    record; ``sources`` (:data:`SHARES_SOURCES`): where
     the observation's estimated available power, saturation flag, applied demand and in-service
-    flag are read (the state's blocks or the SCADA's ring ``meas`` at ``slots``). The farm total is the next
+    flag are read (the state's blocks or the SCADA's ring). The farm total is the next
     set point (:func:`set_point_w`), plus, with ``ccl``, N u_P, u_P = ``u_p`` advanced by the CCL
     law into ``u_next`` (B,); the split is :func:`~.allocation.water_fill`'s, farm by farm (numpy's
     passes over the batch change nothing in a farm that has converged), its sums in numpy's
     pairwise order (:func:`farm_sum`).
     """
-    gain, dt_s, rated_w, blocked_w = consts[0], consts[1], consts[2], consts[3]
+    k = unpack(params[0])
+    gain, dt_s, rated_w, blocked_w = k.gain, k.dt_s, k.rated_w, k.blocked_w
+    sh, r, c = Shown(*shown), Reference(*ref), Clock(*clock)
+    steps, signal_start_step, n_steps = c.steps, c.signal_start_step, c.n_steps
     n = exp_logits.shape[1]
     w, cap, share, demand, work = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     on, free, over = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
-    shown = np.empty((sources.shape[0], n))
+    seen = np.empty((sources.shape[0], n))
     for b in range(exp_logits.shape[0]):
-        _read_shown(ctl, flags, meas, slots, sources, b, shown)
+        _read_shown(sh, sources, b, seen)
         for i in range(n):
-            on[i] = shown[3, i] > 0.5
+            on[i] = seen[3, i] > 0.5
         s = steps[b] + 1
-        total = set_point_w(table_w, start_s, initial_w, ref_params, b, s if s < n_steps[b] else n_steps[b])
+        total = set_point_w(r, b, s if s < n_steps[b] else n_steps[b])
         if ccl:
             all_blocked = True
             for i in range(n):
-                if not (shown[1, i] > 0.5 or shown[2, i] >= blocked_w or not on[i]):
+                if not (seen[1, i] > 0.5 or seen[2, i] >= blocked_w or not on[i]):
                     all_blocked = False
             step = gain * (reference_now[b] - farm_power_w[b]) * dt_s
             if all_blocked and step > 0:
@@ -462,10 +534,10 @@ def shares_demand(exp_logits, ctl, flags, meas, slots, sources, steps, signal_st
             total = total + n * u
         for i in range(n):
             w[i] = exp_logits[b, i] if on[i] else 0.0
-            c = shown[0, i]
-            c = c if c >= 0.0 else 0.0
-            c = c if c <= rated_w else rated_w
-            cap[i] = c if on[i] else 0.0
+            avail = seen[0, i]
+            avail = avail if avail >= 0.0 else 0.0
+            avail = avail if avail <= rated_w else rated_w
+            cap[i] = avail if on[i] else 0.0
             free[i] = w[i] > 0.0
             demand[i] = 0.0
         remaining = total if total >= 0.0 else 0.0

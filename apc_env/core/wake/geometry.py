@@ -100,11 +100,13 @@ def merge_geometries(a: WakeGeometry, b: WakeGeometry) -> WakeGeometry:
     return WakeGeometry(cat("farm"), cat("up"), cat("down"), cat("dx_m"), cat("r2_points_m2"), cat("lag_ticks"))
 
 
-def pairs_from_offsets(model, consts, dx, dy, b, j, i, n_turbines, u_adv, ti0, points, wake_dt_s, diameter_m):
-    """The interacting pairs among candidates (b, j, i) with streamwise/crosswind offsets.
+def pairs_from_offsets(model, consts, dx, dy, candidates, n_turbines, u_adv, ti0, points, wake_dt_s, diameter_m):
+    """The interacting pairs among ``candidates`` (b, j, i) (index arrays: farm, upstream and downstream
+    rotor) with streamwise/crosswind offsets ``dx``, ``dy``.
 
     Candidates must come sorted by farm, then downstream rotor, then upstream rotor.
     """
+    b, j, i = candidates
     keep = (dx > 1.0) & (np.abs(dy) < model.lateral_cutoff_m(consts, dx, ti0, diameter_m))
     b, j, i, dx, dy, u = b[keep], j[keep], i[keep], dx[keep], dy[keep], u_adv[keep]
     return WakeGeometry(
@@ -123,7 +125,7 @@ def static_geometry(model, consts, stream_m, cross_m, u_adv, ti0, points, wake_d
     dy = cross_m[:, None, :] - cross_m[:, :, None]
     bsz, nt = stream_m.shape
     b, i, j = (a.ravel() for a in np.meshgrid(np.arange(bsz), np.arange(nt), np.arange(nt), indexing="ij"))
-    return pairs_from_offsets(model, consts, dx[b, j, i], dy[b, j, i], b, j, i, nt, u_adv[b],
+    return pairs_from_offsets(model, consts, dx[b, j, i], dy[b, j, i], (b, j, i), nt, u_adv[b],
                               ti0[b], points, wake_dt_s, diameter_m)
 
 
