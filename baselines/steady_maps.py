@@ -17,10 +17,10 @@ from numba import njit
 
 from apc_env.core import FarmModel, SimParams
 from apc_env.core.numba_cache import invalidate_stale_cache
-from apc_env.envs import fused
-from apc_env.envs.fused import row_sum
+from apc_env.core import sums
+from apc_env.core.sums import row_sum
 
-invalidate_stale_cache(__file__, [Path(__file__), Path(fused.__file__)], "steady_maps")
+invalidate_stale_cache(__file__, [Path(__file__), Path(sums.__file__)], "steady_maps")
 
 WIND_GRID_M_S = np.arange(3.0, 25.0 + 1e-9, 0.2)
 """Wind speeds of the table, m/s."""

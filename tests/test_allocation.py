@@ -68,10 +68,10 @@ def test_water_fill_equals_the_level_split_and_is_row_independent():
 
 @pytest.mark.parametrize("ccl", [False, True])
 def test_compiled_split_equals_numpy_bitwise(ccl):
-    """:func:`apc_env.envs.fused.shares_demand` against :mod:`apc_env.envs.allocation` on random farms with
+    """:func:`apc_env.envs.fused_shares.shares_demand` against :mod:`apc_env.envs.allocation` on random farms with
     every edge case (outages, nothing available, beyond the caps, negative commands, blocked farms)."""
     from apc_env.core.records import as_record
-    from apc_env.envs import fused
+    from apc_env.envs import fused, fused_shares
     from apc_env.envs.allocation import SATURATED_DEMAND, cannot_follow
 
     rng = np.random.default_rng(4)
@@ -89,15 +89,15 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     # a set-point table whose signal starts after step 8: every farm's next set point is its initial one
     table, start, params = np.zeros((b, 3)), np.full(b, 1e6), np.tile([0.1, 1.0, 3.0, 0.0], (b, 1))
     logits = np.empty((b, n))
-    assert fused.clip_logits(action, 1.0, logits)
+    assert fused_shares.clip_logits(action, 1.0, logits)
     u_next, got = np.empty(b), np.empty((b, n))
     meas = np.stack([cap, saturated, applied, on]).astype(float)[None]  # a SCADA ring of one sample, SHARES_SOURCES order
     sources = np.array([[fused.SRC_MEAS, k] for k in range(4)])
-    consts = as_record(fused.SharesConstants(gain, dt, P_RATED, P_RATED * SATURATED_DEMAND))
+    consts = as_record(fused_shares.SharesConstants(gain, dt, P_RATED, P_RATED * SATURATED_DEMAND))
     no_block = np.zeros((1, 1, 1))
     shown = (no_block, no_block.astype(bool), meas, np.zeros(b, np.int64))
     clock = (steps, signal_start, np.full(b, 100, np.int64), np.full(b, 0.01))
-    fused.shares_demand(np.exp(logits), shown, sources, clock, ref_now, power, (table, start, total, params), consts,
+    fused_shares.shares_demand(np.exp(logits), shown, sources, clock, ref_now, power, (table, start, total, params), consts,
                         ccl, u_p, u_next, got)
     if ccl:
         blocked = cannot_follow(saturated, applied, on, P_RATED).all(axis=1)
@@ -107,7 +107,7 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     assert np.array_equal(got, shares_to_demand(action, total, cap, on, P_RATED))
     bad = action.copy()
     bad[7, 3] = np.inf
-    assert not fused.clip_logits(bad, 1.0, logits)
+    assert not fused_shares.clip_logits(bad, 1.0, logits)
 
 
 def test_caps_hold_and_the_shares_sum_to_the_set_point():

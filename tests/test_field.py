@@ -85,7 +85,8 @@ def test_scada_noise_drawn_in_blocks_is_the_per_sample_stream_of_each_farms_gene
     """Each farm draws ``NOISE_BLOCK`` samples per generator call: the samples, across block
     boundaries and a partial reset, are those of one draw per sample from that farm's
     generator ``default_rng([noise seed, 1])``, so a farm sees the same noise in any batch."""
-    from apc_env.envs.episodes import NOISY_MEASUREMENTS, TURBINE_INFO_FOR_OBS, Scada
+    from apc_env.envs.observation import TURBINE_INFO_FOR_OBS
+    from apc_env.envs.scada import NOISY_MEASUREMENTS, Scada
 
     seeds: dict[int, int] = {}
     reset = Scada.reset
@@ -120,7 +121,7 @@ def test_scada_noise_drawn_in_blocks_is_the_per_sample_stream_of_each_farms_gene
 
 def test_scada_buffers_are_what_the_memory_check_counts():
     """The vector env's memory check counts each farm's SCADA ring and noise buffer exactly."""
-    from apc_env.envs.episodes import Scada
+    from apc_env.envs.scada import Scada
 
     for measurement in (Measurement(scada_delay_s=1.0, scada_noise=0.02), Measurement(scada_delay_s=1.0),
                         Measurement()):

@@ -24,7 +24,8 @@ import numpy as np
 
 from ..core import FarmModel, SimParams
 from ..core.inflow import wind_frame
-from ..envs.episodes import ReferenceTable, farm_conditions
+from ..envs.draws import farm_conditions
+from ..envs.reference import ReferenceTable
 from ..scenario import Scenario, list_scenarios, load_scenario
 
 __all__ = ["REPORT_SEEDS", "feasibility_margin", "p_max_w", "suite_markdown"]

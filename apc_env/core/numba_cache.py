@@ -14,6 +14,15 @@ from pathlib import Path
 import numba
 
 
+_CORE = Path(__file__).parent
+
+
+def core_sources() -> list[Path]:
+    """Every source file of the physics core (``apc_env/core`` and its ``wake`` models): what a core
+    kernel may call, so what its cache is stamped with."""
+    return sorted(_CORE.glob("*.py")) + sorted((_CORE / "wake").glob("*.py"))
+
+
 def invalidate_stale_cache(module_file: str | Path, sources: list[Path], stamp_name: str) -> None:
     """Delete ``module_file``'s cached kernels if any file of ``sources`` changed since they were cached."""
     module = Path(module_file)

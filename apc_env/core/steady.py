@@ -42,7 +42,7 @@ def steady_operating_point(
     falls through zero exactly once above the greedy (optimal tip-speed) point.
 
     The readable reference: the compiled backend solves each turbine with
-    :func:`apc_env.core.kernels.steady_points`, the same steps on scalars, which tests hold
+    :func:`apc_env.core.steady_kernels.steady_points`, the same steps on scalars, which tests hold
     to this function bitwise.
     """
     t, c = turbine, controller

@@ -190,7 +190,7 @@ def rotor_torque_thrust(q_coef: float, rotor_speed_rad_s, wind_speed_m_s, cp, ct
     """Aerodynamic torque (N m) and thrust (N) of a rotor in uniform wind from its Cp and Ct:
     ``q v Cp / w`` and ``q Ct`` with ``q = q_coef v^2`` (``q_coef`` = rho A / 2), the speed
     floored at 1e-3 rad/s. The steady solver's law (:func:`aero_torque_thrust`, and the
-    compiled twin in :func:`apc_env.core.kernels.steady_points`)."""
+    compiled twin in :func:`apc_env.core.steady_kernels.steady_points`)."""
     q = q_coef * (wind_speed_m_s * wind_speed_m_s)
     return q * wind_speed_m_s * cp / np.maximum(rotor_speed_rad_s, 1e-3), q * ct
 

@@ -5,8 +5,10 @@ reference; with the compiled core (``SimParams.backend = "numba"``) it calls the
 instead, which loop over farms and turbines with scalars and write into arrays given to
 them. They reproduce the numpy path **bitwise**, which ``tests/test_fused.py`` asserts on
 every output: the same operations in the same order, numpy's pairwise summation for the
-sums over turbines (:func:`pairwise_sum`), divisions where numpy divides, and the
+sums over turbines (:mod:`apc_env.core.sums`), divisions where numpy divides, and the
 constants computed once in Python, as the numpy path computes them. No ``fastmath``.
+
+The allocation action's kernels are in :mod:`.fused_shares`.
 
 Why: at one farm the numpy adapters cost about 30 numpy calls a step (twice the core's
 time); at many farms they make a dozen passes over (B, N) temporaries.
@@ -20,12 +22,17 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
-from apc_env.core import records, slabs
+from apc_env.core import records, slabs, sums
 from apc_env.core.numba_cache import invalidate_stale_cache
 from apc_env.core.records import unpack
 from apc_env.core.slabs import slab_bounds, slab_count
+from apc_env.core.sums import LEAF_SIZE, farm_sum, pairwise_sum, row_sum  # noqa: F401 (the sums tests/test_fused holds)
 
-invalidate_stale_cache(__file__, [Path(slabs.__file__), Path(records.__file__)], "apc_fused")  # inlined there
+invalidate_stale_cache(__file__, [Path(p.__file__) for p in (slabs, records, sums)], "apc_fused")  # inlined there
+
+MAX_FARM_TURBINES = LEAF_SIZE
+"""The largest farm the compiled adapters take (:func:`~apc_env.core.sums.farm_sum` inlines one leaf of
+numpy's pairwise sum); a bigger farm's batch uses the numpy adapters."""
 
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
@@ -51,18 +58,9 @@ class RewardPlan(NamedTuple):
     deg_per_rad: float
 
 
-class SharesConstants(NamedTuple):
-    """:func:`shares_demand`'s constants: the CCL gain and step, rated power, and the demand from which a
-    turbine cannot follow (:func:`~.allocation.cannot_follow`)."""
-
-    gain: float
-    dt_s: float
-    rated_w: float
-    blocked_w: float
-
 
 class Reference(NamedTuple):
-    """A :class:`~.episodes.ReferenceTable`'s arrays, as :func:`set_point_w` reads them."""
+    """A :class:`~.reference.ReferenceTable`'s arrays, as :func:`set_point_w` reads them."""
 
     table_w: np.ndarray  # (B, S) each farm's set points
     start_s: np.ndarray  # (B,) the signal's start
@@ -110,113 +108,6 @@ class StepOut(NamedTuple):
     reward: np.ndarray
     terms: np.ndarray
 
-
-MAX_FARM_TURBINES = 128
-"""The largest farm the compiled adapters take (numpy sums a row of at most 128 values in one
-leaf of its pairwise tree, which :func:`farm_sum` inlines); a bigger farm's batch uses the
-numpy adapters."""
-
-
-@njit(cache=True, inline="always")
-def _leaf_sum(a: np.ndarray, lo: int, n: int) -> float:
-    """numpy's pairwise sum of ``a[lo:lo + n]`` for n <= 128: a plain loop below 8 items, else
-    eight accumulators combined as a tree, then the remainder."""
-    if n < 8:
-        res = -0.0
-        for i in range(n):
-            res += a[lo + i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    whole = n - n % 8
-    while i < whole:
-        r0 += a[lo + i]
-        r1 += a[lo + i + 1]
-        r2 += a[lo + i + 2]
-        r3 += a[lo + i + 3]
-        r4 += a[lo + i + 4]
-        r5 += a[lo + i + 5]
-        r6 += a[lo + i + 6]
-        r7 += a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(cache=True)
-def _left_size(n: int) -> int:
-    """The size of the left half numpy splits n > 128 items into: half, rounded down to a multiple of 8."""
-    half = n // 2
-    return half - half % 8
-
-
-@njit(cache=True)
-def pairwise_sum(a: np.ndarray, lo: int, n: int) -> float:
-    """``a[lo:lo + n]`` summed as numpy's ``add.reduce`` sums a contiguous row, to the bit.
-
-    numpy splits a row of more than 128 items into two halves recursively and adds the two
-    sums; this walks the same tree with an explicit stack (numba cannot cache a recursive
-    function), so farms of any size sum as numpy sums them.
-    """
-    if n <= 128:
-        return _leaf_sum(a, lo, n)
-    frame_lo = np.empty(64, np.int64)
-    frame_n = np.empty(64, np.int64)
-    left_sum = np.empty(64)
-    in_right = np.zeros(64, np.bool_)
-    top = 0
-    frame_lo[0], frame_n[0] = lo, n
-    while True:
-        # descend along left halves until a leaf: its sum is the left sum of the frame on top
-        cur_lo, cur_n = frame_lo[top], frame_n[top]
-        while _left_size(cur_n) > 128:
-            cur_n = _left_size(cur_n)
-            top += 1
-            frame_lo[top], frame_n[top], in_right[top] = cur_lo, cur_n, False
-        value = _leaf_sum(a, cur_lo, _left_size(cur_n))
-        # ascend: a left sum starts its right half; a right sum completes its frame
-        while True:
-            if in_right[top]:
-                value = left_sum[top] + value
-            else:
-                left_sum[top], in_right[top] = value, True
-                half = _left_size(frame_n[top])
-                right_lo, right_n = frame_lo[top] + half, frame_n[top] - half
-                if right_n > 128:
-                    top += 1
-                    frame_lo[top], frame_n[top], in_right[top] = right_lo, right_n, False
-                    break
-                value = left_sum[top] + _leaf_sum(a, right_lo, right_n)
-            if top == 0:
-                return value
-            top -= 1
-
-
-@njit(cache=True, inline="always")
-def farm_sum(a: np.ndarray, n: int) -> float:
-    """``np.add.reduce`` of a farm's row ``a[:n]``, n <= :data:`MAX_FARM_TURBINES`: the identity 0.0
-    plus the one leaf, all inlined into the caller. No call and no branch to the general
-    :func:`pairwise_sum` in the caller's body: with one there (as in :func:`row_sum`), the
-    reward kernel's five sums per farm cost 2.6 x as much (92 against 35 us over 1024 farms,
-    alternated in one process)."""
-    return 0.0 + _leaf_sum(a, 0, n)
-
-
-@njit(cache=True, inline="always")
-def row_sum(a: np.ndarray) -> float:
-    """``np.add.reduce`` of a 1-D row: the identity 0.0 plus the pairwise sum.
-
-    Inlined into its callers, with the leaf of a farm's row (n <= 128) called directly: a
-    call per sum costs more than the nine additions of a 3 x 3 farm.
-    """
-    n = a.size
-    if n <= 128:
-        return 0.0 + _leaf_sum(a, 0, n)
-    return 0.0 + pairwise_sum(a, 0, n)
 
 
 @njit(cache=True)
@@ -351,7 +242,7 @@ def actions_to_demand(action, half_rated_w, out):  # pragma: no cover
 
 @njit(cache=True)
 def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pragma: no cover
-    """One SCADA sample of every farm into ``out`` (K, B, N) (:meth:`~.episodes.Scada.push_compiled`).
+    """One SCADA sample of every farm into ``out`` (K, B, N) (:meth:`~.scada.Scada.push_compiled`).
 
     ``sources`` (K, 2): each measurement's block (``SRC_CTL`` or ``SRC_FLAGS``) and row;
     ``noise_rows`` (K,): its row of the noise buffer ``eps`` (B, block, R, N), or -1 for an
@@ -449,128 +340,3 @@ def after_step_observe_parallel(shown, clock, ref, plan, step_out, obs_plan, out
         _observation_slab(b0, b1, shown, clock, ref, obs_plan, step_out[4], out)
 
 
-# ---------------------------------------------------------------------- the allocation action
-@njit(cache=True)
-def clip_logits(action, bound, out):  # pragma: no cover
-    """The ``shares`` logits (B, N) clipped to [-bound, bound] into ``out`` (float64), as
-    :func:`~.allocation.share_weights` clips them (numpy's maximum, then minimum). False, at the
-    first NaN or inf. The caller takes their exponentials with ``np.exp``: numpy's own exp,
-    whose bits may differ from the compiled one on CPUs where numpy brings its own."""
-    lo, hi = -bound, bound
-    for b in range(action.shape[0]):
-        for i in range(action.shape[1]):
-            x = np.float64(action[b, i])
-            if not np.isfinite(x):
-                return False
-            x = x if x >= lo else lo
-            out[b, i] = x if x <= hi else hi
-    return True
-
-
-@njit(cache=True, inline="always")
-def _read_shown(shown, sources, b, out) -> None:
-    """Farm b's measurements of ``sources`` (K, 2) into ``out`` (K, N), as the observation reads them from
-    the :class:`Shown` ``shown``: a ``ctl`` row, a flag (0 or 1) or the SCADA's sample."""
-    ctl, flags, meas, slots = shown.ctl, shown.flags, shown.meas, shown.slots
-    n = out.shape[1]
-    for k in range(sources.shape[0]):
-        src, row = sources[k, 0], sources[k, 1]
-        if src == SRC_CTL:
-            for i in range(n):
-                out[k, i] = ctl[row, b, i]
-        elif src == SRC_FLAGS:
-            for i in range(n):
-                out[k, i] = 1.0 if flags[row, b, i] else 0.0
-        else:
-            slot = slots[b]
-            for i in range(n):
-                out[k, i] = meas[slot, row, b, i]
-
-
-SHARES_SOURCES = ("available_power_w", "saturated", "power_demand_w", "in_service")
-"""The measurements :func:`shares_demand` reads, in the order of its ``sources``."""
-
-
-@njit(cache=True)
-def shares_demand(exp_logits, shown, sources, clock, reference_now, farm_power_w, ref, params, ccl, u_p, u_next,
-                  out):  # pragma: no cover
-    """The ``shares`` demands (W) of every farm into ``out`` (B, N), bitwise as
-    :meth:`~.episodes.EpisodeBatch.shares_demand` computes them with :mod:`.allocation`.
-
-    ``exp_logits`` (B, N): exp of the clipped logits; ``shown``, ``clock``, ``ref``: the fields of
-    :class:`Shown`, :class:`Clock` and :class:`Reference`; ``params`` the :class:`SharesConstants`
-    record; ``sources`` (:data:`SHARES_SOURCES`): where
-    the observation's estimated available power, saturation flag, applied demand and in-service
-    flag are read (the state's blocks or the SCADA's ring). The farm total is the next
-    set point (:func:`set_point_w`), plus, with ``ccl``, N u_P, u_P = ``u_p`` advanced by the CCL
-    law into ``u_next`` (B,); the split is :func:`~.allocation.water_fill`'s, farm by farm (numpy's
-    passes over the batch change nothing in a farm that has converged), its sums in numpy's
-    pairwise order (:func:`farm_sum`).
-    """
-    k = unpack(params[0])
-    gain, dt_s, rated_w, blocked_w = k.gain, k.dt_s, k.rated_w, k.blocked_w
-    sh, r, c = Shown(*shown), Reference(*ref), Clock(*clock)
-    steps, signal_start_step, n_steps = c.steps, c.signal_start_step, c.n_steps
-    n = exp_logits.shape[1]
-    w, cap, share, demand, work = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
-    on, free, over = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
-    seen = np.empty((sources.shape[0], n))
-    for b in range(exp_logits.shape[0]):
-        _read_shown(sh, sources, b, seen)
-        for i in range(n):
-            on[i] = seen[3, i] > 0.5
-        s = steps[b] + 1
-        total = set_point_w(r, b, s if s < n_steps[b] else n_steps[b])
-        if ccl:
-            all_blocked = True
-            for i in range(n):
-                if not (seen[1, i] > 0.5 or seen[2, i] >= blocked_w or not on[i]):
-                    all_blocked = False
-            step = gain * (reference_now[b] - farm_power_w[b]) * dt_s
-            if all_blocked and step > 0:
-                step = 0.0
-            u = u_p[b] + step if steps[b] >= signal_start_step[b] else u_p[b]
-            u_next[b] = u
-            total = total + n * u
-        for i in range(n):
-            w[i] = exp_logits[b, i] if on[i] else 0.0
-            avail = seen[0, i]
-            avail = avail if avail >= 0.0 else 0.0
-            avail = avail if avail <= rated_w else rated_w
-            cap[i] = avail if on[i] else 0.0
-            free[i] = w[i] > 0.0
-            demand[i] = 0.0
-        remaining = total if total >= 0.0 else 0.0
-        for _ in range(n + 1):
-            for i in range(n):
-                work[i] = w[i] if free[i] else 0.0
-            weight_sum = farm_sum(work, n)
-            level = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
-            any_over = False
-            for i in range(n):
-                share[i] = w[i] * level
-                over[i] = free[i] and share[i] > cap[i]
-                any_over = any_over or over[i]
-            if not any_over:
-                break
-            for i in range(n):
-                work[i] = cap[i] if over[i] else 0.0
-            remaining = remaining - farm_sum(work, n)
-            for i in range(n):
-                if over[i]:
-                    demand[i] = cap[i]
-                    free[i] = False
-        any_free = False
-        for i in range(n):
-            if free[i]:
-                demand[i] = share[i]
-                any_free = True
-        if not any_free and remaining > 0.0:  # every turbine capped: the rest by the weights
-            for i in range(n):
-                work[i] = w[i]
-            weight_sum = farm_sum(work, n)
-            per_weight = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
-            for i in range(n):
-                demand[i] = demand[i] + w[i] * per_weight
-        for i in range(n):
-            out[b, i] = demand[i] if demand[i] <= rated_w else rated_w

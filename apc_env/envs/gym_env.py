@@ -13,7 +13,8 @@ from gymnasium import spaces
 from apc_env.core import SimParams
 from apc_env.scenario import Scenario
 
-from .episodes import EpisodeBatch, resolve
+from .draws import resolve
+from .episodes import EpisodeBatch
 from .observation import ObservationLayout, check_action_form, non_finite_error
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 from .state import copy_generator

@@ -61,8 +61,10 @@ __all__ = [
     "FARM_FEATURES_V1",
     "OBS_VERSIONS",
     "PRIVILEGED_FEATURES",
+    "PRIVILEGED_STATE_FIELDS",
     "TURBINE_FEATURES",
     "TURBINE_FEATURES_V1",
+    "TURBINE_INFO_FOR_OBS",
     "Feature",
     "ObservationLayout",
     "action_to_demand",
@@ -79,7 +81,9 @@ OBS_VERSIONS = (0, 1)
 
 @dataclass(frozen=True)
 class Feature:
-    """One observation feature: decode key, scale (obs = value / scale), bounds, unit."""
+    """One observation feature: decode key, scale (obs = value / scale), bounds, unit, and for a per-turbine
+    feature its ``source``: the core state field it shows (:class:`~apc_env.core.FarmState`; the key's own
+    name unless given; the SCADA delays and noises the measured ones)."""
 
     key: str
     scale: str | float  # a float, or the name of a layout attribute (rated or farm power)
@@ -87,6 +91,11 @@ class Feature:
     high: float
     unit: str
     boolean: bool = False
+    source: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.source:
+            object.__setattr__(self, "source", self.key)
 
 
 TURBINE_FEATURES: tuple[Feature, ...] = (
@@ -104,11 +113,15 @@ TURBINE_FEATURES_V1: tuple[Feature, ...] = TURBINE_FEATURES + (Feature("in_servi
 """Per-turbine features of v1."""
 PRIVILEGED_FEATURES: tuple[Feature, ...] = (
     Feature("wind_speed_m_s", 25.0, 0.0, 10.0, "m/s"),
-    Feature("rotor_speed_exact_rad_s", RATED_ROTOR_SPEED_RAD_S, 0.0, 10.0, "rad/s"),
+    Feature("rotor_speed_exact_rad_s", RATED_ROTOR_SPEED_RAD_S, 0.0, 10.0, "rad/s", source="rotor_speed_rad_s"),
     Feature("gen_speed_filt_rad_s", _TURBINE.gearbox_ratio * RATED_ROTOR_SPEED_RAD_S, 0.0, 10.0, "rad/s"),
     Feature("gen_torque_nm", _CONTROLLER.max_torque_nm, 0.0, 10.0, "N m"),
 )
 """Per-turbine features of the privileged observation, after the v1 turbine features."""
+TURBINE_INFO_FOR_OBS: tuple[str, ...] = tuple(f.source for f in TURBINE_FEATURES)
+"""The core state fields behind the v0 per-turbine features, in order: what the SCADA measures."""
+PRIVILEGED_STATE_FIELDS: tuple[str, ...] = tuple(f.source for f in PRIVILEGED_FEATURES)
+"""The core state fields behind the privileged features, in order (exact: no SCADA)."""
 
 FARM_FEATURES: tuple[Feature, ...] = (
     Feature("farm_reference_w", "farm", 0.0, 1.0, "W"),

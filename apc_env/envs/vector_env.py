@@ -41,7 +41,9 @@ from gymnasium.vector.utils import batch_space
 from apc_env.core import SimParams, check_memory, layout_nbytes
 from apc_env.scenario import Scenario
 
-from .episodes import INFO_KEYS, EpisodeBatch, Scada, resolve
+from .draws import resolve
+from .episodes import INFO_KEYS, EpisodeBatch
+from .scada import Scada
 from .observation import ObservationLayout
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 from .state import copy_generator

@@ -1,0 +1,290 @@
+"""The compiled wake tick (numba): each rotor's wind at the next tick from the delayed upstream states.
+
+It calls the compiled twins of the wake models' generic laws (:mod:`.wake`, see :mod:`.ufuncs`),
+so the numpy path (:mod:`.step_numpy`) is its readable reference and test oracle. It loops over
+farms and rotor pairs with scalars; farms are independent, so a farm's result does not depend on
+the batch or on the thread that computes it. Dispatch and threads: :mod:`.kernels`.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, NamedTuple
+
+import numpy as np
+from numba import njit, prange
+
+from .numba_cache import core_sources, invalidate_stale_cache
+from .records import unpack
+from .state import CTL, WAKE
+from .wake import gauss, jensen
+from .wake.gauss import GaussConstants
+from .wake.jensen import JensenConstants
+from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
+
+if TYPE_CHECKING:
+    from .farm import FarmModel
+
+invalidate_stale_cache(__file__, core_sources(), "apc_wake_kernels")
+
+# block rows, as compile-time constants
+_CT = CTL["ct"]
+_FPREV, _FNEXT, _WTICK, _WRATE = WAKE["wind_factor_prev"], WAKE["wind_factor_next"], WAKE["wind_tick"], WAKE["wind_rate"]
+_TINOW, _TINEXT, _SIGMA = WAKE["ti_now"], WAKE["ti_next"], WAKE["wake_sigma_m_s"]
+
+_CHUNK_FARMS = 32  # farms per thread task of the parallel wake tick (farms differ in cost: small tasks balance)
+
+
+class WakeConstants(NamedTuple):
+    """Every constant of the wake tick (SI): the clocks, advection, and the models' own NamedTuples."""
+
+    steps_per_wake_tick: int
+    control_dt_s: float
+    wake_dt_s: float
+    advection_factor: float
+    overlap_threshold_m_s: float
+    diameter_m: float
+    wake_turbulence_gain: float
+    sample_dt_s: float  # the inflow series' sample step
+    gauss: GaussConstants
+    jensen: JensenConstants
+    crespo: CrespoConstants
+    model_id: int  # the velocity model's ``kernel_id`` (-1: none, the tick runs on the numpy path)
+
+
+class WakeArrays(NamedTuple):
+    """The state the wake tick reads and writes (:class:`~.state.FarmState`'s arrays)."""
+
+    hist: np.ndarray  # (2, L, B, N) the Ct and TI history
+    head: np.ndarray  # (B,) each farm's newest history slot
+    ctl: np.ndarray  # the control block
+    wake: np.ndarray  # the wake block
+    stream_m: np.ndarray  # (B, N) positions along the initial wind
+    cross_m: np.ndarray  # (B, N) and across it
+    time_s: np.ndarray  # (B,)
+
+
+class WakeInflow(NamedTuple):
+    """Each farm's conditions and random series (:class:`~.farm.FarmConditions`, the state's series)."""
+
+    turbine_xy_m: np.ndarray  # (B, N, 2)
+    wind_speed_m_s: np.ndarray  # (B,)
+    turbulence_intensity: np.ndarray  # (B,)
+    direction_times_s: np.ndarray  # (B, K) (a dummy without a turn)
+    direction_deg: np.ndarray  # (B, K)
+    turning: np.ndarray  # (B,) the farm's direction changes
+    wake_xi: np.ndarray  # (S, B, N) unit wake-turbulence series (empty: off)
+    fluct: np.ndarray  # (B, lanes, S) ambient fluctuations (empty: none)
+    fluct_lane: np.ndarray  # (B, N) each rotor's lane
+    fluct_offset_s: np.ndarray  # (B, N) each rotor's advection lead
+
+
+class RotorPoints(NamedTuple):
+    """The rotor's points and their classes of equal r^2 (:func:`~.wake.geometry.point_classes`)."""
+
+    points: np.ndarray  # (P, 2)
+    members: np.ndarray
+    starts: np.ndarray
+
+
+
+def wake_constants(m: "FarmModel") -> WakeConstants:
+    """Every constant the wake kernel needs."""
+    sim, w = m.sim, m.sim.wake
+    kernel_id = m.wake_model.kernel_id
+    return WakeConstants(
+        sim.steps_per_wake_tick, sim.control_dt_s, sim.wake_dt_s, w.advection_factor, w.overlap_threshold_m_s,
+        m.diameter_m, w.wake_turbulence_gain, sim.inflow.sample_dt_s, gauss.constants(w), jensen.constants(w),
+        m.crespo, -1 if kernel_id is None else kernel_id,
+    )
+
+
+
+@njit(cache=True)
+def _direction_at(times, dirs, t):  # pragma: no cover - compiled; inflow.direction_at_deg for one farm
+    d = dirs[0]
+    for k in range(times.size - 1):
+        span = times[k + 1] - times[k]
+        since = t - times[k]
+        if span > 0.0:
+            w = np.minimum(np.maximum(since, 0.0), span) / np.maximum(span, 1e-12)
+        else:
+            w = 1.0 if since >= 0.0 else 0.0
+        d = d + w * (dirs[k + 1] - dirs[k])
+    return d
+
+
+@njit(cache=True)
+def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  # pragma: no cover
+    """Streamwise and crosswind offset of rotor i from rotor j along the wake's axis at ``arrival``,
+    for a farm whose direction changes (a fixed direction uses the initial frame, inline).
+    ``ux_now, uy_now``: the flow direction at ``arrival`` (the same for every pair of the farm).
+    A rotor not downstream along it has no travel time, so its wake was emitted at ``arrival``
+    and the direction is the one already known (the same bits as looking it up again)."""
+    rx = xy[b, i, 0] - xy[b, j, 0]
+    ry = xy[b, i, 1] - xy[b, j, 1]
+    ux, uy = ux_now, uy_now
+    travel_m = np.maximum(rx * ux + ry * uy, 0.0)
+    if travel_m != 0.0:
+        phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival - travel_m / u_adv))
+        ux, uy = -np.sin(phi), -np.cos(phi)
+    return rx * ux + ry * uy, -rx * uy + ry * ux
+
+
+@njit(cache=True)
+def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - compiled
+    """One wake tick of the farms ``farms[lo:hi]``: ``s`` the :class:`WakeArrays`, ``inflow`` the
+    :class:`WakeInflow`, ``wc`` the :class:`WakeConstants`, ``rotor`` the :class:`RotorPoints`; the
+    arrays and block rows are taken once as locals. ``turning[b]``: farm b's direction changes (its
+    pairs along the direction at emission)."""
+    k, control_dt, wake_dt, advection = wc.steps_per_wake_tick, wc.control_dt_s, wc.wake_dt_s, wc.advection_factor
+    overlap_threshold, diameter, gain, sample_dt = wc.overlap_threshold_m_s, wc.diameter_m, wc.wake_turbulence_gain, wc.sample_dt_s
+    gc, jc, cr, model_id = wc.gauss, wc.jensen, wc.crespo, wc.model_id
+    hist, head, ctl, wake, stream, cross, time_s = s.hist, s.head, s.ctl, s.wake, s.stream_m, s.cross_m, s.time_s
+    xy, speed, ti0, turning = inflow.turbine_xy_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
+    dir_t, dir_d = inflow.direction_times_s, inflow.direction_deg
+    xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
+    points, members, starts = rotor.points, rotor.members, rotor.starts
+    length = hist.shape[1]
+    ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
+    f_prev, f_next, w_tick, w_rate = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE]
+    ti_now, ti_next, w_sigma = wake[_TINOW], wake[_TINEXT], wake[_SIGMA]
+    nt = ctl.shape[2]
+    npts = points.shape[0]
+    n_classes = starts.size - 1
+    # a class's points see the same deficit from every pair, so their sums of squares are the
+    # same additions: one sum per class, then the points' cubes added in point order (same bits)
+    sumsq = np.zeros(n_classes)
+    cube = np.empty(n_classes)
+    cls_x, cls_z2, cls_size = np.empty(n_classes), np.empty(n_classes), np.empty(n_classes, np.int64)
+    point_class = np.empty(npts, np.int64)
+    for cls in range(n_classes):
+        rep = members[starts[cls]]
+        cls_x[cls], cls_z2[cls] = points[rep, 0], points[rep, 1] * points[rep, 1]
+        cls_size[cls] = starts[cls + 1] - starts[cls]
+        for m in range(starts[cls], starts[cls + 1]):
+            point_class[members[m]] = cls
+    for n in range(lo, hi):
+        b = farms[n]
+        h = (head[b] + 1) % length
+        head[b] = h
+        for i in range(nt):
+            ct_hist[h, b, i] = ct_now[b, i]
+            ti_hist[h, b, i] = ti_next[b, i]
+            ti_now[b, i] = ti_next[b, i]
+        u = speed[b]
+        u_adv = advection * u
+        ambient_ti = ti0[b]
+        threshold = overlap_threshold / u
+        x0_min, growth = gauss.cutoff_terms(gc, ambient_ti, diameter)  # per farm, not per pair
+        ambient_factor = ambient_ti**cr.ti_initial
+        arrival = time_s[b] + k * control_dt
+        ux_now = uy_now = 0.0
+        dynamic = turning[b]
+        if dynamic:
+            phi = np.deg2rad(_direction_at(dir_t[b], dir_d[b], arrival))
+            ux_now, uy_now = -np.sin(phi), -np.cos(phi)
+        for i in range(nt):
+            for cls in range(n_classes):
+                sumsq[cls] = 0.0
+            ti_max = 0.0
+            waked = False
+            for j in range(nt):
+                if j == i:
+                    continue
+                if dynamic:
+                    dx, dy = _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv)
+                else:  # inline: a call with this many array arguments costs more than the pair test
+                    dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
+                if not dx > 1.0:  # i is not downstream of j
+                    continue
+                if model_id == 0:
+                    cutoff = gauss.cutoff_from_terms(gc, dx, x0_min, growth, diameter)
+                else:
+                    cutoff = jensen.lateral_cutoff_m(jc, dx, ambient_ti, diameter)
+                if not np.abs(dy) < cutoff:
+                    continue
+                lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
+                whole = int(np.floor(lag))
+                frac = lag - whole
+                pos = (h - whole) % length
+                prev = pos - 1 if pos > 0 else length - 1
+                ct_up = (1.0 - frac) * ct_hist[pos, b, j] + frac * ct_hist[prev, b, j]
+                ti_up = (1.0 - frac) * ti_hist[pos, b, j] + frac * ti_hist[prev, b, j]
+                if model_id == 0:
+                    amplitude, profile = gauss.pair_terms(gc, ct_up, ti_up, dx, diameter)
+                else:
+                    amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
+                overlapped = 0
+                for cls in range(n_classes):  # one deficit per class of points at equal r^2
+                    lateral = dy + cls_x[cls]
+                    r2 = lateral * lateral + cls_z2[cls]
+                    if model_id == 0:
+                        deficit = gauss.point_deficit(amplitude, profile, r2)
+                    else:
+                        deficit = jensen.point_deficit(amplitude, profile, r2)
+                    if deficit > threshold:
+                        overlapped += cls_size[cls]
+                    sumsq[cls] += deficit * deficit
+                ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
+                ti_max = np.maximum(ti_max, ti_add)
+                waked = True
+            factor = 1.0
+            if waked:
+                mean_cube = 0.0
+                for cls in range(n_classes):
+                    u_rel = np.maximum(1.0 - np.sqrt(sumsq[cls]), 0.0)
+                    cube[cls] = u_rel * u_rel * u_rel
+                for p in range(npts):
+                    mean_cube += cube[point_class[p]]
+                factor = np.cbrt(mean_cube / npts)
+            f_prev[b, i] = f_next[b, i]
+            f_next[b, i] = factor
+            ti_next[b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
+            w_sigma[b, i] = wake_turbulence_sigma_m_s(gain, u, ti_now[b, i], ambient_ti)
+        # the rotor wind at the next tick, and the ramp towards it (step_numpy.next_tick_wind)
+        n_xi = xi.shape[0]
+        n_fl = fluct.shape[2]
+        for i in range(nt):
+            tick = w_tick[b, i] + k * w_rate[b, i]
+            w_tick[b, i] = tick
+            ambient = u
+            if n_fl > 0:
+                pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lane = fluct_lane[b, i] - b * fluct.shape[1]
+                ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+            v = ambient * f_next[b, i]
+            if n_xi > 0:
+                pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lo = xi[whole, b, i]
+                v = v + w_sigma[b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
+            v = np.maximum(v, 1.0)
+            w_rate[b, i] = (v - tick) * (1.0 / k)
+
+
+@njit(cache=True)
+def _wake_chunk(farms, lo, hi, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """:func:`_wake_farms` of ``farms[lo:hi]`` from plain tuples and the record (made NamedTuples here,
+    per chunk: numba's parallel loops cannot take one from outside)."""
+    _wake_farms(farms, lo, hi, WakeArrays(*state), WakeInflow(*inflow), unpack(params[0]), RotorPoints(*rotor))
+
+
+@njit(cache=True)
+def _wake_serial(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """One wake tick of ``farms``: ``state``, ``inflow`` and ``rotor`` the fields of :class:`WakeArrays`,
+    :class:`WakeInflow` and :class:`RotorPoints` as plain tuples (numba types a plain tuple in its C
+    dispatcher, a NamedTuple in Python), ``params`` the :class:`WakeConstants` as a record."""
+    _wake_chunk(farms, 0, farms.size, state, inflow, params, rotor)
+
+
+@njit(cache=True, parallel=True)
+def _wake_parallel(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+    """:func:`_wake_serial` in chunks of farms over numba's threads."""
+    n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
+    for n in prange(n_chunks):
+        lo = n * _CHUNK_FARMS
+        _wake_chunk(farms, lo, min(lo + _CHUNK_FARMS, farms.size), state, inflow, params, rotor)
+
