@@ -46,9 +46,18 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from pathlib import Path
+from typing import Any, NamedTuple
 
 import numpy as np
+from numba import njit
+
+from apc_env.core import records, sums
+from apc_env.core.numba_cache import invalidate_stale_cache
+from apc_env.core.records import as_record, unpack
+from apc_env.core.sums import farm_sum, pairwise_sum
+
+invalidate_stale_cache(__file__, [Path(records.__file__), Path(sums.__file__)], "apc_scoring")  # inlined here
 
 __all__ = [
     "local_thrust_penalty",
@@ -56,12 +65,16 @@ __all__ = [
     "GATE_METRIC",
     "LOAD_TERMS",
     "REFERENCE_POLICY",
+    "REWARD_TERMS",
     "SCORE_VERSION",
     "TRACKING_METRIC",
     "Anchor",
     "LoadTerm",
     "add_scores",
+    "RewardWeights",
+    "farm_step_reward",
     "passes_gate",
+    "reward_weights",
     "score",
     "step_reward",
     "thrust_spread_term",
@@ -169,12 +182,97 @@ def add_scores(rows: Iterable[dict[str, Any]], reference: str = REFERENCE_POLICY
     return rows
 
 
+_SPREAD_COEF = -(LOAD_TERMS[0].weight / LOAD_TERMS[0].step_scale)
+_RATE_COEF = -(LOAD_TERMS[1].weight / LOAD_TERMS[1].step_scale)
+_PITCH_COEF = -(LOAD_TERMS[2].weight / LOAD_TERMS[2].step_scale)
+
+
 def thrust_spread_term(spread_kn: np.ndarray) -> np.ndarray:
     """The reward's thrust-spread term of a per-step spread (kN): the score's spread weight over its typical
     ``ccl_tcl`` size (:data:`LOAD_TERMS`); :func:`step_reward` takes the spread over every turbine, a planner
     may take it over those in service, as the score's metric does."""
-    spread = LOAD_TERMS[0]
-    return -(spread.weight / spread.step_scale) * spread_kn
+    return _SPREAD_COEF * spread_kn
+
+
+REWARD_TERMS: tuple[str, ...] = (
+    "reward_tracking", "reward_gate", "reward_thrust_spread", "reward_thrust_rate", "reward_pitch",
+)
+"""The per-step reward's terms, in the order :func:`farm_step_reward` writes them (the v1 env's ``info`` keys)."""
+
+
+class RewardWeights(NamedTuple):
+    """The per-step reward's constants for one farm size and control step (:func:`reward_weights`)."""
+
+    err_pct_per_w: float  # 100 / (N P_rated)
+    gate_coef: float  # reward per % of P_n beyond the gate
+    gate_limit_pct: float
+    spread_coef: float  # reward per kN of thrust spread
+    rate_coef: float  # per kN/s of mean |dF/dt|
+    pitch_coef: float  # per deg/s of mean |d theta/dt|
+    kn_per_n_per_s: float  # 1e-3 / dt
+    per_s: float  # 1 / dt
+
+
+def reward_weights(farm_rated_w: float, dt_s: float) -> RewardWeights:
+    """The constants of :func:`farm_step_reward` for a farm of ``farm_rated_w`` (W) stepped every ``dt_s``."""
+    return RewardWeights(100.0 / farm_rated_w, -GATE_REWARD_PER_PCT, GATE_LIMIT_PCT, _SPREAD_COEF, _RATE_COEF,
+                         _PITCH_COEF, 1e-3 / dt_s, 1.0 / dt_s)
+
+
+@njit(cache=True, inline="always")
+def _row_sum(a, n, any_size):  # pragma: no cover - compiled
+    """numpy's sum of ``a[:n]``: one inlined leaf (n <= 128) unless ``any_size`` is given (the branch is
+    pruned at compile time, so the leaf-only form carries no call to the general sum)."""
+    if any_size is None:
+        return farm_sum(a, n)
+    return 0.0 + pairwise_sum(a, 0, n)
+
+
+@njit(cache=True, inline="always")
+def farm_step_reward(w, b, error_w, thrust, prev_thrust, pitch, prev_pitch, pitch_scale, work, terms,
+                     any_size=None):  # pragma: no cover - compiled
+    """Farm b's per-step reward: its terms into ``terms[:, b]`` (:data:`REWARD_TERMS`), their sum returned.
+
+    The one implementation of the reward (the env's compiled step inlines it, :func:`step_reward` loops
+    it over a batch). ``w``: the :class:`RewardWeights`; ``error_w``: the farm error P_ref - P (W);
+    ``thrust`` (N,) and ``pitch`` (N,): the farm's rows now, ``prev_thrust[b]`` and ``prev_pitch[b]`` the
+    step before, pitch in degrees once times ``pitch_scale``; ``work`` (N,) scratch. numpy's pairwise
+    sums (:mod:`apc_env.core.sums`): farms of at most 128 turbines unless ``any_size`` is given.
+    """
+    n = thrust.size
+    err_pct = abs(error_w) * w.err_pct_per_w
+    mean = _row_sum(thrust, n, any_size) / n
+    for i in range(n):
+        d = thrust[i] - mean
+        work[i] = d * d
+    spread_kn = np.sqrt(_row_sum(work, n, any_size) / n) * 1e-3
+    for i in range(n):
+        work[i] = abs(thrust[i] - prev_thrust[b, i])
+    rate_kn_s = _row_sum(work, n, any_size) / n * w.kn_per_n_per_s
+    for i in range(n):
+        work[i] = abs(pitch[i] * pitch_scale - prev_pitch[b, i] * pitch_scale)
+    pitch_rate = _row_sum(work, n, any_size) / n * w.per_s
+    over = err_pct - w.gate_limit_pct
+    t_track = -err_pct
+    t_gate = w.gate_coef * (over if over >= 0.0 else 0.0)
+    t_spread = w.spread_coef * spread_kn
+    t_rate = w.rate_coef * rate_kn_s
+    t_pitch = w.pitch_coef * pitch_rate
+    terms[0, b], terms[1, b], terms[2, b], terms[3, b], terms[4, b] = t_track, t_gate, t_spread, t_rate, t_pitch
+    return ((((0.0 + t_track) + t_gate) + t_spread) + t_rate) + t_pitch
+
+
+@njit(cache=True)
+def _batch_step_reward(weights, error_w, thrust, prev_thrust, pitch, prev_pitch, terms, reward):  # pragma: no cover
+    w = unpack(weights[0])
+    n = thrust.shape[1]
+    row_thrust, row_pitch, work = np.empty(n), np.empty(n), np.empty(n)
+    for b in range(thrust.shape[0]):
+        for i in range(n):
+            row_thrust[i] = thrust[b, i]
+            row_pitch[i] = pitch[b, i]
+        reward[b] = farm_step_reward(w, b, error_w[b], row_thrust, prev_thrust, row_pitch, prev_pitch, 1.0, work, terms,
+                                     True)
 
 
 def step_reward(
@@ -189,22 +287,18 @@ def step_reward(
     """The per-step reward terms of a batch (B,) from the farm error and the (B, N) thrust and pitch.
 
     Returns ``reward_tracking``, ``reward_gate``, ``reward_thrust_spread``,
-    ``reward_thrust_rate``, ``reward_pitch`` (each (B,), all <= 0) and their sum ``reward``.
+    ``reward_thrust_rate``, ``reward_pitch`` (each (B,), all <= 0) and their sum ``reward``: the
+    terms of :func:`farm_step_reward`, farm by farm.
     """
-    err_pct = np.abs(error_w) * (100.0 / farm_rated_w)
-    spread_kn = np.std(thrust_n, axis=1) * 1e-3
-    rate_kn_s = np.mean(np.abs(thrust_n - prev_thrust_n), axis=1) * (1e-3 / dt_s)
-    pitch_rate = np.mean(np.abs(pitch_deg - prev_pitch_deg), axis=1) * (1.0 / dt_s)
-    spread, rate, pitch = LOAD_TERMS
-    terms = {
-        "reward_tracking": -err_pct,
-        "reward_gate": -GATE_REWARD_PER_PCT * np.maximum(err_pct - GATE_LIMIT_PCT, 0.0),
-        "reward_thrust_spread": thrust_spread_term(spread_kn),
-        "reward_thrust_rate": -(rate.weight / rate.step_scale) * rate_kn_s,
-        "reward_pitch": -(pitch.weight / pitch.step_scale) * pitch_rate,
-    }
-    terms["reward"] = sum(terms.values())
-    return terms
+    def rows(x: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(x, dtype=np.float64)
+
+    thrust = rows(thrust_n)
+    terms = np.empty((len(REWARD_TERMS), thrust.shape[0]))
+    reward = np.empty(thrust.shape[0])
+    _batch_step_reward(as_record(reward_weights(farm_rated_w, dt_s)), rows(error_w), thrust, rows(prev_thrust_n),
+                       rows(pitch_deg), rows(prev_pitch_deg), terms, reward)
+    return {**dict(zip(REWARD_TERMS, terms)), "reward": reward}
 
 
 def local_thrust_penalty(thrust_n: np.ndarray, weight: float) -> np.ndarray:

@@ -12,6 +12,7 @@ kernels read ``k.curve.rated_power`` and never a position, and a value's bits ar
 
 from __future__ import annotations
 
+from functools import lru_cache
 from typing import Any, NamedTuple, get_type_hints
 
 import numpy as np
@@ -29,6 +30,7 @@ def _is_named_tuple(t: Any) -> bool:
     return isinstance(t, type) and issubclass(t, tuple) and hasattr(t, "_fields")
 
 
+@lru_cache(maxsize=None)
 def record_dtype(cls: type[NamedTuple]) -> np.dtype:
     """The record dtype of a NamedTuple class: an ``int`` field as int64, a NamedTuple as a nested
     record, anything else as float64."""

@@ -21,7 +21,7 @@ import numpy as np
 from apc_env.core import FarmState, SimParams
 from apc_env.core.merge import take_farms
 from apc_env.scenario import Scenario
-from apc_env.scoring import step_reward
+from apc_env.scoring import REWARD_TERMS, step_reward
 
 from . import fused as fused_kernels
 from . import fused_shares
@@ -43,10 +43,8 @@ __all__ = [
 
 REWARD_INFO_KEYS_V0: tuple[str, ...] = ("reward_tracking", "reward_thrust")
 """The reward terms of v0."""
-REWARD_INFO_KEYS: tuple[str, ...] = (
-    "reward_tracking", "reward_gate", "reward_thrust_spread", "reward_thrust_rate", "reward_pitch",
-)
-"""The reward terms of v1 (:func:`apc_env.scoring.step_reward`)."""
+REWARD_INFO_KEYS: tuple[str, ...] = REWARD_TERMS
+"""The reward terms of v1 (:data:`apc_env.scoring.REWARD_TERMS`, :func:`apc_env.scoring.step_reward`)."""
 
 
 INTERFACE_KEYWORDS: tuple[str, ...] = ("version", "privileged", "action_mode")

@@ -22,13 +22,15 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit, prange
 
+from apc_env import scoring
 from apc_env.core import records, slabs, sums
 from apc_env.core.numba_cache import invalidate_stale_cache
 from apc_env.core.records import unpack
 from apc_env.core.slabs import slab_bounds, slab_count
 from apc_env.core.sums import LEAF_SIZE, farm_sum, pairwise_sum, row_sum  # noqa: F401 (the sums tests/test_fused holds)
+from apc_env.scoring import REWARD_TERMS, RewardWeights, farm_step_reward
 
-invalidate_stale_cache(__file__, [Path(p.__file__) for p in (slabs, records, sums)], "apc_fused")  # inlined there
+invalidate_stale_cache(__file__, [Path(p.__file__) for p in (slabs, records, sums, scoring)], "apc_fused")  # inlined here
 
 MAX_FARM_TURBINES = LEAF_SIZE
 """The largest farm the compiled adapters take (:func:`~apc_env.core.sums.farm_sum` inlines one leaf of
@@ -37,25 +39,18 @@ numpy's pairwise sum); a bigger farm's batch uses the numpy adapters."""
 SRC_CTL, SRC_FLAGS, SRC_MEAS = 0, 1, 2
 """Where a per-turbine observation feature is read: a row of the state's ``ctl`` block, of its
 boolean ``flags`` block, or of the SCADA measurements (delayed and noisy)."""
-N_REWARD_TERMS = 5
+N_REWARD_TERMS = len(REWARD_TERMS)
 
 
 class RewardPlan(NamedTuple):
-    """The ``ctl`` rows the reward reads and its constants, computed once as the numpy path computes them
-    (handed to the kernels as a record, :func:`~apc_env.core.records.as_record`)."""
+    """The ``ctl`` rows the reward reads and its weights (:func:`apc_env.scoring.reward_weights`), handed to
+    the kernels as a record (:func:`~apc_env.core.records.as_record`)."""
 
     power_row: int
     thrust_row: int
     pitch_row: int
-    err_pct_per_w: float
-    gate_coef: float
-    gate_limit_pct: float
-    spread_coef: float
-    rate_coef: float
-    pitch_coef: float
-    kn_per_n_per_s: float
-    per_s: float
     deg_per_rad: float
+    weights: RewardWeights
 
 
 
@@ -136,10 +131,7 @@ def set_point_w(ref, b, step) -> float:
 @njit(cache=True)
 def _after_step_farms(b0, b1, ctl, clock, ref, plan, out):
     """:func:`after_step` for farms ``b0 .. b1 - 1``."""
-    p_row, f_row, th_row = plan.power_row, plan.thrust_row, plan.pitch_row
-    err_pct_per_w, gate_coef, gate_limit = plan.err_pct_per_w, plan.gate_coef, plan.gate_limit_pct
-    spread_coef, rate_coef, pitch_coef = plan.spread_coef, plan.rate_coef, plan.pitch_coef
-    kn_per_n_per_s, per_s, deg_per_rad = plan.kn_per_n_per_s, plan.per_s, plan.deg_per_rad
+    p_row, f_row, th_row, weights = plan.power_row, plan.thrust_row, plan.pitch_row, plan.weights
     steps, prev_thrust, prev_pitch, next_thrust, next_pitch = clock.steps, out.prev_thrust, out.prev_pitch, out.next_thrust, out.next_pitch
     farm_power_w, farm_reference_w, reward, terms = out.farm_power_w, out.farm_reference_w, out.reward, out.terms
     n = ctl.shape[2]
@@ -154,26 +146,8 @@ def _after_step_farms(b0, b1, ctl, clock, ref, plan, out):
             pitch[i] = ctl[th_row, b, i]
         power = farm_sum(work, n)
         set_point = set_point_w(ref, b, steps[b])
-        err_pct = abs(set_point - power) * err_pct_per_w
-        mean = farm_sum(thrust, n) / n
-        for i in range(n):
-            d = thrust[i] - mean
-            work[i] = d * d
-        spread_kn = np.sqrt(farm_sum(work, n) / n) * 1e-3
-        for i in range(n):
-            work[i] = abs(thrust[i] - prev_thrust[b, i])
-        rate_kn_s = farm_sum(work, n) / n * kn_per_n_per_s
-        for i in range(n):
-            work[i] = abs(pitch[i] * deg_per_rad - prev_pitch[b, i] * deg_per_rad)
-        pitch_rate = farm_sum(work, n) / n * per_s
-        over = err_pct - gate_limit
-        t_track = -err_pct
-        t_gate = gate_coef * (over if over >= 0.0 else 0.0)
-        t_spread = spread_coef * spread_kn
-        t_rate = rate_coef * rate_kn_s
-        t_pitch = pitch_coef * pitch_rate
-        terms[0, b], terms[1, b], terms[2, b], terms[3, b], terms[4, b] = t_track, t_gate, t_spread, t_rate, t_pitch
-        reward[b] = ((((0.0 + t_track) + t_gate) + t_spread) + t_rate) + t_pitch
+        reward[b] = farm_step_reward(weights, b, set_point - power, thrust, prev_thrust, pitch, prev_pitch,
+                                     plan.deg_per_rad, work, terms)
         for i in range(n):
             next_thrust[b, i] = thrust[i]
             next_pitch[b, i] = pitch[i]

@@ -12,7 +12,7 @@ from apc_env.core import FarmState
 from apc_env.core.records import as_record
 from apc_env.core.slabs import call_threaded, parallel_tasks
 from apc_env.core.state import CTL, FLAG
-from apc_env.scoring import GATE_LIMIT_PCT, GATE_REWARD_PER_PCT, LOAD_TERMS
+from apc_env.scoring import reward_weights
 
 from . import fused as fused_kernels
 from . import fused_shares
@@ -33,14 +33,9 @@ class CompiledAdapters:
 
     def __init__(self, batch: "EpisodeBatch") -> None:
         self.batch = b = batch
-        spread, rate, pitch = LOAD_TERMS
-        dt = b.control_dt_s
         self.reward_plan = as_record(fused_kernels.RewardPlan(
-            power_row=CTL["power_w"], thrust_row=CTL["thrust_n"], pitch_row=CTL["pitch_rad"],
-            err_pct_per_w=100.0 / b.farm_rated_w, gate_coef=-GATE_REWARD_PER_PCT, gate_limit_pct=GATE_LIMIT_PCT,
-            spread_coef=-(spread.weight / spread.step_scale), rate_coef=-(rate.weight / rate.step_scale),
-            pitch_coef=-(pitch.weight / pitch.step_scale), kn_per_n_per_s=1e-3 / dt, per_s=1.0 / dt,
-            deg_per_rad=_RAD_TO_DEG,
+            power_row=CTL["power_w"], thrust_row=CTL["thrust_n"], pitch_row=CTL["pitch_rad"], deg_per_rad=_RAD_TO_DEG,
+            weights=reward_weights(b.farm_rated_w, b.control_dt_s),
         ))
         exact = [(fused_kernels.SRC_FLAGS, FLAG[key]) if key in FLAG else (fused_kernels.SRC_CTL, CTL[key])
                  for key in TURBINE_INFO_FOR_OBS]

@@ -12,7 +12,7 @@ Every model has the same small protocol, generic over numpy arrays and numba sca
 The compiled wake tick calls the model with its ``kernel_id``; a model without one
 (``kernel_id=None``) runs its wake tick on the numpy path under either backend, so a new
 model may start numpy-only and get its kernel branch later (one ``elif`` in
-:mod:`apc_env.core.kernels`).
+:mod:`apc_env.core.wake_kernels`).
 
 Shared by all models: Crespo-Hernandez added turbulence (:mod:`.turbulence`), sum-of-squares
 superposition on the rotor points (:mod:`.superposition`) and the pair geometry with its
