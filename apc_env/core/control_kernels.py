@@ -87,7 +87,7 @@ def control_constants(m: "FarmModel") -> ControlConstants:
 
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _positions(k, rotor, wind, wind_offset, pitch, lo, hi, cell, fu, fw):  # pragma: no cover - compiled
     """Table cells of turbines ``lo .. hi - 1`` at tip-speed ratio ``rotor[t] R / wind[t - wind_offset]``
     and ``pitch[t]``, into scratch rows indexed from ``lo``: index arithmetic only, SIMD.
@@ -112,7 +112,7 @@ def _gather_cp(coeffs, n, cell, fu, fw, cp):  # pragma: no cover - compiled
         cp[s] = cp_at(coeffs, cell[s], fu[s], fw[s])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _prepare(k, wind_tick, wind_rate, phase, demand, dem_out, lo, hi, wind, power_over_eta):  # pragma: no cover
     """The rotor wind between wake ticks and the clipped demands of turbines ``lo .. hi - 1``, SIMD."""
     eta, rated_power = k.generator_efficiency, k.rated_power_w
@@ -131,7 +131,7 @@ def _clamp_rotor(rotor, lo, hi):  # pragma: no cover - compiled
         rotor[t] = np.maximum(rotor[t], 1e-2)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _substep(k, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, greedy, track):  # pragma: no cover
     """One physics substep of turbines ``lo .. hi - 1`` of the flat (F, B N) blocks, ``src`` -> ``dst``;
     the per-turbine inputs (``wind`` ...) are scratch rows indexed from ``lo``.
@@ -165,7 +165,7 @@ def _substep(k, src, dst, lo, hi, wind, cp, power_over_eta, out_of_service, gree
         rotor_out[t] = rotor_speed + dt_over_j * (aero - gearbox * torque)
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, error_model="numpy", inline="always")
 def _estimate(k, src, dst, flags, lo, hi, wind, cp_est, ct, out_of_service, greedy, track):  # pragma: no cover
     """The estimator and the step's measurements of turbines ``lo .. hi - 1`` (as :func:`_substep`)."""
     eta, gearbox, q_coef, margin = k.generator_efficiency, k.gearbox_ratio, k.q_coef, k.saturation_margin

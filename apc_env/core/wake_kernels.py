@@ -265,7 +265,7 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
             w_rate[b, i] = (v - tick) * (1.0 / k)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _wake_chunk(farms, lo, hi, state, inflow, params, rotor):  # pragma: no cover - compiled
     """:func:`_wake_farms` of ``farms[lo:hi]`` from plain tuples and the record (made NamedTuples here,
     per chunk: numba's parallel loops cannot take one from outside)."""

@@ -246,12 +246,12 @@ def scada_sample(ctl, flags, sources, noise_rows, noise, eps, used, out):  # pra
 # Called from Python with plain tuples of arrays (the fields of the NamedTuples above, in order) and the
 # constants as records: numba types both in its C dispatcher, a NamedTuple in Python at ~0.3 us an array.
 # The NamedTuples are made per slab of farms (numba's parallel loops cannot take one from outside).
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _after_step_slab(b0, b1, ctl, clock, ref, plan, out):  # pragma: no cover
     _after_step_farms(b0, b1, ctl, Clock(*clock), Reference(*ref), unpack(plan[0]), StepOut(*out))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _observation_slab(b0, b1, shown, clock, ref, plan, farm_power_w, out):  # pragma: no cover
     _observation_farms(b0, b1, Shown(*shown), Clock(*clock), Reference(*ref), ObservationPlan(*plan), farm_power_w, out)
 
