@@ -6,7 +6,7 @@ delay (:class:`~baselines.teq_tfb.EchoDelay`), the lead-compensated zero-sum mov
 the rate band (:func:`~baselines.teq_tfb.within_band`) as some sixty small numpy operations per
 step. Each costs a few microseconds whatever the batch, so at a leaderboard's 70 farms the
 policy cost about three times a ``uniform`` step. :func:`feedback` does the same farm by farm
-with scalars, in numpy's order of operations (row sums pairwise, :func:`apc_env.envs.fused.row_sum`;
+with scalars, in numpy's order of operations (row sums pairwise, :func:`apc_env.core.sums.row_sum`;
 ``np.clip`` as max then min), so its demands and state equal the reference's to the bit
 (``tests/test_baselines.py``). The compensation loop and the equal-thrust split stay where they
 are (the split is compiled already).
@@ -20,12 +20,12 @@ from typing import NamedTuple
 import numpy as np
 from numba import njit
 
+from apc_env.core import sums
 from apc_env.core.numba_cache import invalidate_stale_cache
-from apc_env.envs import fused
 from apc_env.envs.allocation import SATURATED_DEMAND
-from apc_env.envs.fused import row_sum
+from apc_env.core.sums import row_sum
 
-invalidate_stale_cache(__file__, [Path(__file__), Path(fused.__file__)], "tfb_kernel")
+invalidate_stale_cache(__file__, [Path(__file__), Path(sums.__file__)], "tfb_kernel")
 
 __all__ = ["FeedbackInputs", "FeedbackParams", "feedback"]
 
