@@ -24,7 +24,13 @@ one logit per turbine, take ``absolute`` only, :func:`check_env_action_mode`):
       a_env = clip(a_baseline(obs, state) + 2 residual_scale c, -1, 1)
 
   (2 residual_scale: a demand of x P_rated is 2 x in action units). The baseline's
-  integrator state lives in the wrapper and is reset at every episode start.
+  integrator state lives in the wrapper and is reset at every episode start. Where the
+  correction is not zero, the baseline is told the demands the env applies
+  (:meth:`baselines.base.BaselinePolicy.record_applied`, as the privileged search tells its base):
+  ``teq_ccl_aw``'s rate-limit model and ``teq_tfb``'s SCADA delay identification, which finds the
+  delay from the echo of its own demands in the observation, then model the demands actually
+  sent (without it ``teq_tfb`` would find no echo, take the delay to be longer than its window and
+  switch its thrust feedback off). With a zero correction the baseline's state is its own, to the bit.
 
 :class:`Dispatch` is the composition itself, stateless (the state is passed in and
 returned, as in ``predict``); the wrappers below, the shared-policy env and the loaded
@@ -42,7 +48,7 @@ import numpy as np
 from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
 
-from apc_env.envs.observation import ObservationLayout, demand_to_action
+from apc_env.envs.observation import ObservationLayout, action_to_demand, demand_to_action
 
 ACTION_MODES: dict[str, str | None] = {
     "absolute": None,
@@ -128,8 +134,15 @@ class Dispatch:
             prev = applied if state is None else np.where(start[:, None], applied, state)
             action = np.clip(prev + self.gain * c, -1.0, 1.0)
             return action.astype(np.float32), action
+        first = (np.full(len(c), state is None) if episode_start is None
+                 else np.asarray(episode_start, bool).reshape(-1) | (state is None))
         base, state = self.baseline.predict(obs, state=state, episode_start=episode_start, deterministic=True)
-        return np.clip(base + self.gain * c, -1.0, 1.0).astype(np.float32), state
+        action = np.clip(base + self.gain * c, -1.0, 1.0).astype(np.float32)
+        corrected = np.any(c != 0.0, axis=1)
+        if corrected.any():  # the baseline is told the demands the env applies where the residual changed them
+            state = self.baseline.record_applied(state, action_to_demand(action, self.layout.rated_power_w),
+                                                 corrected, first)
+        return action, state
 
 
 class AbsoluteDispatch(gym.Wrapper):

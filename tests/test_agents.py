@@ -156,7 +156,7 @@ def test_config_is_strict(tmp_path):
 
 # ---------------------------------------------------------------------------- wrappers
 
-@pytest.mark.parametrize("baseline", ["uniform", "ccl_tcl", "teq_ccl"])
+@pytest.mark.parametrize("baseline", ["uniform", "ccl_tcl", "teq_ccl", "teq_ccl_aw", "teq_tfb"])
 def test_residual_with_zero_correction_is_the_baseline(baseline):
     sc = _short()
     env = ResidualDispatch(gym.make(ENV_ID, scenario=sc), baseline, 0.2)
@@ -168,6 +168,60 @@ def test_residual_with_zero_correction_is_the_baseline(baseline):
     assert trunc
     ref = evaluate(baseline, sc, [10000], record=True, score=False)[0].record["farm_power_w"]
     np.testing.assert_array_equal(np.array(powers), ref)
+
+
+@pytest.mark.parametrize("scenario", ["val_easy", "val_field"])
+def test_zero_residual_network_on_teq_tfb_is_teq_tfb_evaluated(scenario):
+    """A zero shared network (ARS's first policy) in residual_teq_tfb scores as teq_tfb itself, bitwise, through the
+    evaluation path (every metric and return; val_field has the 1 s SCADA delay teq_tfb identifies)."""
+    from agents.ars import SharedNetwork
+    from agents.policies import SharedAgentPolicy
+    from apc_env.evaluation import evaluate as evaluate_policy
+    from baselines import make_baseline
+
+    sc = load_scenario(scenario, **SHORT)
+    layout = gym.make(ENV_ID, scenario=sc).unwrapped.obs_layout
+    space = gym.spaces.Box(-np.inf, np.inf, (local_tracking_features_size(layout),), dtype=np.float32)
+    network = SharedNetwork(space, [16])
+
+    def agent(lay):
+        return SharedAgentPolicy(network, lay, None, "residual_teq_tfb", 0.02, "relative")
+
+    _metrics_equal(evaluate_policy(agent, sc, [10000, 10001]),
+                   evaluate_policy(lambda lay: make_baseline("teq_tfb", lay), sc, [10000, 10001]))
+
+
+def local_tracking_features_size(layout) -> int:
+    from agents.features import local_feature_size
+
+    return local_feature_size(layout, "relative")
+
+
+def test_residual_on_teq_tfb_tells_it_the_applied_demands(monkeypatch):
+    """With a residual on every turbine, teq_tfb still finds its SCADA delay from the echo of the demands the env
+    applied (0 steps on val_easy), so its thrust feedback stays on; not told, it would find no echo (the delay
+    longer than its window) and switch the feedback off."""
+    from baselines.base import BaselinePolicy
+
+    sc = load_scenario("val_easy", **SHORT)
+
+    def delays(comp: Dispatch) -> list[int]:
+        env = gym.make(ENV_ID, scenario=sc)
+        obs, _ = env.reset(seed=10000)
+        rng = np.random.default_rng(0)
+        state, out = None, []
+        for k in range(120):
+            a, state = comp.act(obs[None], state, np.array([k == 0]), rng.uniform(-1, 1, (1, 9)))
+            obs, *_ = env.step(a[0])
+            out.append(int(state[0, comp.baseline.slices["delay"]][0]))
+        return out
+
+    layout = gym.make(ENV_ID, scenario=sc).unwrapped.obs_layout
+    told = delays(Dispatch("residual_teq_tfb", layout, 0.02))
+    assert told[40:] == [0] * 80
+    comp = Dispatch("residual_teq_tfb", layout, 0.02)
+    monkeypatch.setattr(comp.baseline, "record_applied", BaselinePolicy.record_applied.__get__(comp.baseline))
+    assert set(delays(comp)[40:]) == {comp.baseline.echo_window}
 
 
 def test_residual_correction_is_bounded():
