@@ -50,7 +50,8 @@ class BaseArgs:
     action_mode absolute only. A saved agent's env is built in this mode wherever it is evaluated"""
     action_mode: str
     """the agents' dispatch on top of the env's action: absolute | incremental | residual_<baseline>
-    (residual_teq_ccl, residual_teq_ccl_ff, ... any non-privileged baseline by name; agents/wrappers.py)"""
+    (residual_teq_ccl, residual_teq_ccl_ff, ... any non-privileged baseline by name) |
+    zero_sum_residual_<baseline> (the correction's farm total removed; agents/wrappers.py)"""
     residual_scale: float
     """residual modes: the largest correction per turbine; incremental: the largest change per control
     step; as a fraction of P_rated (5 MW)"""

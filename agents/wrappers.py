@@ -23,7 +23,17 @@ one logit per turbine, take ``absolute`` only, :func:`check_env_action_mode`):
 
       a_env = clip(a_baseline(obs, state) + 2 residual_scale c, -1, 1)
 
-  (2 residual_scale: a demand of x P_rated is 2 x in action units). The baseline's
+  (2 residual_scale: a demand of x P_rated is 2 x in action units).
+- ``zero_sum_residual_<baseline>``: the same with c replaced by c minus its mean over the turbines
+  that can follow a raised demand (in service, not saturated, not asked for rated:
+  :func:`baselines.base.cannot_follow`; 0 for the others, whose raise could not be delivered), so the
+  corrections sum to zero (until the env's clip at 0 and P_rated): the agent moves load between
+  turbines and the farm total stays the baseline's, whose
+  set-point tracking is then not the agent's to learn (a correction of the farm total costs the
+  primary score one point per 0.01 % of P_n of mean tracking error, while the reward's quadratic
+  tracking term hardly sees it). A turbine's correction is at most 2 ``residual_scale`` P_rated.
+
+  In both residual modes the baseline's
   integrator state lives in the wrapper and is reset at every episode start. Where the
   correction is not zero, the baseline is told the demands the env applies
   (:meth:`baselines.base.BaselinePolicy.record_applied`, as the privileged search tells its base):
@@ -64,6 +74,9 @@ the modes the shipped configs use; ``residual_<name>`` names any other non-privi
 ``baselines.BASELINES`` the same way (:func:`check_action_mode`), so a new baseline is a residual base by
 its name alone."""
 RESIDUAL_PREFIX = "residual_"
+ZERO_SUM_PREFIX = "zero_sum_residual_"
+"""``zero_sum_residual_<baseline>``: the residual with its mean over the turbines in service removed (see the
+module docstring), so that it moves load between turbines and leaves the farm total to the baseline."""
 
 
 def check_action_mode(mode: str) -> str | None:
@@ -71,17 +84,17 @@ def check_action_mode(mode: str) -> str | None:
     unknown mode or a residual on an unknown or privileged baseline."""
     if mode in ACTION_MODES:
         return ACTION_MODES[mode]
-    if isinstance(mode, str) and mode.startswith(RESIDUAL_PREFIX):
+    if isinstance(mode, str) and (mode.startswith(RESIDUAL_PREFIX) or mode.startswith(ZERO_SUM_PREFIX)):
         from baselines import BASELINES
 
-        name = mode[len(RESIDUAL_PREFIX):]
+        name = mode[len(ZERO_SUM_PREFIX if mode.startswith(ZERO_SUM_PREFIX) else RESIDUAL_PREFIX):]
         if name in BASELINES and not getattr(BASELINES[name], "privileged", False):
             return name
         known = ", ".join(n for n, c in BASELINES.items() if not getattr(c, "privileged", False))
         raise ValueError(f"action_mode: {mode!r} is a residual on {name!r}, which is not a non-privileged "
                          f"baseline (known: {known})")
-    raise ValueError(f"action_mode: expected absolute, incremental or residual_<baseline> "
-                     f"({', '.join(ACTION_MODES)}, ...), got {mode!r}")
+    raise ValueError(f"action_mode: expected absolute, incremental, residual_<baseline> or "
+                     f"zero_sum_residual_<baseline> ({', '.join(ACTION_MODES)}, ...), got {mode!r}")
 
 
 ENV_ACTION_MODES: tuple[str, ...] = ("demand", "shares", "shares_ccl")
@@ -118,6 +131,7 @@ class Dispatch:
         self.layout = layout
         self.scale = float(scale)
         self.gain = 2.0 * self.scale
+        self.zero_sum = mode.startswith(ZERO_SUM_PREFIX)
         self.baseline = None
         if self.baseline_name is not None:
             from baselines import make_baseline
@@ -136,6 +150,8 @@ class Dispatch:
             return action.astype(np.float32), action
         first = (np.full(len(c), state is None) if episode_start is None
                  else np.asarray(episode_start, bool).reshape(-1) | (state is None))
+        if self.zero_sum:
+            c = self._zero_sum(obs, c)
         base, state = self.baseline.predict(obs, state=state, episode_start=episode_start, deterministic=True)
         action = np.clip(base + self.gain * c, -1.0, 1.0).astype(np.float32)
         corrected = np.any(c != 0.0, axis=1)
@@ -143,6 +159,16 @@ class Dispatch:
             state = self.baseline.record_applied(state, action_to_demand(action, self.layout.rated_power_w),
                                                  corrected, first)
         return action, state
+
+
+    def _zero_sum(self, obs: np.ndarray, c: np.ndarray) -> np.ndarray:
+        """``c`` minus its mean over the turbines that can follow a raised demand (0 for the others): rows that
+        sum to zero (the rule of :func:`baselines.base.cannot_follow`, which ``teq_tfb``'s own feedback uses)."""
+        from baselines.base import cannot_follow
+
+        free = ~cannot_follow(self.layout.decode(np.asarray(obs, np.float64)), self.layout.rated_power_w)
+        mean = np.where(free, c, 0.0).sum(axis=1, keepdims=True) / np.maximum(free.sum(axis=1, keepdims=True), 1)
+        return np.where(free, c - mean, 0.0)
 
 
 class AbsoluteDispatch(gym.Wrapper):

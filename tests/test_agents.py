@@ -170,10 +170,11 @@ def test_residual_with_zero_correction_is_the_baseline(baseline):
     np.testing.assert_array_equal(np.array(powers), ref)
 
 
+@pytest.mark.parametrize("mode", ["residual_teq_tfb", "zero_sum_residual_teq_tfb"])
 @pytest.mark.parametrize("scenario", ["val_easy", "val_field"])
-def test_zero_residual_network_on_teq_tfb_is_teq_tfb_evaluated(scenario):
-    """A zero shared network (ARS's first policy) in residual_teq_tfb scores as teq_tfb itself, bitwise, through the
-    evaluation path (every metric and return; val_field has the 1 s SCADA delay teq_tfb identifies)."""
+def test_zero_residual_network_on_teq_tfb_is_teq_tfb_evaluated(scenario, mode):
+    """A zero shared network (ARS's first policy) in a residual mode on teq_tfb scores as teq_tfb itself, bitwise,
+    through the evaluation path (every metric and return; val_field has the 1 s SCADA delay teq_tfb identifies)."""
     from agents.ars import SharedNetwork
     from agents.policies import SharedAgentPolicy
     from apc_env.evaluation import evaluate as evaluate_policy
@@ -185,7 +186,7 @@ def test_zero_residual_network_on_teq_tfb_is_teq_tfb_evaluated(scenario):
     network = SharedNetwork(space, [16])
 
     def agent(lay):
-        return SharedAgentPolicy(network, lay, None, "residual_teq_tfb", 0.02, "relative")
+        return SharedAgentPolicy(network, lay, None, mode, 0.02, "relative")
 
     _metrics_equal(evaluate_policy(agent, sc, [10000, 10001]),
                    evaluate_policy(lambda lay: make_baseline("teq_tfb", lay), sc, [10000, 10001]))
@@ -222,6 +223,25 @@ def test_residual_on_teq_tfb_tells_it_the_applied_demands(monkeypatch):
     comp = Dispatch("residual_teq_tfb", layout, 0.02)
     monkeypatch.setattr(comp.baseline, "record_applied", BaselinePolicy.record_applied.__get__(comp.baseline))
     assert set(delays(comp)[40:]) == {comp.baseline.echo_window}
+
+
+def test_zero_sum_residual_moves_load_between_turbines_in_service():
+    """zero_sum_residual_<baseline>: the corrections sum to zero over the turbines in service, none for a turbine
+    out of service, each at most 2 residual_scale P_rated."""
+    sc = load_scenario("val_field", **SHORT)
+    layout = gym.make(ENV_ID, scenario=sc).unwrapped.obs_layout
+    comp = Dispatch("zero_sum_residual_uniform", layout, 0.02)
+    obs = np.zeros((2, layout.size), np.float32)
+    obs[:, layout.slices["farm_reference_w"]] = 0.5
+    obs[:, layout.slices["in_service"]] = 1.0
+    obs[1, layout.slices["in_service"].start + 4] = 0.0
+    base, _ = comp.baseline.predict(obs)
+    c = np.random.default_rng(0).uniform(-3, 3, (2, 9))
+    a, _ = comp.act(obs, None, np.ones(2, bool), c)
+    move = (a.astype(float) - base) / 2.0  # in P_rated
+    np.testing.assert_allclose(move.sum(axis=1), 0.0, atol=1e-6)
+    assert move[1, 4] == 0.0 and np.abs(move).max() <= 2 * 0.02 + 1e-6
+    np.testing.assert_allclose(move[0], 0.02 * (np.clip(c[0], -1, 1) - np.clip(c[0], -1, 1).mean()), atol=1e-6)
 
 
 def test_residual_correction_is_bounded():
@@ -737,6 +757,9 @@ def test_residual_on_any_baseline_by_name():
         if not getattr(cls, "privileged", False):
             assert check_action_mode(f"residual_{name}") == name
     assert check_action_mode("residual_teq_ccl_ff") == ACTION_MODES["residual_teq_ccl_ff"]
+    assert check_action_mode("zero_sum_residual_teq_tfb") == "teq_tfb"
+    with pytest.raises(ValueError, match="privileged"):
+        check_action_mode("zero_sum_residual_search")
 
 
 class _ZeroLogits:

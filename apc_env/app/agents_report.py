@@ -637,6 +637,7 @@ def feedback_residual(gain_w_per_n: float, scenarios: Sequence[str], seeds: Sequ
     feedback, demand_i = base_i + g (mean F - F_i) on the measured thrusts F of the turbines in service, run in
     closed loop on ``scenarios`` x ``seeds``: the correction a residual agent needs room for to act as that
     feedback (the feedback unbounded, its demands clipped to [0, P_rated] by the env)."""
+    from apc_env.envs.observation import action_to_demand
     from apc_env.evaluation import evaluate_together
     from baselines import make_baseline
 
@@ -660,7 +661,11 @@ def feedback_residual(gain_w_per_n: float, scenarios: Sequence[str], seeds: Sequ
             for j, sc in enumerate(scenarios):
                 part = residual[j * n:(j + 1) * n]
                 seen[sc].append(np.abs(part[on[j * n:(j + 1) * n]]))
-            return np.clip(action + 2.0 * residual / self.layout.rated_power_w, -1.0, 1.0).astype(np.float32), state
+            out = np.clip(action + 2.0 * residual / self.layout.rated_power_w, -1.0, 1.0).astype(np.float32)
+            rows = np.ones(len(out), bool)  # the base is told what was applied (teq_tfb's echo, teq_ccl_aw's model)
+            first = rows if episode_start is None else np.asarray(episode_start, bool).reshape(-1)
+            state = self.base.record_applied(state, action_to_demand(out, self.layout.rated_power_w), rows, first)
+            return out, state
 
     evaluate_together(Feedback, list(scenarios), list(seeds))
     return {sc: np.concatenate(v) for sc, v in seen.items()}
