@@ -117,7 +117,7 @@ def test_config_is_strict(tmp_path):
     with pytest.raises(ValueError, match="n_steps: must be an integer"):
         load_config(_write(tmp_path, bad), Args)
     for mode, message in (("residual_nope", "residual on 'nope'"), ("residual_oracle", "non-privileged"),
-                          ("relative", "expected absolute, incremental or residual_<baseline>")):
+                          ("relative", "expected absolute, incremental, residual_<baseline> or zero_sum_residual_<baseline>")):
         bad = copy.deepcopy(base)
         bad[ENV_ID]["action_mode"] = mode
         with pytest.raises(ValueError, match=message):
