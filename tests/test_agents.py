@@ -691,7 +691,8 @@ def test_retraining_a_shipped_config_reproduces_its_prefix(algo, tmp_path):
 
 
 MODELS = Path(__file__).resolve().parent.parent / "models"
-SHIPPED_CONFIGS = ["ppo_residual_teq_ccl", "ppo_ma_residual_teq_ccl", "ars_residual_teq_ccl_ff"]
+SHIPPED_CONFIGS = ["ppo_residual_teq_ccl", "ppo_ma_residual_teq_ccl", "ars_residual_teq_ccl_ff", "ars_residual_teq_tfb",
+                   "ars_shares_ccl"]
 
 
 @pytest.mark.skipif(not (MODELS / "agents.txt").is_file(), reason="no shipped models")
