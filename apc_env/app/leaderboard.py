@@ -109,8 +109,20 @@ class LeaderboardInterrupted(KeyboardInterrupt):
 
 def default_scenarios() -> list[str]:
     """The reproduction group (the paper's four scenarios), then every held-out test scenario."""
-    groups = {name: load_scenario(name).group for name in list_scenarios()}
-    return [s for s in groups if groups[s] == "reproduction"] + [s for s in groups if groups[s] == "test"]
+    return scenarios_in(("reproduction", "test"))
+
+
+def scenarios_in(groups: Sequence[str]) -> list[str]:
+    """The shipped scenarios of ``groups``, group after group, each group in file-name order."""
+    group_of = {name: load_scenario(name).group for name in list_scenarios()}
+    return [name for g in groups for name in group_of if group_of[name] == g]
+
+
+def on_request_baselines() -> list[str]:
+    """The baselines that run only when named (``on_request``: the privileged ``search``)."""
+    from baselines import BASELINES
+
+    return [n for n, cls in BASELINES.items() if getattr(cls, "on_request", False)]
 
 
 def default_policies() -> list[str]:
@@ -120,7 +132,8 @@ def default_policies() -> list[str]:
     committed rows are read beside the others, :func:`apc_env.app.readme.committed_rows`)."""
     from baselines import BASELINES
 
-    return [*(n for n, cls in BASELINES.items() if not getattr(cls, "on_request", False)), *shipped_agents()]
+    later = set(on_request_baselines())
+    return [*(n for n in BASELINES if n not in later), *shipped_agents()]
 
 
 SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
@@ -557,8 +570,9 @@ def run_leaderboard(
             pending.append((p, sc))
         else:
             runs.extend(done)
+    grouped = group_jobs(pending)
     if ray is None:  # each job's batch: every scenario of a group with all its seeds, in one worker
-        for _, group in group_jobs(pending):
+        for _, group in grouped:
             check_evaluation_memory(list(group), len(seeds))
     if force:
         _clear_owned(out)
@@ -589,7 +603,7 @@ def run_leaderboard(
         clock[0] = now
 
     try:
-        with _worker_pool(workers if ray is None else 1, len(group_jobs(pending))) as pool:
+        with _worker_pool(workers if ray is None else 1, len(grouped)) as pool:
             _run_jobs(pending, seeds, on_done, pool, ray, seeds_per_task,
                       phases=[lambda p: parse_spec(p).baseline is not None, lambda p: True], on_phase=on_phase,
                       workers=workers)

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..safeio import read_regular, write_atomic
-from ..scenario import list_scenarios, load_scenario
 from ..scoring import REFERENCE_POLICY
 from .suite import REPORT_SEEDS
 
@@ -54,19 +53,17 @@ PUBLISHED_SETS: tuple[PublishedSet, ...] = (
 
 def _policies(kind: str) -> list[str]:
     """The policy specs of a set, the reference included (as the leaderboard adds it)."""
-    from baselines import BASELINES
+    from .leaderboard import default_policies, on_request_baselines
 
-    from .leaderboard import default_policies
-
-    chosen = (default_policies() if kind == "default"
-              else [n for n, cls in BASELINES.items() if getattr(cls, "on_request", False)])
+    chosen = default_policies() if kind == "default" else on_request_baselines()
     return chosen + ([] if REFERENCE_POLICY in chosen else [REFERENCE_POLICY])
 
 
 def _scenarios(groups: tuple[str, ...]) -> list[str]:
-    """The shipped scenarios of ``groups``, group after group (the leaderboard's default order)."""
-    group_of = {name: load_scenario(name).group for name in list_scenarios()}
-    return [name for g in groups for name in group_of if group_of[name] == g]
+    """The shipped scenarios of ``groups`` (:func:`apc_env.app.leaderboard.scenarios_in`)."""
+    from .leaderboard import scenarios_in
+
+    return scenarios_in(groups)
 
 
 def published_set(policies: Sequence[str], scenarios: Sequence[str], seeds: Sequence[int]) -> PublishedSet:
