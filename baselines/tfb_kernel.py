@@ -25,7 +25,10 @@ from apc_env.core.numba_cache import invalidate_stale_cache
 from apc_env.envs.allocation import SATURATED_DEMAND
 from apc_env.core.sums import row_sum
 
-invalidate_stale_cache(__file__, [Path(__file__), Path(sums.__file__)], "tfb_kernel")
+from . import steady_maps
+from .steady_maps import _clip  # np.clip of one float, as numpy computes it
+
+invalidate_stale_cache(__file__, [Path(__file__), Path(sums.__file__), Path(steady_maps.__file__)], "tfb_kernel")
 
 __all__ = ["FeedbackInputs", "FeedbackParams", "feedback"]
 
@@ -68,13 +71,6 @@ class FeedbackInputs(NamedTuple):
     signal_started: np.ndarray
     """(B,)"""
     state: np.ndarray
-
-
-@njit(cache=True)
-def _clip(x: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float, as numpy computes it: max first, then min."""
-    x = x if x > lo else lo
-    return x if x < hi else hi
 
 
 @njit(cache=True)
