@@ -223,20 +223,50 @@ def evaluate_together(
     whose rows do not depend on one another (every baseline here) gives each scenario's runs
     bitwise as :func:`evaluate` of that scenario alone.
     """
+    return evaluate_policies_together([policy], scenarios, seeds, record=record, env_kwargs=env_kwargs,
+                                      progress=progress)[0]
+
+
+def evaluate_policies_together(
+    policies: Sequence[PolicyFactory | Any],
+    scenarios: list[str | Scenario],
+    seeds: list[int] | tuple[int, ...] = (0,),
+    *,
+    record: bool = False,
+    env_kwargs: dict[str, Any] | None = None,
+    progress: bool = False,
+) -> list[list[list[RunResult]]]:
+    """:func:`evaluate_together` of several policies in **one env**: ``[evaluate_together(p, scenarios, seeds)
+    for p in policies]``, the same runs, with the farms of every policy stepped as one batch (policy
+    after policy) and each policy called once per control step on its own rows, in the order and
+    number they have alone. The env's cost per step, most of it fixed at the leaderboard's batch
+    sizes, is then paid once for all of them.
+
+    The policies must act in the same env (the same interface keywords: ``env_kwargs`` of a policy
+    spec, e.g. an agent's action mode or the privileged observation; ValueError otherwise), and a
+    planner (:func:`bind_planner`), which reads every row of the envs it is bound to, runs alone.
+    A policy whose rows do not depend on one another (every baseline) gives each run bitwise as
+    alone; a network's rows see the batch they had alone.
+    """
     from .envs.vector_env import WakedFarmVectorEnv
 
     seeds = check_seeds(seeds)
-    name, factory = policy_factory(policy)
+    named = [policy_factory(p) for p in policies]
+    if not named:
+        raise ValueError("policies: at least one is needed")
     bases = [load_scenario(sc) if not isinstance(sc, Scenario) else sc for sc in scenarios]
     if not bases:
         raise ValueError("scenarios: at least one is needed")
-    env_kwargs = {**(getattr(policy, "env_kwargs", None) or {}), **(env_kwargs or {})}
-    check_evaluation_memory(bases, len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
+    env_kwargs = _shared_env_kwargs(policies, env_kwargs)
+    check_evaluation_memory(bases * len(named), len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
+    agents: list[Any] = []
     bound = False
     n = len(seeds)
+    per_policy = n * len(bases)
     # the env builds only the info it records, and refuses scenarios of other farm layouts or control steps
-    env = WakedFarmVectorEnv(n * len(bases), scenario=[b for b in bases for _ in seeds], info_keys=keep, **env_kwargs)
+    env = WakedFarmVectorEnv(per_policy * len(named), scenario=[b for b in bases for _ in seeds] * len(named),
+                             info_keys=keep, **env_kwargs)
     try:
         lengths = {sc.n_steps for sc in env.base_scenarios}  # with env_kwargs' scenario overrides applied
         if len(lengths) > 1:
@@ -244,41 +274,82 @@ def evaluate_together(
                              "evaluate them apart")
         n_steps = lengths.pop()
         layout = env.obs_layout
-        agent = factory(layout)
-        bound = bind_planner(agent, [env])
-        obs, info = env.reset(seed=seeds * len(bases))
-        rec = _record_buffers(info, keep, n_steps)
-        returns = np.zeros(env.num_envs)
-        state = None
-        start = np.ones(env.num_envs, dtype=bool)
-        steps = range(n_steps)
-        if progress:
-            from tqdm import tqdm
-
-            steps = tqdm(steps, desc=f"{name} on {', '.join(b.name for b in bases)}", unit="step", leave=False)
-        truncated = np.zeros(env.num_envs, dtype=bool)
-        for k in steps:
-            action, state = agent.predict(obs, state=state, episode_start=start, deterministic=True)
-            start[:] = False
-            obs, reward, _, truncated, info = env.step(action)
-            returns += reward
-            for key in keep:
-                rec[key][k] = info[key]
+        agents = [factory(layout) for _, factory in named]
+        planners = [name for (name, _), agent in zip(named, agents) if callable(getattr(agent, "bind", None))]
+        if planners and len(agents) > 1:
+            raise ValueError(f"policies: {planners[0]} plans on the simulator and must be evaluated alone")
+        bound = bind_planner(agents[0], [env])
+        rec, returns, truncated = _run_episodes(env, agents, seeds * len(bases) * len(named), keep, n_steps,
+                                                _steps(n_steps, progress, named, bases))
         if not np.all(truncated):
-            late = sorted({bases[i // n].name for i in np.flatnonzero(~truncated)})
+            late = sorted({bases[(i % per_policy) // n].name for i in np.flatnonzero(~truncated)})
             raise RuntimeError(f"episode of {', '.join(late)} did not end after {n_steps} steps")
         drawn = env.scenarios
         metas = [run_meta(base, env) for base in bases]
     finally:
         if bound:
-            agent.bind([])
+            agents[0].bind([])
         env.close()
     out = []
-    for j, (base, meta) in enumerate(zip(bases, metas)):
-        rows = slice(j * n, (j + 1) * n)
-        out.append(_results(name, base, seeds, {k: v[:, rows] for k, v in rec.items()}, returns[rows], drawn[rows],
-                            meta, layout, record))
+    for i, (name, _) in enumerate(named):
+        runs = []
+        for j, (base, meta) in enumerate(zip(bases, metas)):
+            rows = slice(i * per_policy + j * n, i * per_policy + (j + 1) * n)
+            runs.append(_results(name, base, seeds, {k: v[:, rows] for k, v in rec.items()}, returns[rows],
+                                 drawn[rows], meta, layout, record))
+        out.append(runs)
     return out
+
+
+def _shared_env_kwargs(policies: Sequence[Any], env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
+    """The env keywords every policy of one batch needs (their ``env_kwargs``, then the caller's): ValueError
+    if two policies need different envs."""
+    wanted = [getattr(p, "env_kwargs", None) or {} for p in policies]
+    for w in wanted[1:]:
+        if w != wanted[0]:
+            raise ValueError(f"policies: they act in different envs ({wanted[0]} and {w}); evaluate them apart")
+    return {**wanted[0], **(env_kwargs or {})}
+
+
+def _steps(n_steps: int, progress: bool, named: list[tuple[str, Any]], bases: list[Scenario]) -> Any:
+    """The control steps, with a progress bar if asked."""
+    if not progress:
+        return range(n_steps)
+    from tqdm import tqdm
+
+    return tqdm(range(n_steps), desc=f"{', '.join(n for n, _ in named)} on {', '.join(b.name for b in bases)}",
+                unit="step", leave=False)
+
+
+def _run_episodes(env: Any, agents: list[Any], seeds: list[int], keep: tuple[str, ...], n_steps: int,
+                  steps: Any) -> tuple[dict[str, np.ndarray], np.ndarray, np.ndarray]:
+    """Reset ``env`` with ``seeds``, step it with each agent acting on its equal block of rows (one ``predict``
+    call per agent and step); the recorded ``info`` arrays (n_steps, B, ...), the returns and the last
+    step's ``truncated``."""
+    obs, info = env.reset(seed=seeds)
+    rec = _record_buffers(info, keep, n_steps)
+    returns = np.zeros(env.num_envs)
+    block = env.num_envs // len(agents)
+    rows = [slice(i * block, (i + 1) * block) for i in range(len(agents))]
+    states: list[Any] = [None] * len(agents)
+    start = np.ones(env.num_envs, dtype=bool)
+    truncated = np.zeros(env.num_envs, dtype=bool)
+    for k in steps:
+        if len(agents) == 1:
+            action, states[0] = agents[0].predict(obs, state=states[0], episode_start=start, deterministic=True)
+        else:
+            parts = []
+            for i, agent in enumerate(agents):
+                part, states[i] = agent.predict(obs[rows[i]], state=states[i], episode_start=start[rows[i]],
+                                                deterministic=True)
+                parts.append(part)
+            action = np.concatenate(parts)
+        start[:] = False
+        obs, reward, _, truncated, info = env.step(action)
+        returns += reward
+        for key in keep:
+            rec[key][k] = info[key]
+    return rec, returns, truncated
 
 
 def bind_planner(agent: Any, envs: list[Any]) -> bool:

@@ -487,6 +487,40 @@ def test_evaluating_scenarios_together_equals_evaluating_them_apart(baseline):
         evaluate_together(factory, [scenarios[0], load_scenario("val_easy", **{**SHORT, "episode_s": 40.0})], [0])
 
 
+def test_policies_evaluated_in_one_env_equal_each_alone():
+    """evaluate_policies_together (several baselines' farms in one env, each policy called on its own block
+    of rows) gives every run of evaluate_together of that policy alone, bitwise (stateful and stateless
+    ones, an outage scenario among them); policies of different envs and planners are refused."""
+    from apc_env.evaluation import evaluate_policies_together, evaluate_together
+    from baselines import make_baseline
+
+    def factory(name):
+        f = lambda layout: make_baseline(name, layout)  # noqa: E731
+        f.__name__ = name
+        return f
+
+    names = ["uniform", "teq_tfb", "ccl_tcl", "teq_ccl_aw"]
+    scenarios = [load_scenario(n, **SHORT) for n in ("val_easy", "val_field")]
+    together = evaluate_policies_together([factory(n) for n in names], scenarios, [10000, 10001])
+    for name, per_policy in zip(names, together):
+        alone = evaluate_together(factory(name), scenarios, [10000, 10001])
+        for runs, ref in zip(per_policy, alone):
+            assert [r.policy for r in runs] == [name, name]
+            _metrics_equal(runs, ref)
+
+    class Privileged:
+        env_kwargs = {"privileged": True}
+
+        def predict(self, obs, state=None, episode_start=None, deterministic=True):
+            return np.zeros((len(obs), 9), np.float32), None
+
+    with pytest.raises(ValueError, match="different envs"):
+        evaluate_policies_together([factory("uniform"), Privileged()], scenarios[:1], [0])
+    search = factory("search")
+    with pytest.raises(ValueError, match="plans on the simulator"):
+        evaluate_policies_together([factory("uniform"), search], scenarios[:1], [0])
+
+
 def test_training_evaluation_batches_scenarios_bitwise(ppo_run):
     """A trained network evaluated on several scenarios at once, in blocks of one scenario's batch (as
     Run.evaluate does), acts as when each scenario is evaluated alone; the fast deterministic path

@@ -112,18 +112,28 @@ def test_markdown_and_plots(tiny_board):
     assert all(t >= 0 for t in manifest["phase_time_s"].values())
 
 
-def test_jobs_are_one_batch_per_policy_layout_and_length():
-    """Each policy's scenarios of one farm layout and episode length are one job (one batch), largest first."""
-    from apc_env.app.leaderboard import group_jobs
+def test_jobs_are_one_batch_per_layout_and_length_for_the_policies_of_one_env(monkeypatch):
+    """The policies of one env share a job (one batch) per farm layout and episode length, largest first, in
+    jobs of at most JOB_BYTES spread evenly; a planner runs alone, one scenario per job."""
+    import apc_env.app.leaderboard as lb
 
-    pairs = [(p, s) for p in ("uniform", "ccl") for s in ("paper_13", "test_ccl_agc", "test_easy_4x2", "paper_14",
-                                                        "test_tcl_slow", "test_field_5x5")]
-    jobs = group_jobs(pairs)
-    assert sorted(jobs) == sorted([(p, g) for p in ("uniform", "ccl") for g in (
-        ("paper_13", "paper_14"), ("test_ccl_agc", "test_tcl_slow"), ("test_easy_4x2",), ("test_field_5x5",))])
-    assert jobs[0][1] == ("paper_13", "paper_14")  # 2 x 10,000 steps x 9 turbines: the largest
-    # a planner draws its random candidates for the batch as a whole: one scenario per job
-    assert sorted(g for p, g in group_jobs([("search", s) for s in ("paper_13", "paper_14")])) == [
+    scenarios = ("paper_13", "test_ccl_agc", "test_easy_4x2", "paper_14", "test_tcl_slow", "test_field_5x5")
+    pairs = [(p, s) for p in ("uniform", "ccl") for s in scenarios] + [("oracle", "paper_13")]
+    jobs = lb.group_jobs(pairs)
+    assert sorted(jobs) == sorted([(("uniform", "ccl"), g) for g in (
+        ("paper_13", "paper_14"), ("test_ccl_agc", "test_tcl_slow"), ("test_easy_4x2",), ("test_field_5x5",))]
+        + [(("oracle",), ("paper_13",))])  # the privileged observation: another env
+    assert jobs[0][1] == ("paper_13", "paper_14")  # 2 policies x 2 x 10,000 steps x 9 turbines: the largest
+    monkeypatch.setattr(lb, "JOB_BYTES", 1)  # one policy per job
+    assert sorted(lb.group_jobs(pairs[:2])) == [(("uniform",), ("paper_13",)), (("uniform",), ("test_ccl_agc",))]
+    one_job = lb.evaluation_nbytes(lb.load_scenario("test_field_5x5"), 5)
+    monkeypatch.setattr(lb, "JOB_BYTES", 2 * one_job)
+    five = ("uniform", "ccl", "ccl_tcl", "teq_ccl", "dec_ccl")
+    assert lb.group_jobs([(p, "test_field_5x5") for p in five]) == [
+        (("uniform", "ccl"), ("test_field_5x5",)), (("ccl_tcl", "teq_ccl"), ("test_field_5x5",)),
+        (("dec_ccl",), ("test_field_5x5",))]
+    # a planner draws its random candidates for the batch as a whole: alone, one scenario per job
+    assert sorted(g for p, g in lb.group_jobs([("search", s) for s in ("paper_13", "paper_14")])) == [
         ("paper_13",), ("paper_14",)]
 
 
@@ -301,7 +311,7 @@ def test_resume_runs_only_what_is_missing(tiny_yaml, tiny_board, tmp_path, monke
     with pytest.raises(ValueError, match="was started with seeds"):
         run_leaderboard([tiny_yaml], [0, 1, 2], ["uniform", "ccl"], part, workers=1, progress=False, resume=True)
     resumed = run_leaderboard([tiny_yaml], [0, 1], ["uniform", "ccl"], part, workers=1, progress=False, resume=True)
-    assert calls == ["ccl"] and resumed == rows  # only the unfinished pair ran
+    assert calls == [("ccl",)] and resumed == rows  # only the unfinished pair ran
     for name in ("results.csv", "leaderboard.md"):
         assert (part / name).read_text() == (out / name).read_text()
     bad = part / "runs" / "short_13" / "uniform_seed0.json"

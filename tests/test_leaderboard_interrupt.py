@@ -29,11 +29,12 @@ ROOT = Path(__file__).resolve().parent.parent
 
 @pytest.fixture(scope="module")
 def scenarios(tmp_path_factory):
-    """Two 60 s versions of paper_13: with POLICIES, eight (policy, scenario) pairs of a second or two each."""
+    """Four short versions of paper_13, each of its own length: with POLICIES, four jobs (one per episode
+    length, the four policies in one env) of a few seconds each."""
     tmp = tmp_path_factory.mktemp("interrupt")
     paths = []
-    for name in ("int_a", "int_b"):
-        data = load_scenario("paper_13", episode_s=60, eval_start_s=30, signal_start_s=5).to_dict()
+    for name, length_s in (("int_a", 60), ("int_b", 56), ("int_c", 52), ("int_d", 48)):
+        data = load_scenario("paper_13", episode_s=length_s, eval_start_s=30, signal_start_s=5).to_dict()
         data["name"] = name
         path = tmp / f"{name}.yaml"
         path.write_text(yaml.safe_dump(data))
@@ -76,7 +77,7 @@ def test_sigint_stops_within_seconds_keeps_results_and_resume_completes(scenario
     assert "Traceback" not in err
     assert "interrupted:" in err and f"continue with: apc-bench {' '.join(argv)} --resume" in err
     kept = sorted(p.name for p in out.glob("runs/*/*.json"))
-    assert kept and len(kept) % 2 == 0 and len(kept) < 16  # whole pairs (both seeds) of the pairs that finished
+    assert kept and len(kept) % 8 == 0 and len(kept) < 32  # whole jobs (4 policies x 2 seeds) of those that finished
     assert not (out / "results.csv").exists()
 
     resumed = run_leaderboard(scenarios, [0, 1], POLICIES, out, workers=1, progress=False, resume=True)

@@ -1,9 +1,10 @@
 """The leaderboard: every policy on the same scenarios and seeds, scored against the paper's controller.
 
-:func:`run_leaderboard` runs each policy on every scenario of a farm layout and episode
-length as one batch (:func:`~apc_env.evaluation.evaluate_together`: all their seeds in one
-vector env, one policy call per control step), the baselines' jobs, then the agents', spread
-over worker processes (:func:`group_jobs`); ``manifest.json`` records the time of each phase.
+:func:`run_leaderboard` runs the policies that act in the same env on every scenario of a farm
+layout and episode length as one batch (:func:`~apc_env.evaluation.evaluate_policies_together`:
+all their farms and seeds in one vector env, one call of each policy per control step on its own
+rows), the baselines' jobs, then the agents', spread over worker processes (:func:`group_jobs`);
+``manifest.json`` records the time of each phase.
 The reference policy (``ccl_tcl``) always runs: every run's primary score is taken against
 the reference's anchor, its mean over its runs on the same scenario and seeds
 (:class:`apc_env.scoring.Anchor`, :mod:`apc_env.app.results`); the paired tables then take
@@ -56,7 +57,7 @@ from typing import Any
 
 from .. import __version__
 from ..registration import ENV_IDS
-from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, scenario_hash
+from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, evaluation_nbytes, scenario_hash
 from ..metrics import METRIC_KEYS
 from ..safeio import UnsafeFileError, excerpt, read_regular, write_atomic
 from ..scenario import SUITE_ID, Scenario, list_scenarios, load_scenario
@@ -162,27 +163,66 @@ def shipped_agents(folder: Path = SHIPPED_MODELS) -> list[str]:
 
 
 _evaluate_group = evaluate_group_job
-"""One policy on scenarios of one farm layout and episode length, all their seeds as one batch
+"""Policies on scenarios of one farm layout and episode length, every (policy, scenario, seed) in one batch
 (:func:`apc_env.app.jobs.evaluate_group_job`)."""
 
+JOB_BYTES = 400_000_000
+"""The evaluation memory one job may take (:func:`apc_env.evaluation.evaluation_nbytes`, an upper bound): the
+policies of one group share one env up to it (a 3 x 3 group of 14 scenarios x 5 seeds takes 197 MB a policy)."""
 
-def group_jobs(pairs: Sequence[tuple[str, str | Scenario]]) -> list[tuple[str, tuple[str | Scenario, ...]]]:
-    """The (policy, scenario) pairs as jobs of one policy on every scenario of a farm layout and episode
-    length (:func:`apc_env.evaluation.batch_key`): each job one batch of all its scenarios and seeds.
-    Largest first (farm steps x turbines), so that the last jobs to finish are short ones.
+Job = tuple[tuple[str, ...], tuple["str | Scenario", ...]]
+"""A job: policy specs and the scenarios they all run on, as one batch."""
+
+
+def group_jobs(pairs: Sequence[tuple[str, str | Scenario]], seeds: int = len(DEFAULT_SEEDS)) -> list[Job]:
+    """The (policy, scenario) pairs as jobs of several policies on every scenario of a farm layout and episode
+    length (:func:`apc_env.evaluation.batch_key`), each job one batch of ``seeds`` episodes per (policy,
+    scenario) (:func:`apc_env.evaluation.evaluate_policies_together`): the policies that act in the same
+    env and have the same scenarios share one, in jobs of at most :data:`JOB_BYTES` (as many policies as
+    fit, and as few jobs as that allows, the policies spread evenly over them). Largest first (policies
+    x farm steps x turbines), so that the last jobs to finish are short ones.
 
     A planner (a baseline with the ``bind`` hook, :func:`apc_env.evaluation.bind_planner`: the
-    privileged ``search``) runs one scenario per job: its random candidates are drawn for the
+    privileged ``search``) runs alone, one scenario per job: its random candidates are drawn for the
     batch as a whole, so its runs are those of the scenario alone only in a batch of that scenario."""
-    groups: dict[tuple, list[str | Scenario]] = {}
-    cost: dict[tuple, float] = {}
+    by_policy: dict[tuple, list[str | Scenario]] = {}
+    loaded: dict[int, Scenario] = {}
     for policy, scenario in pairs:
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
+        loaded[id(scenario)] = sc
         key = (policy, *batch_key(sc)) + ((sc.name,) if _plans(policy) else ())
-        groups.setdefault(key, []).append(scenario)
-        cost[key] = cost.get(key, 0.0) + sc.n_steps * sc.n_turbines
-    order = sorted(groups, key=lambda k: -cost[k])
-    return [(key[0], tuple(groups[key])) for key in order]
+        by_policy.setdefault(key, []).append(scenario)
+    shared: dict[tuple, tuple[list[str | Scenario], list[str]]] = {}
+    for key, group in by_policy.items():
+        policy = key[0]
+        names = tuple(loaded[id(sc)].name for sc in group)
+        alone = (policy,) if _plans(policy) else ()
+        shared.setdefault((repr(_env_kwargs(policy)), *key[1:], names, *alone), (group, []))[1].append(policy)
+    jobs: list[Job] = []
+    cost: list[float] = []
+    for group, policies in shared.values():
+        scs = [loaded[id(sc)] for sc in group]
+        n_jobs = -(-len(policies) * sum(evaluation_nbytes(sc, seeds) for sc in scs) // JOB_BYTES)
+        for chunk in _even_chunks(policies, min(max(n_jobs, 1), len(policies))):
+            jobs.append((tuple(chunk), tuple(group)))
+            cost.append(len(chunk) * sum(sc.n_steps * sc.n_turbines for sc in scs))
+    order = sorted(range(len(jobs)), key=lambda i: -cost[i])
+    return [jobs[i] for i in order]
+
+
+def _even_chunks(items: Sequence[str], n: int) -> list[list[str]]:
+    """``items`` in ``n`` contiguous chunks whose sizes differ by at most one."""
+    size, extra = divmod(len(items), n)
+    bounds = [0]
+    for i in range(n):
+        bounds.append(bounds[-1] + size + (1 if i < extra else 0))
+    return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
+
+
+def _env_kwargs(policy: str) -> dict[str, Any]:
+    """The env keywords a policy spec needs (:attr:`apc_env.app.specs.PolicySpec.env_kwargs`): policies of the
+    same keywords can share one env."""
+    return parse_spec(policy).env_kwargs
 
 
 def _plans(policy: str) -> bool:
@@ -307,8 +347,8 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
     """Run the pairs (in this process, on ``pool`` (:func:`_worker_pool`), or as Ray tasks on ``workers`` CPUs
     when ``ray`` is an address, :mod:`apc_env.app.ray_backend`); ``on_done(rows)`` per finished job.
 
-    In this process and on the pool, the pairs run as :func:`group_jobs` (one batch per policy, farm
-    layout and episode length). ``phases``: tests on the policy spec splitting the jobs into phases
+    In this process and on the pool, the pairs run as :func:`group_jobs` (one batch per farm layout and
+    episode length for the policies of one env, in jobs of at most :data:`JOB_BYTES`). ``phases``: tests on the policy spec splitting the jobs into phases
     run one after the other on the same pool (``on_phase(i)`` when phase i's jobs are all done);
     by default one phase. Ray runs one task per pair (or seed chunk), all at once.
 
@@ -321,9 +361,8 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
         run_jobs(jobs, seeds, on_done, address=ray, num_cpus=workers, seeds_per_task=seeds_per_task)
         return
     phases = list(phases or [lambda policy: True])
-    grouped = group_jobs(jobs)
-    stages = [[job for job in grouped if test(job[0]) and not any(t(job[0]) for t in phases[:i])]
-              for i, test in enumerate(phases)]
+    stages = [group_jobs([job for job in jobs if test(job[0]) and not any(t(job[0]) for t in phases[:i])],
+                         len(seeds)) for i, test in enumerate(phases)]
     for i, stage in enumerate(stages):
         if pool is None:
             for p, group in stage:
@@ -570,10 +609,10 @@ def run_leaderboard(
             pending.append((p, sc))
         else:
             runs.extend(done)
-    grouped = group_jobs(pending)
-    if ray is None:  # each job's batch: every scenario of a group with all its seeds, in one worker
-        for _, group in grouped:
-            check_evaluation_memory(list(group), len(seeds))
+    grouped = group_jobs(pending, len(seeds))
+    if ray is None:  # each job's batch: its policies on every scenario of a group with all its seeds, in one worker
+        for group_policies, group in grouped:
+            check_evaluation_memory(list(group) * len(group_policies), len(seeds))
     if force:
         _clear_owned(out)
     out.mkdir(parents=True, exist_ok=True)
