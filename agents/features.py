@@ -28,6 +28,7 @@ arithmetic on a batch, its frames carried in ``predict``'s state) when acting.
 
 from __future__ import annotations
 
+import functools
 from typing import Any
 
 import numpy as np
@@ -73,10 +74,13 @@ def global_tracking_features(obs: np.ndarray, layout: ObservationLayout) -> np.n
 
 def local_index(layout: ObservationLayout) -> dict[str, int]:
     """Feature key -> index in a local observation: the K turbine features, then the F farm ones."""
-    k = len(layout.turbine_features)
-    out = {f.key: i for i, f in enumerate(layout.turbine_features)}
-    out.update({f.key: k + i for i, f in enumerate(layout.farm_features)})
-    return out
+    return dict(_local_index(tuple(f.key for f in layout.turbine_features), tuple(f.key for f in layout.farm_features)))
+
+
+@functools.lru_cache(maxsize=64)
+def _local_index(turbine_keys: tuple[str, ...], farm_keys: tuple[str, ...]) -> tuple[tuple[str, int], ...]:
+    """:func:`local_index` of these feature keys (built once per layout shape)."""
+    return tuple((key, i) for i, key in enumerate(turbine_keys + farm_keys))
 
 
 def local_size(layout: ObservationLayout) -> int:

@@ -24,6 +24,8 @@ with the same features and action modes, for trainers that take a ``ParallelEnv`
 
 from __future__ import annotations
 
+import functools
+
 from collections.abc import Sequence
 from typing import Any
 
@@ -54,13 +56,21 @@ def turbine_positions(scenario: Any) -> np.ndarray:
 
 
 def _gather(layout: ObservationLayout) -> np.ndarray:
-    """(N, K + F + 2) indices into [global obs, positions.ravel()] of each agent's local observation."""
-    n, d = layout.n_turbines, layout.size
-    k, f = len(layout.turbine_features), len(layout.farm_features)
+    """(N, K + F + 2) indices into [global obs, positions.ravel()] of each agent's local observation (read-only,
+    built once per layout shape: every step of a shared policy gathers with them)."""
+    return _gather_indices(layout.n_turbines, layout.size, len(layout.turbine_features), len(layout.farm_features),
+                           layout.farm_offset)
+
+
+@functools.lru_cache(maxsize=64)
+def _gather_indices(n: int, d: int, k: int, f: int, farm_offset: int) -> np.ndarray:
+    """:func:`_gather` for N turbines, an observation of size D with K turbine and F farm features from ``farm_offset``."""
     own = np.arange(k)[None, :] * n + np.arange(n)[:, None]
-    farm = np.broadcast_to(layout.farm_offset + np.arange(f), (n, f))
+    farm = np.broadcast_to(farm_offset + np.arange(f), (n, f))
     pos = d + np.arange(n)[:, None] * N_POSITION + np.arange(N_POSITION)[None, :]
-    return np.concatenate([own, farm, pos], axis=1)
+    out = np.concatenate([own, farm, pos], axis=1)
+    out.flags.writeable = False
+    return out
 
 
 def local_observations(obs: np.ndarray, layout: ObservationLayout, positions: np.ndarray | None = None) -> np.ndarray:
