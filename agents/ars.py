@@ -145,20 +145,37 @@ class SharedNetwork(nn.Module):
 
     def forward_many(self, x: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
         """(P, R) outputs of P parameter vectors ``theta`` (P, n_params) on their rows ``x`` (P, R, d)."""
-        i = 0
-        for k, layer in enumerate(self.layers):
+        return self._apply_layers(x, self._layer_views(theta))
+
+    def _layer_views(self, theta: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Each layer's (bias (P, 1, out), weight transposed (P, in, out)) as views of ``theta`` (P, n_params)."""
+        views, i = [], 0
+        for layer in self.layers:
             n_out, n_in = layer.weight.shape
             w = theta[:, i : i + n_out * n_in].reshape(-1, n_out, n_in)
             i += n_out * n_in
             b = theta[:, i : i + n_out]
             i += n_out
-            x = torch.baddbmm(b[:, None, :], x, w.transpose(1, 2))
-            if k < len(self.layers) - 1:
+            views.append((b[:, None, :], w.transpose(1, 2)))
+        return views
+
+    def _apply_layers(self, x: torch.Tensor, views: list[tuple[torch.Tensor, torch.Tensor]]) -> torch.Tensor:
+        for k, (b, w_t) in enumerate(views):
+            x = torch.baddbmm(b, x, w_t)
+            if k < len(views) - 1:
                 x = torch.tanh(x)
         return x[..., 0]
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.forward_many(x[None], self.flat()[None])[0]
+        """:meth:`forward_many` with the network's own parameters, bitwise. Their layer views are built again only
+        when a parameter changed (its storage or torch's in-place version counter, which ``set_flat`` and
+        ``load_state_dict`` move): an evaluation calls this at every control step."""
+        key = tuple((p.data_ptr(), p._version) for p in self.parameters())
+        cached = getattr(self, "_own_views", None)
+        if cached is None or cached[0] != key:
+            cached = (key, self._layer_views(self.flat()[None]))
+            self._own_views = cached
+        return self._apply_layers(x[None], cached[1])[0]
 
     def set_training_mode(self, mode: bool) -> None:
         self.train(mode)
