@@ -33,8 +33,8 @@ def scenarios(tmp_path_factory):
     length, the four policies in one env) of a few seconds each."""
     tmp = tmp_path_factory.mktemp("interrupt")
     paths = []
-    for name, length_s in (("int_a", 60), ("int_b", 56), ("int_c", 52), ("int_d", 48)):
-        data = load_scenario("paper_13", episode_s=length_s, eval_start_s=30, signal_start_s=5).to_dict()
+    for name, length_s in (("int_a", 40), ("int_b", 36), ("int_c", 32), ("int_d", 28)):
+        data = load_scenario("paper_13", episode_s=length_s, eval_start_s=15, signal_start_s=5).to_dict()
         data["name"] = name
         path = tmp / f"{name}.yaml"
         path.write_text(yaml.safe_dump(data))
