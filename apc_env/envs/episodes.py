@@ -29,10 +29,7 @@ from .allocation import LOGIT_BOUND, cannot_follow, ccl_gain, ccl_update, check_
 from .draws import farm_bases, farm_conditions, farm_model
 from .fused_adapters import CompiledAdapters
 from .info import FARM_INFO_KEYS, INFO_KEYS, TURBINE_INFO_KEYS, turbine_info
-from .observation import (
-    PRIVILEGED_STATE_FIELDS, REFERENCE_LAGS, TURBINE_INFO_FOR_OBS, ObservationLayout, action_to_demand, check_action,
-    check_action_form, non_finite_error,
-)
+from .observation import PRIVILEGED_STATE_FIELDS, REFERENCE_LAGS, TURBINE_INFO_FOR_OBS, ObservationLayout, action_to_demand
 from .reference import ReferenceTable
 from .scada import Scada
 
@@ -247,24 +244,58 @@ class EpisodeBatch:
         self.scada.reset(idx, noise_seeds, self._turbine_measurements())
 
     # ------------------------------------------------------------------ step
-    def check_actions(self, action: Any, name: str = "action") -> np.ndarray:
-        """``action`` as float64 of shape (B, N) (:func:`~.observation.check_action`)."""
-        return check_action(action, self._action_shape, name)
+    @property
+    def action_shape(self) -> tuple[int, int]:
+        """(B, N): the shape of the actions :meth:`step` takes."""
+        return self._action_shape
 
-    def step(self, action: np.ndarray) -> None:
-        """Advance every farm one control step with checked actions (B, N) in [-1, 1] (clipped):
-        demands, or shares (:meth:`shares_demand`), as ``action_mode`` says."""
+    def step(self, action: np.ndarray, skip: np.ndarray | None = None) -> bool:
+        """Advance every farm one control step: the one step entry of every env (single, vector, PettingZoo).
+
+        ``action``: real numbers of shape (B, N) (:func:`~.observation.check_action_form`), in [-1, 1]
+        (clipped): demands, or shares (:meth:`shares_demand`), as ``action_mode`` says. False, and
+        nothing stepped, if one is NaN or inf: the caller names the action in its error. ``skip`` (B,)
+        bool: farms whose episode has ended and that the caller resets next (the vector env's
+        ``NEXT_STEP`` autoreset): their actions are tested but ignored (stepped as 0, the step
+        discarded by the reset); all skipped, nothing steps.
+        """
+        if skip is not None:
+            action = action.astype(np.float64)  # a copy: the caller's array stays as it was
+            if not np.isfinite(action).all():
+                return False
+            if skip.all():
+                return True
+            action[skip] = 0.0
+            self.steps[skip] = 0  # their episode is over
+        demand = self._demand(action)
+        if demand is None:
+            return False
+        self._advance(demand)
+        return True
+
+    def _demand(self, action: np.ndarray) -> np.ndarray | None:
+        """(B, N) power demands (W) of actions of the right form, or None at a NaN or inf. With the compiled
+        adapters the finiteness test and the conversion are one compiled pass (:func:`.fused.actions_to_demand`,
+        the same bits as :func:`~.observation.action_to_demand`; in the shares modes
+        :func:`.fused_shares.clip_logits`, numpy's exp, then :func:`.fused_shares.shares_demand`)."""
+        if not self.fused:
+            if not np.isfinite(action).all():
+                return None
+            action = action.astype(np.float64, copy=False)
+            if self.action_mode == "demand":
+                return action_to_demand(action, self.rated_power_w)
+            return self.shares_demand(action)
+        if action.dtype != np.float64 and action.dtype != np.float32:
+            action = action.astype(np.float64)
+        out = np.empty(self._action_shape)
         if self.action_mode == "demand":
-            self._step_demand(action_to_demand(action, self.rated_power_w))
-        elif self.fused:
-            logits = np.empty(self._action_shape)
-            fused_shares.clip_logits(action, LOGIT_BOUND, logits)
-            self._step_demand(self._compiled.shares_demand(logits))
-        else:
-            self._step_demand(self.shares_demand(action))
+            return out if fused_kernels.actions_to_demand(action, self._compiled.half_rated_w, out) else None
+        if not fused_shares.clip_logits(action, LOGIT_BOUND, out):
+            return None
+        return self._compiled.shares_demand(out)
 
     def shares_demand(self, action: np.ndarray) -> np.ndarray:
-        """(B, N) power demands (W) of checked ``shares`` actions (B, N), from what the observation
+        """(B, N) power demands (W) of finite float64 ``shares`` actions (B, N), from what the observation
         shows now (:mod:`.allocation`): the next set point, in ``shares_ccl`` plus N u_P with u_P the
         integrator advanced on the farm error now (which this call updates), split by the softmax
         weights over the turbines in service under their estimated available powers. The numpy
@@ -281,45 +312,15 @@ class EpisodeBatch:
             total = total + self.n_turbines * self.ccl_u_w
         return shares_to_demand(action, total, meas[_OBS_AVAILABLE], on, self.rated_power_w)
 
-    def step_actions(self, action: Any, name: str = "action") -> None:
-        """:meth:`check_actions` then :meth:`step` (:meth:`try_step_actions`, one compiled pass with
-        the compiled adapters)."""
-        if not self.try_step_actions(check_action_form(action, self._action_shape, name)):
-            raise non_finite_error(name)
-
-    def try_step_actions(self, action: np.ndarray) -> bool:
-        """:meth:`step` with actions of the right form (real numbers of shape (B, N),
-        :func:`~.observation.check_action_form`): False, and nothing stepped, if one is NaN or inf.
-        With the compiled adapters the finiteness test and the conversion to demands are one
-        compiled pass (:func:`.fused.actions_to_demand`, the same bits as :func:`~.observation.action_to_demand`;
-        in the shares modes :func:`.fused_shares.clip_logits` and :func:`.fused_shares.shares_demand`)."""
-        if not self.fused:
-            if not np.isfinite(action).all():
-                return False
-            self.step(action.astype(np.float64, copy=False))
-            return True
-        if action.dtype != np.float64 and action.dtype != np.float32:
-            action = action.astype(np.float64)
-        if self.action_mode != "demand":  # the shares: the clip and test compiled, then the exp, then the split
-            logits = np.empty(self._action_shape)
-            if not fused_shares.clip_logits(action, LOGIT_BOUND, logits):
-                return False
-            self._step_demand(self._compiled.shares_demand(logits))
-            return True
-        demand = np.empty(self._action_shape)
-        if not fused_kernels.actions_to_demand(action, self._compiled.half_rated_w, demand):
-            return False
-        self._step_demand(demand)
-        return True
-
     def _check_running(self) -> None:
         """RuntimeError, naming the farms, if an episode has ended."""
         if _max(self.steps - self.n_steps) >= 0:
             ended = np.flatnonzero(self.steps >= self.n_steps).tolist()
             raise RuntimeError(f"step() after the end of an episode (farms {ended}): reset first")
 
-    def _step_demand(self, demand: np.ndarray) -> None:
-        """Advance every farm one control step with power demands (B, N) (W)."""
+    def _advance(self, demand: np.ndarray) -> None:
+        """Advance every farm one control step with power demands (B, N) (W): the core, then the reward,
+        the set points and the measurements (compiled in one pass with the compiled adapters, v1)."""
         self._check_running()
         state = self.model.step(self.state, demand)
         self._obs_cache = None

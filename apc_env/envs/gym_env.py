@@ -284,7 +284,7 @@ class WakedFarmEnv(gym.Env):
         or inf: the PettingZoo env checks its agents' actions itself and steps through here, and
         names the agent. The finiteness test is the compiled conversion's (one pass)."""
         b = self._batch
-        if not b.try_step_actions(action.reshape(1, self._n)):
+        if not b.step(action.reshape(1, self._n)):
             return None
         if self._history is not None:
             self._record()

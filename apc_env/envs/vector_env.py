@@ -44,7 +44,7 @@ from apc_env.scenario import Scenario
 from .draws import resolve
 from .episodes import INFO_KEYS, EpisodeBatch
 from .scada import Scada
-from .observation import ObservationLayout
+from .observation import ObservationLayout, check_action, check_action_form, non_finite_error
 from .render import RENDER_MODES, FarmRenderer, check_render_mode
 from .state import copy_generator
 
@@ -181,27 +181,19 @@ class WakedFarmVectorEnv(VectorEnv):
         if b.state is None:
             raise RuntimeError("step() before reset(): call reset() first")
         mode_next = self.autoreset_mode == AutoresetMode.NEXT_STEP
-        resetting = None
-        if mode_next and self._autoreset.any():
-            resetting = self._autoreset
-            a = b.check_actions(actions, "actions")
-            if resetting.all():
-                b.reset(self._rngs)
-            else:
-                a = a.copy()
-                a[resetting] = 0.0  # ignored: these farms are replaced below
-                b.steps[resetting] = 0  # their episode is over; the step is discarded
-                b.step(a)
-                b.reset(self._rngs, resetting)
-        else:
-            if self.autoreset_mode == AutoresetMode.DISABLED and b.truncated.any():
-                b.check_actions(actions, "actions")  # a bad action is named first
-                ended = np.flatnonzero(b.truncated).tolist()
-                raise RuntimeError(
-                    f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
-                    "reset them first with reset(options={'reset_mask': mask})"
-                )
-            b.step_actions(actions, "actions")
+        resetting = self._autoreset if mode_next and self._autoreset.any() else None
+        if self.autoreset_mode == AutoresetMode.DISABLED and b.truncated.any():
+            check_action(actions, b.action_shape, "actions")  # a bad action is named first
+            ended = np.flatnonzero(b.truncated).tolist()
+            raise RuntimeError(
+                f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
+                "reset them first with reset(options={'reset_mask': mask})"
+            )
+        # the farms resetting are stepped with actions 0 and replaced below (all resetting: nothing steps)
+        if not b.step(check_action_form(actions, b.action_shape, "actions"), skip=resetting):
+            raise non_finite_error("actions")
+        if resetting is not None:
+            b.reset(self._rngs, None if resetting.all() else resetting)
         truncated = b.truncated  # a new array
         if self._history is not None:
             self._record()
