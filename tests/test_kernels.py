@@ -94,7 +94,8 @@ def test_open_loop_disk_rotor_grid_agrees():
 
 def test_steady_points_equal_numpy_bitwise_and_reset_states_too():
     """The compiled steady solver (resets) gives numpy's bits, both branches and the edges of the
-    wind range, zero and rated demands; a reset from it starts the state numpy's reset starts."""
+    wind range, zero and rated demands; a compiled reset (steady points, ambient and rotor wind
+    compiled) starts the state numpy's reset starts, to the bit."""
     compiled, reference = FarmModel(SimParams(backend="numba")), FarmModel(SimParams(backend="numpy"))
     rng = np.random.default_rng(3)
     wind = rng.uniform(3.0, 25.0, (300, 9))
@@ -110,11 +111,15 @@ def test_steady_points_equal_numpy_bitwise_and_reset_states_too():
     assert (ref["pitch_rad"] > 0).any() and (ref["pitch_rad"] == 0).any()  # both branches
     scalar = compiled.steady_operating_point(np.float64(9.0), 5e6)
     assert scalar["power_w"].shape == () and scalar["power_w"] == reference.steady_operating_point(np.float64(9.0), 5e6)["power_w"]
-    cond = FarmConditions(np.stack([grid_layout(3, 3, 5.0)] * 2), [9.0, 14.0], [270.0, 262.0], [0.08, 0.06], [0.0, 0.0])
-    states = [m.reset(cond, np.full((2, 9), 3e6), [np.random.default_rng(b) for b in range(2)], 30.0)
-              for m in (reference, compiled)]
-    for name in CTL_FIELDS + ("saturated", "in_service"):
-        assert np.array_equal(getattr(states[0], name), getattr(states[1], name)), name
+    # the rotor wind too (its ambient fluctuations and wake turbulence): the reset's compiled wind is numpy's
+    for fluctuation in ([0.0, 0.0], [0.06, 0.0]):
+        cond = FarmConditions(np.stack([grid_layout(3, 3, 5.0)] * 2), [9.0, 14.0], [270.0, 262.0], [0.08, 0.06],
+                              fluctuation)
+        states = [m.reset(cond, np.full((2, 9), 3e6), [np.random.default_rng(b) for b in range(2)], 30.0)
+                  for m in (reference, compiled)]
+        assert states[1].wake_xi is not None and (fluctuation[0] == 0) == (states[1].fluct is None)
+        for name in CTL_FIELDS + WAKE_FIELDS + ("saturated", "in_service"):
+            assert np.array_equal(getattr(states[0], name), getattr(states[1], name)), name
 
 
 @pytest.mark.parametrize("grid", ["floris", "disk"])

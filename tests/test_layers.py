@@ -157,6 +157,28 @@ def test_lower_layers_load_no_env_at_run_time(module):
     assert out.stdout.strip() == "", f"import {module} loads {out.stdout.strip()}"
 
 
+NUMPY_REFERENCE_CHECK = """
+import sys
+import numpy as np
+import gymnasium, apc_env
+from apc_env.core import SimParams
+from apc_env.registration import ENV_ID
+env = gymnasium.make(ENV_ID, scenario="paper_13", sim=SimParams(backend={backend!r}), max_episode_steps=None)
+env.reset(seed=0)
+env.step(np.zeros(9, dtype=np.float32))
+print("apc_env.core.step_numpy" in sys.modules)
+"""
+
+
+@pytest.mark.parametrize("backend", ["numba", "numpy"])
+def test_the_numpy_reference_is_loaded_by_backend_numpy_only(backend):
+    """The compiled backend resets and steps without the numpy reference path (``core/step_numpy.py``, the
+    kernels' test oracle): only ``backend="numpy"`` imports it."""
+    code = NUMPY_REFERENCE_CHECK.format(backend=backend)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=REPO)
+    assert out.stdout.strip() == str(backend == "numpy"), out.stdout
+
+
 def test_import_apc_env_registers_the_ids():
     code = ("import gymnasium, apc_env; from apc_env.registration import ENV_IDS; "
             "assert all(i in gymnasium.registry for i in ENV_IDS); "

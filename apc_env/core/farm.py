@@ -13,7 +13,9 @@ look-ahead is exact to the interpolation.
 This module only orchestrates the clocks: the laws are in :mod:`.controller`,
 :mod:`.turbine`, :mod:`.estimator`, :mod:`.wake` and :mod:`.inflow`; each clock runs either
 the compiled kernels (:mod:`.kernels`, ``SimParams.backend = "numba"``, the default) or the
-numpy reference (:mod:`.step_numpy`). Arrays carry a leading batch axis B; ``reset``
+numpy reference (:mod:`.step_numpy`, imported by ``backend="numpy"`` only). A reset runs the same
+backend: the compiled steady solver and rotor wind, or numpy's; the steady wake field it settles
+in is numpy's under both (:meth:`FarmModel._settle`). Arrays carry a leading batch axis B; ``reset``
 builds a state at the steady state of the initial demands (wakes included); ``step``
 advances it in place (see :mod:`.state` for which arrays are new each step).
 """
@@ -24,7 +26,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import step_numpy
 from .controller import ControllerParams, PitchLaw, TorqueCurve
 from .estimator import EstimatorLaw, EstimatorParams, available_power_w
 from .inflow import InflowParams, kaimal_batch, lanes, wind_frame
@@ -34,6 +35,7 @@ from .turbine import AeroTable, TurbineParams, load_aero_table
 from .wake import WakeParams
 from .wake import turbulence as crespo
 from .wake.geometry import WakeGeometry, history_length, lag_ticks, rotor_points
+from .wake.geometry import static_geometry as _static_pairs
 from .wake.superposition import rotor_wind
 from .wake.turbulence import wake_turbulence_sigma_m_s
 
@@ -292,11 +294,14 @@ class FarmModel:
         self.dt_over_j = dt / t.drivetrain_inertia_kg_m2
         self.steps_per_tick = sim.steps_per_wake_tick
         self.compiled_control = sim.backend == "numba"
-        self.compiled_wake = self.compiled_control and self.wake_model.kernel_id is not None
         if self.compiled_control:
             from . import kernels
 
             self._kernels = kernels.KernelSet(self)
+        else:
+            from . import step_numpy
+
+            self._numpy = step_numpy
 
     # ------------------------------------------------------------------ stepping
     def step(self, state: FarmState, power_demand_w: np.ndarray) -> FarmState:
@@ -318,7 +323,7 @@ class FarmModel:
         else:
             if not np.isfinite(np.add.reduce(demand, axis=None)):  # any NaN or inf makes the sum non-finite
                 raise ValueError("power_demand_w: contains NaN or inf")
-            step_numpy.control_step(self, state, np.minimum(np.maximum(demand, 0.0), self.sim.turbine.rated_power_w))
+            self._numpy.control_step(self, state, np.minimum(np.maximum(demand, 0.0), self.sim.turbine.rated_power_w))
             first_due = int(state.steps[0]) % k == 0
         if state.aligned:
             if first_due:
@@ -330,10 +335,10 @@ class FarmModel:
         return state
 
     def _wake_tick(self, state: FarmState, mask: np.ndarray | None) -> None:
-        if self.compiled_wake:
+        if self.compiled_control:
             self._kernels.wake_tick(state, mask)
         else:
-            step_numpy.wake_tick(self, state, mask)
+            self._numpy.wake_tick(self, state, mask)
 
     def threads(self, n_farms: int) -> int:
         """How many of numba's threads compiled kernels over ``n_farms`` farms run on in this process
@@ -341,8 +346,11 @@ class FarmModel:
         return self._kernels.threads(n_farms) if self.compiled_control else 1
 
     def static_geometry(self, state: FarmState) -> WakeGeometry:
-        """The wake pairs of farms with a fixed wind direction (numpy path)."""
-        return step_numpy.settle_geometry(self, state)
+        """The wake pairs of every farm along its initial direction: the steady wake a reset settles in, and
+        the numpy path's pairs of the farms whose direction is fixed."""
+        u_adv = self.sim.wake.advection_factor * state.conditions.wind_speed_m_s
+        return _static_pairs(self.wake_model, self.wake_constants, state.stream_m, state.cross_m, u_adv,
+                             state.conditions.turbulence_intensity, self.points, self.sim.wake_dt_s, self.diameter_m)
 
     # ------------------------------------------------------------------ reset
     def reset(
@@ -379,7 +387,7 @@ class FarmModel:
             trip_time_s=cond.trips().copy(), aligned=True,
             fluct=fluct, fluct_lane=lane_idx, fluct_offset_s=offset, wake_xi=None,
         )
-        state.geometry = step_numpy.settle_geometry(self, state)
+        state.geometry = self.static_geometry(state)
         may_wake = state.geometry.up.size > 0 or cond.direction_times_s is not None
         state.wake_xi = self._wake_turbulence(cond, rngs, duration_s) if may_wake else None
         state.power_demand_w = demand
@@ -387,11 +395,15 @@ class FarmModel:
         state.wind_factor_next = 1.0
         state.ti_now = cond.turbulence_intensity[:, None]
         state.ti_next = cond.turbulence_intensity[:, None]
-        state.ambient_m_s = step_numpy.ambient(self, state, slice(None), state.time_s)
-        self._settle(state, demand)
-        step_numpy.next_tick_wind(self, state, slice(None), first=True)
-        if self.compiled_wake:
+        if self.compiled_control:
+            state.ambient_m_s = self._kernels.reset_ambient(state)
+            self._settle(state, demand)
+            self._kernels.reset_tick_wind(state)
             state.geometry = None  # the kernels find the pairs themselves; free the lists
+        else:
+            state.ambient_m_s = self._numpy.ambient(self, state, slice(None), state.time_s)
+            self._settle(state, demand)
+            self._numpy.next_tick_wind(self, state, slice(None), first=True)
         return state
 
     def max_lag_ticks(self, cond: FarmConditions, stream_m: np.ndarray) -> float:
@@ -557,7 +569,7 @@ class FarmModel:
         length = history_length(self.max_lag_ticks(merged, stream), max(state.hist.shape[1], fresh.hist.shape[1]))
         out = merge_states(state, fresh, idx, merged, length)
         out.stream_m, out.cross_m = stream, cross
-        if not self.compiled_wake:
+        if not self.compiled_control:
             out.geometry = None  # rebuilt on the next tick
         phase = out.steps % self.sim.steps_per_wake_tick
         out.aligned = bool(np.all(phase == phase[0]))

@@ -35,7 +35,9 @@ from .state import FarmState
 from .steady import BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S, pitch_grid_rad
 from .steady_kernels import STEADY_KEYS, steady_points
 from .wake.geometry import point_classes
-from .wake_kernels import RotorPoints, WakeConstants, _wake_parallel, _wake_serial, wake_constants
+from .wake_kernels import (
+    RotorPoints, WakeConstants, _wake_parallel, _wake_serial, reset_ambient, reset_tick_wind, wake_constants,
+)
 
 if TYPE_CHECKING:
     from .farm import FarmModel
@@ -89,6 +91,8 @@ class KernelSet:
         if self.num_threads > 1:
             check_num_threads(self.num_threads)
         self.pitch_grid_rad = pitch_grid_rad()
+        sim = m.sim
+        self.steps_per_tick, self.control_dt_s, self.sample_dt_s = sim.steps_per_wake_tick, sim.control_dt_s, sim.inflow.sample_dt_s
 
     def threads(self, n_farms: int) -> int:
         """The threads kernels over ``n_farms`` farms run on here: ``SimParams.num_threads`` when it
@@ -127,22 +131,38 @@ class KernelSet:
         """One wake tick of the farms in ``mask`` (all if None)."""
         bsz = state.head.size
         farms = np.arange(bsz) if mask is None else np.flatnonzero(mask)
-        cond = state.conditions
-        dynamic = cond.direction_times_s is not None
-        dir_t = cond.direction_times_s if dynamic else _EMPTY_F2
-        dir_d = cond.direction_deg if dynamic else _EMPTY_F2
-        xi = _EMPTY_XI if state.wake_xi is None else state.wake_xi
-        if state.fluct is None:
-            fluct, lane, offset = _EMPTY_FLUCT, _EMPTY_LANE, _EMPTY_F2
-        else:
-            fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
         arrays = (state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m, state.time_s)
-        inflow = (cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, cond.turning,
-                  xi, fluct, lane, offset)
-        args = (farms, arrays, inflow, self.wake, self.rotor)
+        args = (farms, arrays, _inflow(state), self.wake, self.rotor)
         threads = self.threads(farms.size)
         if threads > 1:
             call_threaded(threads, _wake_parallel, *args)
         else:
             _wake_serial(*args)
+
+    def reset_ambient(self, state: FarmState) -> np.ndarray:
+        """(B, N) the ambient speed at every rotor now: what a reset settles the farm in."""
+        out = np.empty(state.batch_shape)
+        reset_ambient(_inflow(state), state.time_s, self.sample_dt_s, out)
+        return out
+
+    def reset_tick_wind(self, state: FarmState) -> None:
+        """A reset's rotor wind now and its ramp towards the next tick's (after the settle), in the state."""
+        reset_tick_wind(_inflow(state), state.wake, state.time_s, self.steps_per_tick, self.control_dt_s,
+                        self.sample_dt_s)
+
+
+def _inflow(state: FarmState) -> tuple:
+    """The fields of :class:`~.wake_kernels.WakeInflow` of a state, as a plain tuple (empty series
+    where there are none)."""
+    cond = state.conditions
+    dynamic = cond.direction_times_s is not None
+    dir_t = cond.direction_times_s if dynamic else _EMPTY_F2
+    dir_d = cond.direction_deg if dynamic else _EMPTY_F2
+    xi = _EMPTY_XI if state.wake_xi is None else state.wake_xi
+    if state.fluct is None:
+        fluct, lane, offset = _EMPTY_FLUCT, _EMPTY_LANE, _EMPTY_F2
+    else:
+        fluct, lane, offset = state.fluct, state.fluct_lane, state.fluct_offset_s
+    return (cond.turbine_xy_m, cond.wind_speed_m_s, cond.turbulence_intensity, dir_t, dir_d, cond.turning,
+            xi, fluct, lane, offset)
 

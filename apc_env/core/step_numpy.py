@@ -1,7 +1,8 @@
 """The numpy reference path: one control step and one wake tick of a batch, readable.
 
 This is ``SimParams(backend="numpy")`` and the oracle the compiled kernels
-(:mod:`apc_env.core.kernels`) are tested against. The laws are the shared generic ones
+(:mod:`apc_env.core.kernels`) are tested against; nothing else imports it (the compiled backend,
+resets included, runs without it). The laws are the shared generic ones
 (:mod:`.controller`, :mod:`.estimator`, :mod:`.wake`); only the loops differ.
 """
 
@@ -15,7 +16,7 @@ from .controller import pitch_step, rate_limited, saturated, torque_command_nm
 from .estimator import available_power_w, estimator_update
 from .inflow import direction_at_deg, flow_axes
 from .state import CTL, FLAG, TRIP_TOL_S, FarmState
-from .wake.geometry import candidate_pairs, merge_geometries, pairs_from_offsets, static_geometry
+from .wake.geometry import candidate_pairs, merge_geometries, pairs_from_offsets
 from .wake.superposition import delayed, rotor_wind
 from .wake.turbulence import wake_turbulence_sigma_m_s
 
@@ -154,14 +155,6 @@ def direction_geometry(m: "FarmModel", state: FarmState, mask: np.ndarray | None
     dy = -rx * uy + ry * ux
     return pairs_from_offsets(m.wake_model, m.wake_constants, dx, dy, (b, j, i), nt, u_adv,
                               cond.turbulence_intensity[b], m.points, m.sim.wake_dt_s, m.diameter_m)
-
-
-def settle_geometry(m: "FarmModel", state: FarmState):
-    """Pairs of the steady wake at reset: every farm along its initial direction."""
-    cond = state.conditions
-    u_adv = m.sim.wake.advection_factor * cond.wind_speed_m_s
-    return static_geometry(m.wake_model, m.wake_constants, state.stream_m, state.cross_m, u_adv,
-                           cond.turbulence_intensity, m.points, m.sim.wake_dt_s, m.diameter_m)
 
 
 # ---------------------------------------------------------------------- rotor wind between ticks

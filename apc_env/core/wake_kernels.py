@@ -16,9 +16,7 @@ from numba import njit, prange
 from .numba_cache import core_sources, invalidate_stale_cache
 from .records import unpack
 from .state import CTL, WAKE
-from .wake import gauss, jensen
-from .wake.gauss import GaussConstants
-from .wake.jensen import JensenConstants
+from .wake import ModelConstants, deficit, farm_cutoff_terms, model_constants, pair_cutoff_m, pair_terms
 from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
 
 if TYPE_CHECKING:
@@ -45,10 +43,9 @@ class WakeConstants(NamedTuple):
     diameter_m: float
     wake_turbulence_gain: float
     sample_dt_s: float  # the inflow series' sample step
-    gauss: GaussConstants
-    jensen: JensenConstants
+    models: ModelConstants  # every velocity model's constants (:mod:`.wake`'s dispatch reads its model's)
     crespo: CrespoConstants
-    model_id: int  # the velocity model's ``kernel_id`` (-1: none, the tick runs on the numpy path)
+    model_id: int  # the velocity model's ``kernel_id``
 
 
 class WakeArrays(NamedTuple):
@@ -90,11 +87,10 @@ class RotorPoints(NamedTuple):
 def wake_constants(m: "FarmModel") -> WakeConstants:
     """Every constant the wake kernel needs."""
     sim, w = m.sim, m.sim.wake
-    kernel_id = m.wake_model.kernel_id
     return WakeConstants(
         sim.steps_per_wake_tick, sim.control_dt_s, sim.wake_dt_s, w.advection_factor, w.overlap_threshold_m_s,
-        m.diameter_m, w.wake_turbulence_gain, sim.inflow.sample_dt_s, gauss.constants(w), jensen.constants(w),
-        m.crespo, -1 if kernel_id is None else kernel_id,
+        m.diameter_m, w.wake_turbulence_gain, sim.inflow.sample_dt_s, model_constants(w), m.crespo,
+        m.wake_model.kernel_id,
     )
 
 
@@ -138,11 +134,10 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
     pairs along the direction at emission)."""
     k, control_dt, wake_dt, advection = wc.steps_per_wake_tick, wc.control_dt_s, wc.wake_dt_s, wc.advection_factor
     overlap_threshold, diameter, gain, sample_dt = wc.overlap_threshold_m_s, wc.diameter_m, wc.wake_turbulence_gain, wc.sample_dt_s
-    gc, jc, cr, model_id = wc.gauss, wc.jensen, wc.crespo, wc.model_id
+    mc, cr, model_id = wc.models, wc.crespo, wc.model_id
     hist, head, ctl, wake, stream, cross, time_s = s.hist, s.head, s.ctl, s.wake, s.stream_m, s.cross_m, s.time_s
     xy, speed, ti0, turning = inflow.turbine_xy_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
     dir_t, dir_d = inflow.direction_times_s, inflow.direction_deg
-    xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
     points, members, starts = rotor.points, rotor.members, rotor.starts
     length = hist.shape[1]
     ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
@@ -175,7 +170,7 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
         u_adv = advection * u
         ambient_ti = ti0[b]
         threshold = overlap_threshold / u
-        x0_min, growth = gauss.cutoff_terms(gc, ambient_ti, diameter)  # per farm, not per pair
+        terms = farm_cutoff_terms(model_id, mc, ambient_ti, diameter)  # per farm, not per pair
         ambient_factor = ambient_ti**cr.ti_initial
         arrival = time_s[b] + k * control_dt
         ux_now = uy_now = 0.0
@@ -197,11 +192,7 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
                     dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
                 if not dx > 1.0:  # i is not downstream of j
                     continue
-                if model_id == 0:
-                    cutoff = gauss.cutoff_from_terms(gc, dx, x0_min, growth, diameter)
-                else:
-                    cutoff = jensen.lateral_cutoff_m(jc, dx, ambient_ti, diameter)
-                if not np.abs(dy) < cutoff:
+                if not np.abs(dy) < pair_cutoff_m(model_id, mc, dx, ambient_ti, terms, diameter):
                     continue
                 lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
                 whole = int(np.floor(lag))
@@ -210,21 +201,15 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
                 prev = pos - 1 if pos > 0 else length - 1
                 ct_up = (1.0 - frac) * ct_hist[pos, b, j] + frac * ct_hist[prev, b, j]
                 ti_up = (1.0 - frac) * ti_hist[pos, b, j] + frac * ti_hist[prev, b, j]
-                if model_id == 0:
-                    amplitude, profile = gauss.pair_terms(gc, ct_up, ti_up, dx, diameter)
-                else:
-                    amplitude, profile = jensen.pair_terms(jc, ct_up, ti_up, dx, diameter)
+                amplitude, profile = pair_terms(model_id, mc, ct_up, ti_up, dx, diameter)
                 overlapped = 0
                 for cls in range(n_classes):  # one deficit per class of points at equal r^2
                     lateral = dy + cls_x[cls]
                     r2 = lateral * lateral + cls_z2[cls]
-                    if model_id == 0:
-                        deficit = gauss.point_deficit(amplitude, profile, r2)
-                    else:
-                        deficit = jensen.point_deficit(amplitude, profile, r2)
-                    if deficit > threshold:
+                    d = deficit(model_id, amplitude, profile, r2)
+                    if d > threshold:
                         overlapped += cls_size[cls]
-                    sumsq[cls] += deficit * deficit
+                    sumsq[cls] += d * d
                 ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
                 ti_max = np.maximum(ti_max, ti_add)
                 waked = True
@@ -241,27 +226,67 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
             f_next[b, i] = factor
             ti_next[b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
             w_sigma[b, i] = wake_turbulence_sigma_m_s(gain, u, ti_now[b, i], ambient_ti)
-        # the rotor wind at the next tick, and the ramp towards it (step_numpy.next_tick_wind)
-        n_xi = xi.shape[0]
-        n_fl = fluct.shape[2]
+        # the rotor wind at the next tick, and the ramp towards it
         for i in range(nt):
             tick = w_tick[b, i] + k * w_rate[b, i]
             w_tick[b, i] = tick
-            ambient = u
-            if n_fl > 0:
-                pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
-                whole = int(pos)
-                f = pos - whole
-                lane = fluct_lane[b, i] - b * fluct.shape[1]
-                ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
-            v = ambient * f_next[b, i]
-            if n_xi > 0:
-                pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
-                whole = int(pos)
-                f = pos - whole
-                lo = xi[whole, b, i]
-                v = v + w_sigma[b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
-            v = np.maximum(v, 1.0)
+            v = _rotor_wind_at(inflow, b, i, arrival, f_next[b, i], w_sigma[b, i], sample_dt)
+            w_rate[b, i] = (v - tick) * (1.0 / k)
+
+
+@njit(cache=True, inline="always")
+def _ambient_at(inflow, b, i, t, sample_dt):  # pragma: no cover - compiled
+    """The ambient speed (m/s) at rotor i of farm b at time ``t``: the mean plus the advected fluctuation
+    (linear between the series' samples, its lane read at the rotor's advection lead)."""
+    u = inflow.wind_speed_m_s[b]
+    fluct = inflow.fluct
+    n_fl = fluct.shape[2]
+    if n_fl == 0:
+        return u
+    pos = np.minimum(np.maximum((t + inflow.fluct_offset_s[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
+    whole = int(pos)
+    f = pos - whole
+    lane = inflow.fluct_lane[b, i] - b * fluct.shape[1]
+    return u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+
+
+@njit(cache=True, inline="always")
+def _rotor_wind_at(inflow, b, i, t, factor, sigma, sample_dt):  # pragma: no cover - compiled
+    """Rotor i of farm b's wind at time ``t``: ambient times the wake ``factor``, plus ``sigma`` times
+    its unit wake-turbulence series (linear between samples), at least 1 m/s."""
+    v = _ambient_at(inflow, b, i, t, sample_dt) * factor
+    xi = inflow.wake_xi
+    n_xi = xi.shape[0]
+    if n_xi > 0:
+        pos = np.minimum(t * (1.0 / sample_dt), n_xi - 1.000001)
+        whole = int(pos)
+        f = pos - whole
+        lo = xi[whole, b, i]
+        v = v + sigma * (lo + f * (xi[whole + 1, b, i] - lo))
+    return np.maximum(v, 1.0)
+
+
+@njit(cache=True)
+def reset_ambient(inflow, time_s, sample_dt, out):  # pragma: no cover - compiled
+    """The ambient speed at every rotor at ``time_s`` (B,) into ``out`` (B, N): what a reset settles in."""
+    inflow = WakeInflow(*inflow)
+    for b in range(out.shape[0]):
+        for i in range(out.shape[1]):
+            out[b, i] = _ambient_at(inflow, b, i, time_s[b], sample_dt)
+
+
+@njit(cache=True)
+def reset_tick_wind(inflow, wake, time_s, k, control_dt, sample_dt):  # pragma: no cover - compiled
+    """A reset's rotor wind now and the ramp towards the next tick's, into the ``wake`` block: the wind
+    at ``time_s`` with the factor ``wind_factor_prev``, then as a tick ramps (:func:`_wake_farms`)."""
+    inflow = WakeInflow(*inflow)
+    f_prev, f_next, w_tick, w_rate, w_sigma = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE], wake[_SIGMA]
+    for b in range(w_tick.shape[0]):
+        arrival = time_s[b] + k * control_dt
+        for i in range(w_tick.shape[1]):
+            tick = _rotor_wind_at(inflow, b, i, time_s[b], f_prev[b, i], w_sigma[b, i], sample_dt)
+            w_tick[b, i] = tick
+            v = _rotor_wind_at(inflow, b, i, arrival, f_next[b, i], w_sigma[b, i], sample_dt)
             w_rate[b, i] = (v - tick) * (1.0 / k)
 
 

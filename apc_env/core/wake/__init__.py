@@ -9,10 +9,11 @@ One model per file, chosen by :attr:`WakeParams.velocity_model` through :data:`W
 Every model has the same small protocol, generic over numpy arrays and numba scalars:
 ``constants(params)``, ``pair_terms(constants, ct, ti, dx, D) -> (amplitude, shape)``,
 ``point_deficit(amplitude, shape, r2)`` and ``lateral_cutoff_m(constants, dx, ti0, D)``.
-The compiled wake tick calls the model with its ``kernel_id``; a model without one
-(``kernel_id=None``) runs its wake tick on the numpy path under either backend, so a new
-model may start numpy-only and get its kernel branch later (one ``elif`` in
-:mod:`apc_env.core.wake_kernels`).
+The compiled wake tick reaches every model through the one dispatch here (:func:`farm_cutoff_terms`,
+:func:`pair_cutoff_m`, :func:`pair_terms`, :func:`deficit`: a branch per model on its ``kernel_id``, its
+position in :data:`MODELS`), with every model's constants in one :class:`ModelConstants`. So a new model
+is its own file plus its entry in :data:`MODELS`, :class:`ModelConstants` and the four branches here
+(and its coefficients in :class:`WakeParams`): :mod:`apc_env.core.wake_kernels` does not change.
 
 Shared by all models: Crespo-Hernandez added turbulence (:mod:`.turbulence`), sum-of-squares
 superposition on the rotor points (:mod:`.superposition`) and the pair geometry with its
@@ -26,10 +27,16 @@ from dataclasses import dataclass
 from typing import Any, Callable, NamedTuple
 
 import numpy as np
+from numba import njit
 
 from . import gauss, jensen
+from .gauss import GaussConstants
 from .geometry import rotor_points
+from .jensen import JensenConstants
 from .turbulence import added_turbulence
+
+MODELS = (gauss, jensen)
+"""The velocity-deficit models, one module each; a model's ``kernel_id`` is its position here."""
 
 
 class WakeModel(NamedTuple):
@@ -40,15 +47,60 @@ class WakeModel(NamedTuple):
     pair_terms: Callable
     point_deficit: Callable
     lateral_cutoff_m: Callable
-    kernel_id: int | None
+    kernel_id: int
 
 
 WAKE_MODELS: dict[str, WakeModel] = {
     m.__name__.rsplit(".", 1)[-1]: WakeModel(
         m.__name__.rsplit(".", 1)[-1], m.constants, m.pair_terms, m.point_deficit, m.lateral_cutoff_m, kid
     )
-    for m, kid in ((gauss, 0), (jensen, 1))
+    for kid, m in enumerate(MODELS)
 }
+
+
+class ModelConstants(NamedTuple):
+    """Every model's constants (one field per entry of :data:`MODELS`): what the compiled dispatch reads."""
+
+    gauss: GaussConstants
+    jensen: JensenConstants
+
+
+def model_constants(p: "WakeParams") -> ModelConstants:
+    """:class:`ModelConstants` of :class:`WakeParams`."""
+    return ModelConstants(*(m.constants(p) for m in MODELS))
+
+
+# ---------------------------------------------------------------------- the compiled dispatch
+@njit(cache=True, inline="always")
+def farm_cutoff_terms(model_id, mc, ambient_ti, diameter_m):  # pragma: no cover - compiled
+    """The per-farm part of a model's lateral cut-off, computed once per farm (gauss: x0_min and growth)."""
+    if model_id == 0:
+        return gauss.cutoff_terms(mc.gauss, ambient_ti, diameter_m)
+    return 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def pair_cutoff_m(model_id, mc, dx_m, ambient_ti, terms, diameter_m):  # pragma: no cover - compiled
+    """The model's ``lateral_cutoff_m`` of a pair at ``dx_m``, from the farm's :func:`farm_cutoff_terms`."""
+    if model_id == 0:
+        return gauss.cutoff_from_terms(mc.gauss, dx_m, terms[0], terms[1], diameter_m)
+    return jensen.lateral_cutoff_m(mc.jensen, dx_m, ambient_ti, diameter_m)
+
+
+@njit(cache=True, inline="always")
+def pair_terms(model_id, mc, ct, ti, dx_m, diameter_m):  # pragma: no cover - compiled
+    """The model's ``pair_terms``: (amplitude, shape) of one pair's deficit."""
+    if model_id == 0:
+        return gauss.pair_terms(mc.gauss, ct, ti, dx_m, diameter_m)
+    return jensen.pair_terms(mc.jensen, ct, ti, dx_m, diameter_m)
+
+
+@njit(cache=True, inline="always")
+def deficit(model_id, amplitude, shape, r2_m2):  # pragma: no cover - compiled
+    """The model's ``point_deficit``: the relative deficit of one pair at squared distance ``r2_m2``."""
+    if model_id == 0:
+        return gauss.point_deficit(amplitude, shape, r2_m2)
+    return jensen.point_deficit(amplitude, shape, r2_m2)
 
 
 @dataclass(frozen=True)
@@ -94,4 +146,5 @@ class WakeParams:
         return WAKE_MODELS[self.velocity_model]
 
 
-__all__ = ["WAKE_MODELS", "WakeModel", "WakeParams", "added_turbulence", "rotor_points"]
+__all__ = ["MODELS", "WAKE_MODELS", "ModelConstants", "WakeModel", "WakeParams", "added_turbulence", "deficit",
+           "farm_cutoff_terms", "model_constants", "pair_cutoff_m", "pair_terms", "rotor_points"]
