@@ -89,7 +89,6 @@ def shares_demand(exp_logits, shown, sources, clock, reference_now, farm_power_w
     pairwise order (:func:`farm_sum`).
     """
     k = unpack(params[0])
-    gain, dt_s, rated_w, blocked_w = k.gain, k.dt_s, k.rated_w, k.blocked_w
     sh, r, c = Shown(*shown), Reference(*ref), Clock(*clock)
     steps, signal_start_step, n_steps = c.steps, c.signal_start_step, c.n_steps
     n = exp_logits.shape[1]
@@ -103,56 +102,70 @@ def shares_demand(exp_logits, shown, sources, clock, reference_now, farm_power_w
         s = steps[b] + 1
         total = set_point_w(r, b, s if s < n_steps[b] else n_steps[b])
         if ccl:
-            all_blocked = True
-            for i in range(n):
-                if not (seen[1, i] > 0.5 or seen[2, i] >= blocked_w or not on[i]):
-                    all_blocked = False
-            step = gain * (reference_now[b] - farm_power_w[b]) * dt_s
-            if all_blocked and step > 0:
-                step = 0.0
-            u = u_p[b] + step if steps[b] >= signal_start_step[b] else u_p[b]
+            u = _ccl_step(k, seen, on, reference_now[b] - farm_power_w[b], u_p[b], steps[b] >= signal_start_step[b])
             u_next[b] = u
             total = total + n * u
         for i in range(n):
             w[i] = exp_logits[b, i] if on[i] else 0.0
             avail = seen[0, i]
             avail = avail if avail >= 0.0 else 0.0
-            avail = avail if avail <= rated_w else rated_w
+            avail = avail if avail <= k.rated_w else k.rated_w
             cap[i] = avail if on[i] else 0.0
             free[i] = w[i] > 0.0
             demand[i] = 0.0
-        remaining = total if total >= 0.0 else 0.0
-        for _ in range(n + 1):
-            for i in range(n):
-                work[i] = w[i] if free[i] else 0.0
-            weight_sum = farm_sum(work, n)
-            level = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
-            any_over = False
-            for i in range(n):
-                share[i] = w[i] * level
-                over[i] = free[i] and share[i] > cap[i]
-                any_over = any_over or over[i]
-            if not any_over:
-                break
-            for i in range(n):
-                work[i] = cap[i] if over[i] else 0.0
-            remaining = remaining - farm_sum(work, n)
-            for i in range(n):
-                if over[i]:
-                    demand[i] = cap[i]
-                    free[i] = False
-        any_free = False
+        _water_fill(w, cap, free, total if total >= 0.0 else 0.0, (share, demand, work, over))
         for i in range(n):
-            if free[i]:
-                demand[i] = share[i]
-                any_free = True
-        if not any_free and remaining > 0.0:  # every turbine capped: the rest by the weights
-            for i in range(n):
-                work[i] = w[i]
-            weight_sum = farm_sum(work, n)
-            per_weight = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
-            for i in range(n):
-                demand[i] = demand[i] + w[i] * per_weight
-        for i in range(n):
-            out[b, i] = demand[i] if demand[i] <= rated_w else rated_w
+            out[b, i] = demand[i] if demand[i] <= k.rated_w else k.rated_w
 
+
+@njit(cache=True, inline="always")
+def _ccl_step(k, seen, on, error_w, u_p, started):  # pragma: no cover
+    """The CCL integrator u_P of one farm after this step (:func:`~.allocation.ccl_update`): no raise while
+    every turbine is blocked (:func:`~.allocation.cannot_follow`), held before the signal starts."""
+    all_blocked = True
+    for i in range(on.size):
+        if not (seen[1, i] > 0.5 or seen[2, i] >= k.blocked_w or not on[i]):
+            all_blocked = False
+    step = k.gain * error_w * k.dt_s
+    if all_blocked and step > 0:
+        step = 0.0
+    return u_p + step if started else u_p
+
+
+@njit(cache=True, inline="always")
+def _water_fill(w, cap, free, remaining, scratch):  # pragma: no cover
+    """:func:`~.allocation.water_fill` of one farm: ``remaining`` (W) split by the weights ``w`` under the caps
+    ``cap``, into ``demand`` (``scratch``: share, demand, work, over; ``free`` is overwritten)."""
+    share, demand, work, over = scratch
+    n = w.size
+    for _ in range(n + 1):
+        for i in range(n):
+            work[i] = w[i] if free[i] else 0.0
+        weight_sum = farm_sum(work, n)
+        level = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
+        any_over = False
+        for i in range(n):
+            share[i] = w[i] * level
+            over[i] = free[i] and share[i] > cap[i]
+            any_over = any_over or over[i]
+        if not any_over:
+            break
+        for i in range(n):
+            work[i] = cap[i] if over[i] else 0.0
+        remaining = remaining - farm_sum(work, n)
+        for i in range(n):
+            if over[i]:
+                demand[i] = cap[i]
+                free[i] = False
+    any_free = False
+    for i in range(n):
+        if free[i]:
+            demand[i] = share[i]
+            any_free = True
+    if not any_free and remaining > 0.0:  # every turbine capped: the rest by the weights
+        for i in range(n):
+            work[i] = w[i]
+        weight_sum = farm_sum(work, n)
+        per_weight = remaining / (weight_sum if weight_sum > 0.0 else 1.0)
+        for i in range(n):
+            demand[i] = demand[i] + w[i] * per_weight

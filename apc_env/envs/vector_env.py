@@ -183,12 +183,7 @@ class WakedFarmVectorEnv(VectorEnv):
         mode_next = self.autoreset_mode == AutoresetMode.NEXT_STEP
         resetting = self._autoreset if mode_next and self._autoreset.any() else None
         if self.autoreset_mode == AutoresetMode.DISABLED and b.truncated.any():
-            check_action(actions, b.action_shape, "actions")  # a bad action is named first
-            ended = np.flatnonzero(b.truncated).tolist()
-            raise RuntimeError(
-                f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
-                "reset them first with reset(options={'reset_mask': mask})"
-            )
+            self._refuse_ended(actions)
         # the farms resetting are stepped with actions 0 and replaced below (all resetting: nothing steps)
         if not b.step(check_action_form(actions, b.action_shape, "actions"), skip=resetting):
             raise non_finite_error("actions")
@@ -205,18 +200,36 @@ class WakedFarmVectorEnv(VectorEnv):
         if mode_next:
             self._autoreset = truncated.copy()  # reset() writes into it; the user holds truncated
         elif self.autoreset_mode == AutoresetMode.SAME_STEP and truncated.any():
-            final_obs = np.full(self.num_envs, None, dtype=object)
-            for i in np.flatnonzero(truncated):
-                final_obs[i] = obs[i].copy()
-            final_info = _masked(info, truncated)
-            b.reset(self._rngs, None if truncated.all() else truncated)
-            new_obs = b.observation()
-            obs[truncated] = new_obs[truncated]
-            fresh = self._info(truncated)
-            info = _merge_rows(info, fresh, truncated)
-            info["final_obs"], info["_final_obs"] = final_obs, truncated.copy()
-            info["final_info"], info["_final_info"] = final_info, truncated.copy()
+            info = self._reset_same_step(obs, info, truncated)
         return obs, reward, terminated, truncated, info
+
+    def _reset_same_step(self, obs: np.ndarray, info: dict[str, Any], truncated: np.ndarray) -> dict[str, Any]:
+        """``SAME_STEP``: reset the sub-envs that have just ended, their reset observations written into ``obs``;
+        the step's info with their reset rows, and their final observations and infos."""
+        b = self._batch
+        final_obs = np.full(self.num_envs, None, dtype=object)
+        for i in np.flatnonzero(truncated):
+            final_obs[i] = obs[i].copy()
+        final_info = _masked(info, truncated)
+        b.reset(self._rngs, None if truncated.all() else truncated)
+        new_obs = b.observation()
+        obs[truncated] = new_obs[truncated]
+        fresh = self._info(truncated)
+        info = _merge_rows(info, fresh, truncated)
+        info["final_obs"], info["_final_obs"] = final_obs, truncated.copy()
+        info["final_info"], info["_final_info"] = final_info, truncated.copy()
+        return info
+
+    def _refuse_ended(self, actions: Any) -> None:
+        """The error of a step with ``autoreset_mode`` DISABLED while a sub-env has ended (a bad action is
+        named first)."""
+        b = self._batch
+        check_action(actions, b.action_shape, "actions")
+        ended = np.flatnonzero(b.truncated).tolist()
+        raise RuntimeError(
+            f"step(): sub-envs {ended} have ended and autoreset_mode is DISABLED; "
+            "reset them first with reset(options={'reset_mask': mask})"
+        )
 
     def render(self):
         """Frames of every sub-env (``rgb_array``), or None after showing sub-env 0 (``human``)."""
