@@ -138,6 +138,7 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
     hist, head, ctl, wake, stream, cross, time_s = s.hist, s.head, s.ctl, s.wake, s.stream_m, s.cross_m, s.time_s
     xy, speed, ti0, turning = inflow.turbine_xy_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
     dir_t, dir_d = inflow.direction_times_s, inflow.direction_deg
+    xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
     points, members, starts = rotor.points, rotor.members, rotor.starts
     length = hist.shape[1]
     ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
@@ -226,36 +227,53 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
             f_next[b, i] = factor
             ti_next[b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
             w_sigma[b, i] = wake_turbulence_sigma_m_s(gain, u, ti_now[b, i], ambient_ti)
-        # the rotor wind at the next tick, and the ramp towards it
+        # the rotor wind at the next tick, and the ramp towards it: _rotor_wind_at written out, as the
+        # inline call made the tick 7-16 % slower at 64 farms (measured side by side); the reset's
+        # compiled wind is numpy's to the bit and the tick's agrees with numpy (tests/test_kernels.py)
+        n_xi = xi.shape[0]
+        n_fl = fluct.shape[2]
         for i in range(nt):
             tick = w_tick[b, i] + k * w_rate[b, i]
             w_tick[b, i] = tick
-            v = _rotor_wind_at(inflow, b, i, arrival, f_next[b, i], w_sigma[b, i], sample_dt)
+            ambient = u
+            if n_fl > 0:
+                pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lane = fluct_lane[b, i] - b * fluct.shape[1]
+                ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+            v = ambient * f_next[b, i]
+            if n_xi > 0:
+                pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
+                whole = int(pos)
+                f = pos - whole
+                lo = xi[whole, b, i]
+                v = v + w_sigma[b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
+            v = np.maximum(v, 1.0)
             w_rate[b, i] = (v - tick) * (1.0 / k)
 
 
 @njit(cache=True, inline="always")
-def _ambient_at(inflow, b, i, t, sample_dt):  # pragma: no cover - compiled
-    """The ambient speed (m/s) at rotor i of farm b at time ``t``: the mean plus the advected fluctuation
-    (linear between the series' samples, its lane read at the rotor's advection lead)."""
-    u = inflow.wind_speed_m_s[b]
-    fluct = inflow.fluct
+def _ambient_at(fluct, fluct_lane, fluct_offset, b, i, t, u, sample_dt):  # pragma: no cover - compiled
+    """The ambient speed (m/s) at rotor i of farm b at time ``t``: the mean ``u`` plus the advected
+    fluctuation (linear between the series' samples, its lane read at the rotor's advection lead). The
+    arrays are :class:`WakeInflow`'s, taken out of it once by the caller, not in the rotor loop."""
     n_fl = fluct.shape[2]
-    if n_fl == 0:
-        return u
-    pos = np.minimum(np.maximum((t + inflow.fluct_offset_s[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
-    whole = int(pos)
-    f = pos - whole
-    lane = inflow.fluct_lane[b, i] - b * fluct.shape[1]
-    return u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+    ambient = u
+    if n_fl > 0:
+        pos = np.minimum(np.maximum((t + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
+        whole = int(pos)
+        f = pos - whole
+        lane = fluct_lane[b, i] - b * fluct.shape[1]
+        ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
+    return ambient
 
 
 @njit(cache=True, inline="always")
-def _rotor_wind_at(inflow, b, i, t, factor, sigma, sample_dt):  # pragma: no cover - compiled
-    """Rotor i of farm b's wind at time ``t``: ambient times the wake ``factor``, plus ``sigma`` times
-    its unit wake-turbulence series (linear between samples), at least 1 m/s."""
-    v = _ambient_at(inflow, b, i, t, sample_dt) * factor
-    xi = inflow.wake_xi
+def _rotor_wind_at(fluct, fluct_lane, fluct_offset, xi, b, i, t, factor, sigma, u, sample_dt):  # pragma: no cover
+    """Rotor i of farm b's wind at time ``t``: ambient (:func:`_ambient_at`) times the wake ``factor``, plus
+    ``sigma`` times its unit wake-turbulence series ``xi`` (linear between samples), at least 1 m/s."""
+    v = _ambient_at(fluct, fluct_lane, fluct_offset, b, i, t, u, sample_dt) * factor
     n_xi = xi.shape[0]
     if n_xi > 0:
         pos = np.minimum(t * (1.0 / sample_dt), n_xi - 1.000001)
@@ -270,9 +288,10 @@ def _rotor_wind_at(inflow, b, i, t, factor, sigma, sample_dt):  # pragma: no cov
 def reset_ambient(inflow, time_s, sample_dt, out):  # pragma: no cover - compiled
     """The ambient speed at every rotor at ``time_s`` (B,) into ``out`` (B, N): what a reset settles in."""
     inflow = WakeInflow(*inflow)
+    fluct, fluct_lane, fluct_offset, speed = inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s, inflow.wind_speed_m_s
     for b in range(out.shape[0]):
         for i in range(out.shape[1]):
-            out[b, i] = _ambient_at(inflow, b, i, time_s[b], sample_dt)
+            out[b, i] = _ambient_at(fluct, fluct_lane, fluct_offset, b, i, time_s[b], speed[b], sample_dt)
 
 
 @njit(cache=True)
@@ -280,13 +299,17 @@ def reset_tick_wind(inflow, wake, time_s, k, control_dt, sample_dt):  # pragma: 
     """A reset's rotor wind now and the ramp towards the next tick's, into the ``wake`` block: the wind
     at ``time_s`` with the factor ``wind_factor_prev``, then as a tick ramps (:func:`_wake_farms`)."""
     inflow = WakeInflow(*inflow)
+    xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
+    speed = inflow.wind_speed_m_s
     f_prev, f_next, w_tick, w_rate, w_sigma = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE], wake[_SIGMA]
     for b in range(w_tick.shape[0]):
         arrival = time_s[b] + k * control_dt
         for i in range(w_tick.shape[1]):
-            tick = _rotor_wind_at(inflow, b, i, time_s[b], f_prev[b, i], w_sigma[b, i], sample_dt)
+            tick = _rotor_wind_at(fluct, fluct_lane, fluct_offset, xi, b, i, time_s[b], f_prev[b, i], w_sigma[b, i],
+                                  speed[b], sample_dt)
             w_tick[b, i] = tick
-            v = _rotor_wind_at(inflow, b, i, arrival, f_next[b, i], w_sigma[b, i], sample_dt)
+            v = _rotor_wind_at(fluct, fluct_lane, fluct_offset, xi, b, i, arrival, f_next[b, i], w_sigma[b, i],
+                               speed[b], sample_dt)
             w_rate[b, i] = (v - tick) * (1.0 / k)
 
 
