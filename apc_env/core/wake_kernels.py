@@ -227,29 +227,12 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
             f_next[b, i] = factor
             ti_next[b, i] = np.sqrt(ambient_ti * ambient_ti + ti_max * ti_max)
             w_sigma[b, i] = wake_turbulence_sigma_m_s(gain, u, ti_now[b, i], ambient_ti)
-        # the rotor wind at the next tick, and the ramp towards it: _rotor_wind_at written out, as the
-        # inline call made the tick 7-16 % slower at 64 farms (measured side by side); the reset's
-        # compiled wind is numpy's to the bit and the tick's agrees with numpy (tests/test_kernels.py)
-        n_xi = xi.shape[0]
-        n_fl = fluct.shape[2]
+        # the rotor wind at the next tick, and the ramp towards it
         for i in range(nt):
             tick = w_tick[b, i] + k * w_rate[b, i]
             w_tick[b, i] = tick
-            ambient = u
-            if n_fl > 0:
-                pos = np.minimum(np.maximum((arrival + fluct_offset[b, i]) / sample_dt, 0.0), n_fl - 1.000001)
-                whole = int(pos)
-                f = pos - whole
-                lane = fluct_lane[b, i] - b * fluct.shape[1]
-                ambient = u + (1.0 - f) * fluct[b, lane, whole] + f * fluct[b, lane, whole + 1]
-            v = ambient * f_next[b, i]
-            if n_xi > 0:
-                pos = np.minimum(arrival * (1.0 / sample_dt), n_xi - 1.000001)
-                whole = int(pos)
-                f = pos - whole
-                lo = xi[whole, b, i]
-                v = v + w_sigma[b, i] * (lo + f * (xi[whole + 1, b, i] - lo))
-            v = np.maximum(v, 1.0)
+            v = _rotor_wind_at(fluct, fluct_lane, fluct_offset, xi, b, i, arrival, f_next[b, i], w_sigma[b, i], u,
+                               sample_dt)
             w_rate[b, i] = (v - tick) * (1.0 / k)
 
 
