@@ -252,53 +252,60 @@ def evaluate_policies_together(
 
     seeds = check_seeds(seeds)
     named = [policy_factory(p) for p in policies]
-    if not named:
-        raise ValueError("policies: at least one is needed")
     bases = [load_scenario(sc) if not isinstance(sc, Scenario) else sc for sc in scenarios]
-    if not bases:
-        raise ValueError("scenarios: at least one is needed")
+    if not named or not bases:
+        raise ValueError(f"{'policies' if not named else 'scenarios'}: at least one is needed")
     env_kwargs = _shared_env_kwargs(policies, env_kwargs)
     check_evaluation_memory(bases * len(named), len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     agents: list[Any] = []
-    bound = False
-    n = len(seeds)
-    per_policy = n * len(bases)
+    per_policy = len(seeds) * len(bases)
     # the env builds only the info it records, and refuses scenarios of other farm layouts or control steps
     env = WakedFarmVectorEnv(per_policy * len(named), scenario=[b for b in bases for _ in seeds] * len(named),
                              info_keys=keep, **env_kwargs)
     try:
-        lengths = {sc.n_steps for sc in env.base_scenarios}  # with env_kwargs' scenario overrides applied
-        if len(lengths) > 1:
-            raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; "
-                             "evaluate them apart")
-        n_steps = lengths.pop()
-        layout = env.obs_layout
-        agents = [factory(layout) for _, factory in named]
-        planners = [name for (name, _), agent in zip(named, agents) if callable(getattr(agent, "bind", None))]
-        if planners and len(agents) > 1:
-            raise ValueError(f"policies: {planners[0]} plans on the simulator and must be evaluated alone")
-        bound = bind_planner(agents[0], [env])
+        n_steps = _episode_length(env, bases)
+        agents = _build_agents(named, env.obs_layout)
+        bind_planner(agents[0], [env])
         rec, returns, truncated = _run_episodes(env, agents, seeds * len(bases) * len(named), keep, n_steps,
                                                 _steps(n_steps, progress, named, bases))
         if not np.all(truncated):
-            late = sorted({bases[(i % per_policy) // n].name for i in np.flatnonzero(~truncated)})
+            late = sorted({bases[(i % per_policy) // len(seeds)].name for i in np.flatnonzero(~truncated)})
             raise RuntimeError(f"episode of {', '.join(late)} did not end after {n_steps} steps")
         drawn = env.scenarios
         metas = [run_meta(base, env) for base in bases]
     finally:
-        if bound:
+        if agents and callable(getattr(agents[0], "bind", None)):
             agents[0].bind([])
         env.close()
-    out = []
-    for i, (name, _) in enumerate(named):
-        runs = []
-        for j, (base, meta) in enumerate(zip(bases, metas)):
-            rows = slice(i * per_policy + j * n, i * per_policy + (j + 1) * n)
-            runs.append(_results(name, base, seeds, {k: v[:, rows] for k, v in rec.items()}, returns[rows],
-                                 drawn[rows], meta, layout, record))
-        out.append(runs)
-    return out
+    return [[_results(name, base, seeds, *_rows(rec, returns, drawn, i * per_policy + j * len(seeds), len(seeds)),
+                      meta, env.obs_layout, record)
+             for j, (base, meta) in enumerate(zip(bases, metas))]
+            for i, (name, _) in enumerate(named)]
+
+
+def _episode_length(env: Any, bases: list[Scenario]) -> int:
+    """The control steps of the env's episodes (ValueError if its scenarios, with the env's overrides, differ)."""
+    lengths = {sc.n_steps for sc in env.base_scenarios}
+    if len(lengths) > 1:
+        raise ValueError(f"scenarios: {', '.join(b.name for b in bases)} differ in episode length; evaluate them apart")
+    return lengths.pop()
+
+
+def _build_agents(named: list[tuple[str, PolicyFactory]], layout: Any) -> list[Any]:
+    """Each factory's policy for ``layout``; ValueError if a planner (:func:`bind_planner`) is not alone."""
+    agents = [factory(layout) for _, factory in named]
+    planners = [name for (name, _), agent in zip(named, agents) if callable(getattr(agent, "bind", None))]
+    if planners and len(agents) > 1:
+        raise ValueError(f"policies: {planners[0]} plans on the simulator and must be evaluated alone")
+    return agents
+
+
+def _rows(rec: dict[str, np.ndarray], returns: np.ndarray, drawn: list[Scenario], start: int,
+          n: int) -> tuple[dict[str, np.ndarray], np.ndarray, list[Scenario]]:
+    """The recorded arrays, returns and drawn scenarios of the ``n`` farms from ``start``."""
+    rows = slice(start, start + n)
+    return {k: v[:, rows] for k, v in rec.items()}, returns[rows], drawn[rows]
 
 
 def _shared_env_kwargs(policies: Sequence[Any], env_kwargs: dict[str, Any] | None) -> dict[str, Any]:
