@@ -53,11 +53,13 @@ from .ppo_ma import eval_policy, make_policy  # the shared network acts for each
 
 FINAL_MODELS = ("last", "best_validation")
 """What a run's model/ holds at the end (Args.final_model)."""
+STEP_SCHEDULES = ("constant", "linear")
+"""How the step alpha changes over a run (Args.step_schedule)."""
 BEST_DIR = "best_model"
 """The model folder of the best evaluation so far in a run folder (final_model: best_validation)."""
 
-__all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "main", "make_policy",
-           "parameter_count"]
+__all__ = ["Args", "SharedNetwork", "Trainer", "build_network", "eval_policy", "iteration_draws", "main",
+           "make_policy", "parameter_count"]
 """The script protocol of agents.algos."""
 
 @dataclass
@@ -80,6 +82,11 @@ class Args(BaseArgs):
     the periodic evaluation with the highest validation score (the earliest of equal ones; kept in best_model/
     as it is found): random search steps as far near an optimum as away from it, so its validation score drifts
     after its peak, and the selection uses the validation scenarios only"""
+    step_schedule: str = "constant"
+    """constant | linear: the step of iteration k (k = 0 .. K - 1, K the run's iterations, total_timesteps over the
+    farm steps of one iteration) is step_size, or step_size (1 - k / K), decaying to step_size / K at the last (as
+    SB3's linear schedules on the progress remaining): the search settles where it is instead of stepping as far
+    near its best as away from it; optional in a file (constant, the earlier configs')"""
 
     def validate(self) -> None:
         super().validate()
@@ -93,6 +100,8 @@ class Args(BaseArgs):
         for key in ("step_size", "noise_std"):
             if getattr(self, key) <= 0:
                 raise ValueError(f"{key}: must be > 0, got {getattr(self, key)}")
+        if self.step_schedule not in STEP_SCHEDULES:
+            raise ValueError(f"step_schedule: expected one of {', '.join(STEP_SCHEDULES)}, got {self.step_schedule!r}")
         if self.final_model not in FINAL_MODELS:
             raise ValueError(f"final_model: expected one of {', '.join(FINAL_MODELS)}, got {self.final_model!r}")
 
@@ -234,6 +243,14 @@ class RunningStats:
         return ObsNormalizer(self.mean, self.var, args.clip_obs, NORM_EPSILON)
 
 
+def iteration_draws(rng: np.random.Generator, n_directions: int, n_params: int, per: int,
+                    n_scenarios: int) -> tuple[torch.Tensor, list[np.ndarray]]:
+    """An iteration's draws from the run's generator, in the order they are made: the directions (n_directions,
+    n_params), float64, then the ``per`` episode seeds of each training scenario (the same for every policy)."""
+    directions = torch.as_tensor(rng.standard_normal((n_directions, n_params)))
+    return directions, [rng.integers(0, EVAL_SEED_MIN, per) for _ in range(n_scenarios)]
+
+
 class Trainer:
     """The search's state and its iteration: one vector env per training scenario, the network, the
     statistics, the generator of directions and episode seeds (``seed`` of the config)."""
@@ -265,6 +282,7 @@ class Trainer:
         self.network = SharedNetwork(self.observation_space, args.net_arch)
         self.stats = RunningStats(size)
         self.rng = np.random.default_rng(args.seed)
+        self.run_iterations = max(1, args.total_timesteps // args.steps_per_iteration())
         self.num_timesteps = 0
         self.iterations = 0
 
@@ -308,11 +326,11 @@ class Trainer:
         """One ARS V2-t iteration; its summary (the mean raw return of the 2 N policies, the update's norm)."""
         args = self.args
         theta = self.network.flat().double()
-        directions = torch.as_tensor(self.rng.standard_normal((args.n_directions, theta.numel())))
+        directions, episode_seeds = iteration_draws(self.rng, args.n_directions, theta.numel(), self.per,
+                                                    len(self.venvs))
         both = torch.cat([theta + args.noise_std * directions, theta - args.noise_std * directions]).float()
         standardised, raw = [], []
-        for part in range(len(self.venvs)):
-            seeds = self.rng.integers(0, EVAL_SEED_MIN, self.per)
+        for part, seeds in enumerate(episode_seeds):
             r = self._episodes(part, both, seeds)
             raw.append(r.mean())
             standardised.append((r - r.mean(axis=0)) / (r.std(axis=0) + 1e-12))
@@ -320,12 +338,18 @@ class Trainer:
         plus, minus = score[: args.n_directions], score[args.n_directions :]
         top = np.argsort(-np.maximum(plus, minus), kind="stable")[: args.top_directions]
         sigma = np.concatenate([plus[top], minus[top]]).std() + 1e-12
-        step = args.step_size / (args.top_directions * sigma) * ((plus[top] - minus[top])[:, None]
+        step = self.step_size() / (args.top_directions * sigma) * ((plus[top] - minus[top])[:, None]
                                                                  * directions[top].numpy()).sum(axis=0)
         self.network.set_flat(torch.as_tensor(theta.numpy() + step, dtype=torch.float32))
         self.stats.merge()
         self.iterations += 1
         return {"return_mean": float(np.mean(raw)), "step_norm": float(np.linalg.norm(step))}
+
+    def step_size(self) -> float:
+        """The step alpha of the next iteration (:attr:`Args.step_schedule`)."""
+        if self.args.step_schedule == "constant":
+            return self.args.step_size
+        return self.args.step_size * max(1.0 - self.iterations / self.run_iterations, 1.0 / self.run_iterations)
 
     def normalizer(self):
         return self.stats.normalizer(self.args)

@@ -83,6 +83,46 @@ def prefix_tensors(name: str, tmp_path: Path) -> dict[str, np.ndarray]:
     return dict(sorted(load_file(model / "policy.safetensors").items()))
 
 
+ROLLOUT_PREFIXES = {"ars_residual_tfb": "ars_residual_tfb.yaml"}
+"""Shipped ARS configs whose first iteration is too long for CI (ars_residual_tfb: 3,328,000 farm steps on teq_tfb,
+62-116 s), checked on a smaller prefix instead (:func:`rollout_prefix`): name -> config in configs/agents."""
+
+
+def rollout_prefix(name: str) -> dict[str, np.ndarray]:
+    """The first rollouts of the shipped config ``name`` (:data:`ROLLOUT_PREFIXES`) from its seed: the network it
+    starts from, the episode seeds, and the returns of the first direction's two policies (theta + nu d_1,
+    theta - nu d_1) on iteration 1's episodes of each training scenario, with the features those episodes visited
+    (their sum and sum of squares, what the observation statistics are updated with). The directions and seeds are
+    the full config's draws (:func:`agents.ars.iteration_draws`: 32 directions, then the seeds); the rollouts run in
+    a trainer of the same config with one direction (2 of the 64 policies: 2 x 4 x 13,000 = 104,000 farm steps), the
+    config's 4 episodes per scenario, so that each policy's network runs on the same rows (4 farms x 9 turbines) as in
+    the full iteration: its returns there were equal to these to the bit (the first episode of each scenario,
+    captured in the committed config's first iteration)."""
+    import dataclasses
+
+    import torch
+
+    from agents.ars import Args, Trainer, iteration_draws
+    from agents.common import seed_everything
+    from agents.config import load_config
+
+    _, args = load_config(agents_config_dir() / ROLLOUT_PREFIXES[name], Args)
+    n_scenarios = len(args.scenarios())
+    seed_everything(args.seed, args.torch_threads, args.torch_deterministic)  # as agents.ars.main
+    trainer = Trainer(dataclasses.replace(args, n_directions=1, top_directions=1))
+    try:
+        theta = trainer.network.flat().double()
+        directions, seeds = iteration_draws(trainer.rng, args.n_directions, theta.numel(), trainer.per, n_scenarios)
+        both = torch.cat([theta + args.noise_std * directions[:1], theta - args.noise_std * directions[:1]]).float()
+        out = {"theta": theta.numpy(), "seeds": np.stack(seeds)}
+        for part, scenario_seeds in enumerate(seeds):
+            out[f"returns/{args.scenarios()[part]}"] = trainer._episodes(part, both, scenario_seeds)
+        out["feature_sum"], out["feature_sumsq"] = trainer.stats._sum.copy(), trainer.stats._sumsq.copy()
+    finally:
+        trainer.close()
+    return out
+
+
 SHIPPED_GOLDEN = Path(__file__).resolve().parent / "data" / "shipped_models_golden.npz"
 """Observations of ccl_tcl on test_ccl_agc (40 s, seed 0, every 20th step) and each shipped agent's action on
 them (the whole policy: features, normalisation, network, dispatch; one torch thread)."""
@@ -165,10 +205,12 @@ if __name__ == "__main__":  # python tests/_tiny.py prefix|shipped [NAME ...] | 
     torch.set_num_threads(1)
     command, names = (sys.argv[1], sys.argv[2:]) if len(sys.argv) > 1 else ("", [])
     if command == "prefix":
-        algos = names or list(PREFIX_STEPS)
+        algos = names or [*PREFIX_STEPS, *ROLLOUT_PREFIXES]
         with tempfile.TemporaryDirectory() as tmp:
-            golden = {f"{algo}/{k}": v for algo in algos for k, v in prefix_tensors(algo, Path(tmp)).items()}
-        np.savez(PREFIX_GOLDEN, **_merged(PREFIX_GOLDEN, golden, set(PREFIX_STEPS) - set(algos)))
+            golden = {f"{algo}/{k}": v for algo in algos
+                      for k, v in (rollout_prefix(algo) if algo in ROLLOUT_PREFIXES
+                                   else prefix_tensors(algo, Path(tmp))).items()}
+        np.savez(PREFIX_GOLDEN, **_merged(PREFIX_GOLDEN, golden, {*PREFIX_STEPS, *ROLLOUT_PREFIXES} - set(algos)))
         print(PREFIX_GOLDEN)
     elif command == "shipped":
         everything = shipped_actions()

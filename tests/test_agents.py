@@ -724,6 +724,29 @@ def test_retraining_a_shipped_config_reproduces_its_prefix(algo, tmp_path):
         np.testing.assert_allclose(now[key], value, rtol=0.0, atol=PREFIX_ATOL, err_msg=key)
 
 
+def test_retraining_ars_residual_tfb_reproduces_its_first_rollouts():
+    """configs/agents/ars_residual_tfb.yaml from its seed, the first rollouts of iteration 1 (its whole first iteration,
+    3,328,000 farm steps on teq_tfb, is too long for CI): the starting network (torch's draw of the hidden layer), the
+    episode seeds drawn after the 32 directions, the returns of theta + nu d_1 and theta - nu d_1 on the first episode
+    of each training scenario (the features, the normalisation, the network, the zero-sum residual on teq_tfb with
+    teq_tfb told the demands applied, and the env, whole episodes of 3,000, 3,000 and 7,000 steps) and the features
+    they visited, as recorded by ``python tests/_tiny.py prefix ars_residual_tfb``. The values are those of the full
+    iteration: the same policies' returns inside the committed config's first iteration (64 policies x 4 episodes per
+    scenario in one batch) were equal to the bit, and that iteration's network reproduced the shipped seed-1 run's
+    evaluation after it (models/README.md). What this does not run is the update along the best 8 directions."""
+    from _tiny import PREFIX_ATOL, PREFIX_GOLDEN, rollout_prefix
+
+    name = "ars_residual_tfb"
+    with np.load(PREFIX_GOLDEN, allow_pickle=False) as data:
+        golden = {k.split("/", 1)[1]: data[k] for k in data.files if k.startswith(name + "/")}
+    now = rollout_prefix(name)
+    assert sorted(now) == sorted(golden)
+    np.testing.assert_array_equal(now.pop("seeds"), golden.pop("seeds"))
+    np.testing.assert_allclose(now.pop("theta"), golden.pop("theta"), rtol=0.0, atol=PREFIX_ATOL)
+    for key, value in golden.items():  # float64 sums over whole episodes: torch's rounding across CPUs, relative
+        np.testing.assert_allclose(now[key], value, rtol=1e-7, atol=0.0, err_msg=key)
+
+
 MODELS = Path(__file__).resolve().parent.parent / "models"
 SHIPPED_CONFIGS = ["ppo_residual_teq_ccl", "ppo_ma_residual_teq_ccl", "ars_residual_teq_ccl_ff", "ars_residual_teq_tfb",
                    "ars_shares_ccl"]
@@ -879,6 +902,33 @@ def test_ars_update_climbs_a_known_return(tmp_path, monkeypatch):
     assert distance[-1] < 0.5 * distance[0]
     _, shifted = search(1000.0)
     torch.testing.assert_close(shifted, theta, rtol=0, atol=1e-6)
+
+
+def test_ars_linear_step_schedule_decays_over_the_run(tmp_path, monkeypatch):
+    """step_schedule linear: iteration k of K steps step_size (1 - k / K), so the update's norm shrinks as the step
+    does (the same returns every iteration); constant is the earlier configs' (the key is optional) and an unknown
+    schedule is refused by name."""
+    import dataclasses
+
+    import agents.ars as ars
+    from agents.config import load_config
+
+    _, args = load_config(_tiny("ars", tmp_path, total_timesteps=4 * 2400, net_arch=[], step_size=0.02,
+                                step_schedule="linear"), ars.Args)
+    trainer = ars.Trainer(args)
+    assert trainer.run_iterations == 4
+    monkeypatch.setattr(trainer, "_episodes", lambda part, theta, seeds: -((theta - 0.1) ** 2).sum(dim=1).double().numpy()
+                        [:, None] + np.zeros(len(seeds))[None])
+    steps, norms = [], []
+    for _ in range(4):
+        steps.append(trainer.step_size())
+        norms.append(trainer.iterate()["step_norm"])
+    np.testing.assert_allclose(steps, [0.02, 0.015, 0.01, 0.005])
+    assert norms[0] > norms[1] > norms[2] > norms[3] > 0
+    _, constant = load_config(_tiny("ars", tmp_path, name="constant"), ars.Args)
+    assert constant.step_schedule == "constant"
+    with pytest.raises(ValueError, match="step_schedule"):
+        dataclasses.replace(constant, step_schedule="cosine").validate()
 
 
 def test_a_loaded_agent_acts_on_one_torch_thread_and_gives_the_callers_count_back():
