@@ -259,6 +259,7 @@ def evaluate_policies_together(
     check_evaluation_memory(bases * len(named), len(seeds), record=record, sim=env_kwargs.get("sim"))  # before allocating
     keep = RECORDED_KEYS if record else METRIC_INPUT_KEYS
     agents: list[Any] = []
+    bound = False
     per_policy = len(seeds) * len(bases)
     # the env builds only the info it records, and refuses scenarios of other farm layouts or control steps
     env = WakedFarmVectorEnv(per_policy * len(named), scenario=[b for b in bases for _ in seeds] * len(named),
@@ -266,7 +267,7 @@ def evaluate_policies_together(
     try:
         n_steps = _episode_length(env, bases)
         agents = _build_agents(named, env.obs_layout)
-        bind_planner(agents[0], [env])
+        bound = bind_planner(agents[0], [env])
         rec, returns, truncated = _run_episodes(env, agents, seeds * len(bases) * len(named), keep, n_steps,
                                                 _steps(n_steps, progress, named, bases))
         if not np.all(truncated):
@@ -275,7 +276,7 @@ def evaluate_policies_together(
         drawn = env.scenarios
         metas = [run_meta(base, env) for base in bases]
     finally:
-        if agents and callable(getattr(agents[0], "bind", None)):
+        if bound:
             agents[0].bind([])
         env.close()
     return [[_results(name, base, seeds, *_rows(rec, returns, drawn, i * per_policy + j * len(seeds), len(seeds)),
@@ -295,7 +296,7 @@ def _episode_length(env: Any, bases: list[Scenario]) -> int:
 def _build_agents(named: list[tuple[str, PolicyFactory]], layout: Any) -> list[Any]:
     """Each factory's policy for ``layout``; ValueError if a planner (:func:`bind_planner`) is not alone."""
     agents = [factory(layout) for _, factory in named]
-    planners = [name for (name, _), agent in zip(named, agents) if callable(getattr(agent, "bind", None))]
+    planners = [name for (name, _), agent in zip(named, agents) if plans(agent)]
     if planners and len(agents) > 1:
         raise ValueError(f"policies: {planners[0]} plans on the simulator and must be evaluated alone")
     return agents
@@ -342,15 +343,12 @@ def _run_episodes(env: Any, agents: list[Any], seeds: list[int], keep: tuple[str
     start = np.ones(env.num_envs, dtype=bool)
     truncated = np.zeros(env.num_envs, dtype=bool)
     for k in steps:
-        if len(agents) == 1:
-            action, states[0] = agents[0].predict(obs, state=states[0], episode_start=start, deterministic=True)
-        else:
-            parts = []
-            for i, agent in enumerate(agents):
-                part, states[i] = agent.predict(obs[rows[i]], state=states[i], episode_start=start[rows[i]],
-                                                deterministic=True)
-                parts.append(part)
-            action = np.concatenate(parts)
+        parts = []
+        for i, agent in enumerate(agents):
+            part, states[i] = agent.predict(obs[rows[i]], state=states[i], episode_start=start[rows[i]],
+                                            deterministic=True)
+            parts.append(part)
+        action = np.concatenate(parts)
         start[:] = False
         obs, reward, _, truncated, info = env.step(action)
         returns += reward
@@ -368,11 +366,15 @@ def bind_planner(agent: Any, envs: list[Any]) -> bool:
     ``search``). ``agent.bind([])`` at the end releases them. Every other policy is untouched
     (returns False): it only ever sees observations.
     """
-    bind = getattr(agent, "bind", None)
-    if not callable(bind):
+    if not plans(agent):
         return False
-    bind(list(envs))
+    agent.bind(list(envs))
     return True
+
+
+def plans(policy: Any) -> bool:
+    """Whether a policy (or its class) plans on the simulator: it has the ``bind`` hook of :func:`bind_planner`."""
+    return callable(getattr(policy, "bind", None))
 
 
 def _record_buffers(info: dict[str, Any], keep: tuple[str, ...], n_steps: int) -> dict[str, np.ndarray]:

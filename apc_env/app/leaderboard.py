@@ -57,7 +57,7 @@ from typing import Any
 
 from .. import __version__
 from ..registration import ENV_IDS
-from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, evaluation_nbytes, scenario_hash
+from ..evaluation import ENV_ID, META_KEYS, check_evaluation_memory, check_seeds, evaluation_nbytes, plans, scenario_hash
 from ..metrics import METRIC_KEYS
 from ..safeio import UnsafeFileError, excerpt, read_regular, write_atomic
 from ..scenario import SUITE_ID, Scenario, list_scenarios, load_scenario
@@ -185,19 +185,21 @@ def group_jobs(pairs: Sequence[tuple[str, str | Scenario]], seeds: int = len(DEF
     A planner (a baseline with the ``bind`` hook, :func:`apc_env.evaluation.bind_planner`: the
     privileged ``search``) runs alone, one scenario per job: its random candidates are drawn for the
     batch as a whole, so its runs are those of the scenario alone only in a batch of that scenario."""
+    planner = {p: _plans(p) for p in dict.fromkeys(p for p, _ in pairs)}  # each spec parsed once
+    env_of = {p: repr(parse_spec(p).env_kwargs) for p in planner}  # policies of equal keywords share an env
     by_policy: dict[tuple, list[str | Scenario]] = {}
     loaded: dict[int, Scenario] = {}
     for policy, scenario in pairs:
         sc = scenario if isinstance(scenario, Scenario) else load_scenario(scenario)
         loaded[id(scenario)] = sc
-        key = (policy, *batch_key(sc)) + ((sc.name,) if _plans(policy) else ())
+        key = (policy, *batch_key(sc)) + ((sc.name,) if planner[policy] else ())
         by_policy.setdefault(key, []).append(scenario)
     shared: dict[tuple, tuple[list[str | Scenario], list[str]]] = {}
     for key, group in by_policy.items():
         policy = key[0]
         names = tuple(loaded[id(sc)].name for sc in group)
-        alone = (policy,) if _plans(policy) else ()
-        shared.setdefault((repr(_env_kwargs(policy)), *key[1:], names, *alone), (group, []))[1].append(policy)
+        alone = (policy,) if planner[policy] else ()
+        shared.setdefault((env_of[policy], *key[1:], names, *alone), (group, []))[1].append(policy)
     jobs: list[Job] = []
     cost: list[float] = []
     for group, policies in shared.values():
@@ -219,12 +221,6 @@ def _even_chunks(items: Sequence[str], n: int) -> list[list[str]]:
     return [list(items[a:b]) for a, b in zip(bounds[:-1], bounds[1:])]
 
 
-def _env_kwargs(policy: str) -> dict[str, Any]:
-    """The env keywords a policy spec needs (:attr:`apc_env.app.specs.PolicySpec.env_kwargs`): policies of the
-    same keywords can share one env."""
-    return parse_spec(policy).env_kwargs
-
-
 def _plans(policy: str) -> bool:
     """Whether the policy spec names a baseline that plans on the simulator (has the ``bind`` hook)."""
     name = parse_spec(policy).baseline
@@ -232,7 +228,7 @@ def _plans(policy: str) -> bool:
         return False
     from baselines import BASELINES
 
-    return callable(getattr(BASELINES[name], "bind", None))
+    return plans(BASELINES[name])
 
 
 def _ignore_sigint() -> None:
@@ -360,9 +356,7 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
 
         run_jobs(jobs, seeds, on_done, address=ray, num_cpus=workers, seeds_per_task=seeds_per_task)
         return
-    phases = list(phases or [lambda policy: True])
-    stages = [group_jobs([job for job in jobs if test(job[0]) and not any(t(job[0]) for t in phases[:i])],
-                         len(seeds)) for i, test in enumerate(phases)]
+    stages = _stages(jobs, phases or [lambda policy: True], len(seeds))
     for i, stage in enumerate(stages):
         if pool is None:
             for p, group in stage:
@@ -373,6 +367,19 @@ def _run_jobs(jobs: Sequence[tuple[str, str | Scenario]], seeds: tuple[int, ...]
                 on_done(fut.result())
         if on_phase is not None:
             on_phase(i)
+
+
+def _stages(jobs: Sequence[tuple[str, str | Scenario]], phases: Sequence[Callable[[str], bool]],
+            n_seeds: int) -> list[list[Job]]:
+    """The pairs of each phase (the first test a pair's policy passes), each phase as :func:`group_jobs`."""
+    return [group_jobs([job for job in jobs if test(job[0]) and not any(t(job[0]) for t in phases[:i])], n_seeds)
+            for i, test in enumerate(phases)]
+
+
+PHASES: dict[str, Callable[[str], bool]] = {"baselines": lambda p: parse_spec(p).baseline is not None,
+                                            "agents": lambda p: True}
+"""The leaderboard's phases, in order, each a test on a policy spec: the baselines' jobs, then the agents' (the
+rest); ``manifest.json`` times each."""
 
 
 def _check_inputs(
@@ -609,7 +616,7 @@ def run_leaderboard(
             pending.append((p, sc))
         else:
             runs.extend(done)
-    grouped = group_jobs(pending, len(seeds))
+    grouped = [job for stage in _stages(pending, list(PHASES.values()), len(seeds)) for job in stage]  # the jobs _run_jobs runs
     if ray is None:  # each job's batch: its policies on every scenario of a group with all its seeds, in one worker
         for group_policies, group in grouped:
             check_evaluation_memory(list(group) * len(group_policies), len(seeds))
@@ -632,7 +639,7 @@ def run_leaderboard(
             runs.extend(rows)
         bar.update(len(rows) // len(seeds))
 
-    phase_names = ("baselines", "agents")
+    phase_names = list(PHASES)
     phases_s: dict[str, float] = {"plan": round(time.perf_counter() - t0, 2)}
     clock = [time.perf_counter()]
 
@@ -644,7 +651,7 @@ def run_leaderboard(
     try:
         with _worker_pool(workers if ray is None else 1, len(grouped)) as pool:
             _run_jobs(pending, seeds, on_done, pool, ray, seeds_per_task,
-                      phases=[lambda p: parse_spec(p).baseline is not None, lambda p: True], on_phase=on_phase,
+                      phases=list(PHASES.values()), on_phase=on_phase,
                       workers=workers)
             if ray is not None:
                 phases_s["jobs (ray)"] = round(time.perf_counter() - clock[0], 2)
