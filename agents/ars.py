@@ -179,7 +179,7 @@ class SharedNetwork(nn.Module):
         """:meth:`forward_many` with the network's own parameters, bitwise. Their layer views are built again only
         when a parameter changed (its storage or torch's in-place version counter, which ``set_flat`` and
         ``load_state_dict`` move): an evaluation calls this at every control step."""
-        key = tuple((p.data_ptr(), p._version) for p in self.parameters())
+        key = tuple((p.data_ptr(), p._version) for layer in self.layers for p in (layer.weight, layer.bias))
         cached = getattr(self, "_own_views", None)
         if cached is None or cached[0] != key:
             cached = (key, self._layer_views(self.flat()[None]))

@@ -29,7 +29,7 @@ arithmetic on a batch, its frames carried in ``predict``'s state) when acting.
 from __future__ import annotations
 
 import functools
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from gymnasium import spaces
@@ -64,12 +64,11 @@ def n_farm_diffs(layout: ObservationLayout) -> int:
 
 
 def global_tracking_features(obs: np.ndarray, layout: ObservationLayout) -> np.ndarray:
-    """(B, N + n_farm_diffs) tracking features of single-agent observations (B, D)."""
+    """(B, N + n_farm_diffs) tracking features of single-agent observations (B, D): each turbine's demand minus
+    its power, then the farm differences (:func:`_farm_pairs`), as one gather and one subtraction."""
     o = np.asarray(obs, dtype=np.float32)
-    s = layout.slices
-    own = o[:, s["power_demand_w"]] - o[:, s["power_w"]]
-    farm = [o[:, s[a] : s[a] + 1] - o[:, s[b] : s[b] + 1] for a, b in _farm_pairs(layout)]
-    return np.concatenate([own, *farm], axis=1)
+    minuend, subtrahend = _indices(layout).global_tracking
+    return o[:, minuend] - o[:, subtrahend]
 
 
 def local_index(layout: ObservationLayout) -> dict[str, int]:
@@ -83,6 +82,34 @@ def _local_index(turbine_keys: tuple[str, ...], farm_keys: tuple[str, ...]) -> t
     return tuple((key, i) for i, key in enumerate(turbine_keys + farm_keys))
 
 
+class _Indices(NamedTuple):
+    """The columns the features of a layout read, built once per layout shape (every step of a policy reads them)."""
+
+    global_tracking: tuple[np.ndarray, np.ndarray]  # (minuend, subtrahend) columns of a single-agent observation
+    local_tracking: tuple[np.ndarray, np.ndarray]  # the same in a local observation
+    relative: np.ndarray  # (N, len(RELATIVE_KEYS)) columns of each turbine's RELATIVE_KEYS
+
+
+def _indices(layout: ObservationLayout) -> _Indices:
+    """:class:`_Indices` of ``layout`` (its columns depend on its turbine count, version and privilege only)."""
+    return _indices_of(layout.n_turbines, layout.version, layout.privileged)
+
+
+@functools.lru_cache(maxsize=64)
+def _indices_of(n_turbines: int, version: int, privileged: bool) -> _Indices:
+    layout = ObservationLayout(n_turbines, version=version, privileged=privileged)
+    s, ix, pairs = layout.slices, local_index(layout), _farm_pairs(layout)
+    turbine_cols = lambda key: np.arange(s[key].start, s[key].stop)  # noqa: E731
+    global_tracking = (np.concatenate([turbine_cols("power_demand_w"), [s[a] for a, _ in pairs]]),
+                       np.concatenate([turbine_cols("power_w"), [s[b] for _, b in pairs]]))
+    local_tracking = (np.array([ix["power_demand_w"], *(ix[a] for a, _ in pairs)]),
+                      np.array([ix["power_w"], *(ix[b] for _, b in pairs)]))
+    relative = np.stack([turbine_cols(k) for k in RELATIVE_KEYS], axis=-1)
+    for a in (*global_tracking, *local_tracking, relative):
+        a.flags.writeable = False
+    return _Indices(global_tracking, local_tracking, relative)
+
+
 def local_size(layout: ObservationLayout) -> int:
     """Size of a local observation: K + F + 2 (18 in v0, 20 in v1)."""
     return len(layout.turbine_features) + len(layout.farm_features) + N_POSITION
@@ -91,10 +118,8 @@ def local_size(layout: ObservationLayout) -> int:
 def local_tracking_features(local: np.ndarray, layout: ObservationLayout) -> np.ndarray:
     """(..., 1 + n_farm_diffs) tracking features of local observations (..., K + F + 2)."""
     o = np.asarray(local, dtype=np.float32)
-    ix = local_index(layout)
-    own = o[..., ix["power_demand_w"], None] - o[..., ix["power_w"], None]
-    farm = [o[..., ix[a], None] - o[..., ix[b], None] for a, b in _farm_pairs(layout)]
-    return np.concatenate([own, *farm], axis=-1)
+    minuend, subtrahend = _indices(layout).local_tracking
+    return o[..., minuend] - o[..., subtrahend]
 
 
 def relative_features(obs: np.ndarray, layout: ObservationLayout) -> np.ndarray:
@@ -102,7 +127,7 @@ def relative_features(obs: np.ndarray, layout: ObservationLayout) -> np.ndarray:
     single-agent observations (B, D): what a policy of one turbine needs to see where it stands in the
     farm (above or below the mean thrust a balanced farm equalises), which its local observation lacks."""
     o = np.asarray(obs, dtype=np.float32)
-    values = np.stack([o[:, layout.slices[k]] for k in RELATIVE_KEYS], axis=-1)
+    values = o[:, _indices(layout).relative]  # (B, N, len(RELATIVE_KEYS)), laid out as np.stack(axis=-1) lays it
     return values - values.mean(axis=1, keepdims=True)
 
 

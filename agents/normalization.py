@@ -135,6 +135,7 @@ class ObsNormalizer:
         self.var = np.array(var, dtype=np.float64)
         self.clip = float(clip)
         self.epsilon = float(epsilon)
+        self._std = np.sqrt(self.var + self.epsilon)  # the divisor, once (a snapshot never changes)
 
     @classmethod
     def from_file(cls, path: str | Path, args: Any = None,
@@ -158,5 +159,5 @@ class ObsNormalizer:
         return int(self.mean.shape[-1])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        z = np.clip((obs - self.mean) / np.sqrt(self.var + self.epsilon), -self.clip, self.clip)
+        z = np.minimum(np.maximum((obs - self.mean) / self._std, -self.clip), self.clip)  # np.clip's values
         return z.astype(np.float32)

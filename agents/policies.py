@@ -46,6 +46,7 @@ class MeanAction:
         self.low = policy.action_space.low
         self.high = policy.action_space.high
         self.shape = policy.action_space.shape
+        self.layers = _plain_layers(policy)
 
     @classmethod
     def applies(cls, model: Any) -> bool:
@@ -65,9 +66,37 @@ class MeanAction:
         p = self.policy
         with torch.no_grad():
             # a copy, as SB3's obs_to_tensor makes: a fresh allocation, so the kernels see the same alignment
-            features = p.pi_features_extractor(torch.as_tensor(np.array(x), device=p.device).float())
-            mean = p.action_net(p.mlp_extractor.forward_actor(features))
+            x = torch.as_tensor(np.array(x), device=p.device).float()
+            if self.layers is None:
+                mean = p.action_net(p.mlp_extractor.forward_actor(p.pi_features_extractor(x)))
+            else:  # the modules' own functions on their own tensors, without nn.Module's per-call dispatch
+                mean = x.flatten(1)
+                for fn, weight, bias in self.layers:
+                    mean = fn(mean) if weight is None else fn(mean, weight, bias)
         return np.clip(mean.cpu().numpy().reshape((-1, *self.shape)), self.low, self.high)
+
+
+def _plain_layers(policy: Any) -> tuple[tuple[Any, Any, Any], ...] | None:
+    """The actor of an SB3 ``MlpPolicy`` (flatten, ``mlp_extractor.policy_net``, ``action_net``) as steps
+    ``(function, weight, bias)``, the functions the modules' ``forward`` calls (``F.linear`` on the module's own
+    tensors, ``torch.tanh``, ``torch.relu``), when it is made of ``nn.Flatten``, ``nn.Linear``, ``nn.Tanh`` and
+    ``nn.ReLU`` only; None otherwise (the modules are called)."""
+    import torch
+    from torch import nn
+
+    flatten = getattr(policy.pi_features_extractor, "flatten", None)
+    if type(flatten) is not nn.Flatten or (flatten.start_dim, flatten.end_dim) != (1, -1):
+        return None
+    activations = {nn.Tanh: torch.tanh, nn.ReLU: torch.relu}
+    steps = []
+    for m in (*policy.mlp_extractor.policy_net, policy.action_net):
+        if type(m) is nn.Linear:
+            steps.append((nn.functional.linear, m.weight, m.bias))
+        elif type(m) in activations:
+            steps.append((activations[type(m)], None, None))
+        else:
+            return None
+    return tuple(steps)
 
 
 @contextmanager

@@ -238,6 +238,8 @@ class ObservationLayout:
         scale = [np.full(n, self._scales[f.key]) for f in self.turbine_features]
         self._scale_vector = np.concatenate(scale + [[self._scales[f.key] for f in self.farm_features]])
         """(D,) factors from the observation back to SI values (``decode``)."""
+        self._decode_plan = tuple((key, s, key in self._boolean) for key, s in self.slices.items())
+        """``decode``'s (key, slice or index, boolean) of every feature, in the layout's order."""
 
     def _scale(self, f: Feature) -> float:
         if f.scale == "rated":
@@ -298,11 +300,8 @@ class ObservationLayout:
         if o.shape[-1:] != (self.size,):
             raise ValueError(f"obs: expected a last axis of {self.size}, got shape {o.shape}")
         si = o * self._scale_vector  # float64: one pass for every feature (a boolean's scale is 1)
-        out: dict[str, np.ndarray] = {}
-        for key, s in self.slices.items():
-            v = si[..., s]
-            out[key] = v > 0.5 if key in self._boolean else v
-        return out
+        flags = si > 0.5  # one comparison for the boolean features, read as views
+        return {key: (flags if boolean else si)[..., s] for key, s, boolean in self._decode_plan}
 
     def __repr__(self) -> str:
         extra = ", privileged=True" if self.privileged else ""
