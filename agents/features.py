@@ -99,12 +99,12 @@ def _indices(layout: ObservationLayout) -> _Indices:
 def _indices_of(n_turbines: int, version: int, privileged: bool) -> _Indices:
     layout = ObservationLayout(n_turbines, version=version, privileged=privileged)
     s, ix, pairs = layout.slices, local_index(layout), _farm_pairs(layout)
-    turbine_cols = lambda key: np.arange(s[key].start, s[key].stop)  # noqa: E731
-    global_tracking = (np.concatenate([turbine_cols("power_demand_w"), [s[a] for a, _ in pairs]]),
-                       np.concatenate([turbine_cols("power_w"), [s[b] for _, b in pairs]]))
+    cols = {key: np.arange(s[key].start, s[key].stop) for key in ("power_demand_w", "power_w", *RELATIVE_KEYS)}
+    global_tracking = (np.concatenate([cols["power_demand_w"], [s[a] for a, _ in pairs]]),
+                       np.concatenate([cols["power_w"], [s[b] for _, b in pairs]]))
     local_tracking = (np.array([ix["power_demand_w"], *(ix[a] for a, _ in pairs)]),
                       np.array([ix["power_w"], *(ix[b] for _, b in pairs)]))
-    relative = np.stack([turbine_cols(k) for k in RELATIVE_KEYS], axis=-1)
+    relative = np.stack([cols[k] for k in RELATIVE_KEYS], axis=-1)
     for a in (*global_tracking, *local_tracking, relative):
         a.flags.writeable = False
     return _Indices(global_tracking, local_tracking, relative)
