@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import dataclasses
 import re
 import tomllib
 from pathlib import Path
@@ -34,7 +35,7 @@ TEST_SET = [
     "test_field_hornsrev",
 ]
 VALIDATION = ["val_easy", "val_ccl_saturates", "val_tcl_saturates", "val_field"]
-SHIPPED = sorted([*PAPER, "train_3x3", "train_3x3_short", "train_waked", "train_field", *TEST_SET, *VALIDATION])
+SHIPPED = sorted([*PAPER, "train_3x3", "train_3x3_short", "train_waked", "train_field", "train_waked_laminar", *TEST_SET, *VALIDATION])
 
 
 def _paper_dict() -> dict[str, Any]:
@@ -418,7 +419,7 @@ def test_draw_leaves_the_global_rng_alone() -> None:
     np.testing.assert_array_equal(np.random.get_state()[1], before)
 
 
-@pytest.mark.parametrize("name", ["train_3x3", "train_3x3_short", "train_waked"])
+@pytest.mark.parametrize("name", ["train_3x3", "train_3x3_short", "train_waked", "train_waked_laminar"])
 def test_draws_stay_inside_the_ranges(name: str) -> None:
     s = load_scenario(name)
     r = s.randomize
@@ -461,6 +462,11 @@ def test_training_ranges_match_the_design() -> None:
     assert waked.randomize.wind_speed_m_s == (11.6, 13.2) and waked.randomize.wind_direction_deg == (266.0, 274.0)
     assert waked.randomize.turbulence_intensity == short.randomize.turbulence_intensity
     assert waked.randomize.signal == short.randomize.signal and waked.episode_s == short.episode_s
+    laminar = load_scenario("train_waked_laminar")  # train_waked with its inflow fluctuations narrowed to 0-2 %
+    assert laminar.randomize.fluctuation_intensity == (0.0, 0.02)
+    assert dataclasses.replace(laminar.randomize, fluctuation_intensity=waked.randomize.fluctuation_intensity) \
+        == waked.randomize
+    assert (laminar.episode_s, laminar.reference, laminar.wind) == (waked.episode_s, waked.reference, waked.wind)
 
 
 # --------------------------------------------------------------------------- packaging
