@@ -7,12 +7,12 @@
 # down and val_field up. At its seed-1 kept network, the next update (the run's own directions and episodes) raises
 # the return on 16 fresh train_waked episodes with inflow fluctuations of 3-5 % (+155, 15 of 16) and lowers it with
 # 0-2 % (-25, 6 of 16; -153, 3 of 16 in the tcl tier's band), and the training mix draws little laminar inflow. The
-# fourth scenario did not stop the fall (nor did 6 of 12 episodes of it): the fall is in the 3 validation episodes
-# per scenario, not in the policy. On 16 fresh episodes of each validation scenario (seeds 20000-20015), the last
-# networks of this config score 148.79, 148.06, 147.85 against teq_ccl's 144.47 there (+3.77 [+3.31, +4.23]) and
-# above their kept ones (+1.4 on average), where the 3-episode validation puts seeds 1001 and 2001 4.2 and 1.4 below
-# (models/README.md, "The fall after the peak"). Timesteps count farm control steps (0.1 s each). Every field of
-# agents.ars.Args is required except step_schedule; see its docstrings.
+# fourth scenario did not stop the fall (nor did 6 of 12 episodes of it). On 2 x 16 fresh episodes of each validation
+# scenario (seeds 20000-20015, 30000-30015) the trade after the peak is there too (val_field up, val_tcl_saturates
+# down) but its net effect is -0.5 to +2.5 points, where the 3 validation episodes per scenario say -1.4 to -5.6;
+# there this config's last networks are +2.41 [+1.73, +3.09] above teq_ccl, the shipped ars_shares_ccl +1.34
+# [+0.86, +1.87] (models/README.md, "The fall after the peak"). Timesteps count farm control steps (0.1 s each).
+# Every field of agents.ars.Args is required except step_schedule; see its docstrings.
 version: 1
 algo: ars
 apc_env/WakedFarm-v1:

@@ -4,7 +4,8 @@ import numpy as np
 from apc_env.app.specs import evaluate
 from apc_env.scenario import load_scenario
 SC = ["val_easy", "val_ccl_saturates", "val_tcl_saturates", "val_field"]
-SEEDS = list(range(20000, 20016))
+import os
+SEEDS = list(range(int(os.environ.get("FIRST_SEED", "20000")), int(os.environ.get("FIRST_SEED", "20000")) + 16))
 out = json.load(open(sys.argv[1])) if len(sys.argv) > 1 and __import__("os").path.exists(sys.argv[1]) else {}
 for spec in sys.argv[2:]:
     if spec in out:
