@@ -14,4 +14,4 @@ for spec in sys.argv[2:]:
     out[spec] = {sc: [float(r.metrics["score"]) for r in evaluate(spec, load_scenario(sc), SEEDS)] for sc in SC}
     print(spec, {sc: round(float(np.mean(v)), 2) for sc, v in out[spec].items()},
           round(float(np.mean([np.mean(v) for v in out[spec].values()])), 2), "%.0f s" % (time.perf_counter() - t0), flush=True)
-    json.dump(out, open(sys.argv[1], "w"), indent=1)
+    json.dump(out, open(sys.argv[1], "w"), separators=(",", ":"))  # compact: models/ is under 5 MB
