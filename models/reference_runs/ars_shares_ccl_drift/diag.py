@@ -7,14 +7,10 @@ from agents.ars import Args, Trainer, iteration_draws, eval_policy
 from agents.config import load_config
 from agents import runner
 from agents.common import seed_everything
+exec(open("runs/diag_steps.py").read())  # kept_trainer()
 
 _, args = load_config("configs/agents/ars_shares.yaml", Args, "ars")
-seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
-tr = Trainer(args)
-m = Path("models/ars_shares_ccl/seed1/model")
-tr.network.load_state_dict(load_file(str(m / "policy.safetensors")))
-z = np.load(m / "vecnormalize.npz")
-tr.stats.mean, tr.stats.var, tr.stats.count = z["obs_mean"].copy(), z["obs_var"].copy(), float(z["obs_count"])
+tr = kept_trainer(args)
 theta = tr.network.flat().double()
 # replay the generator: the kept model is after 8 iterations; iteration 9's draws come next
 for _ in range(8):

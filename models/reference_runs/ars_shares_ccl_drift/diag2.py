@@ -10,21 +10,10 @@ exec(open("runs/diag_steps.py").read())  # defines steps(): label -> step vector
 
 _, args = load_config("configs/agents/ars_shares.yaml", Args, "ars")
 args = dataclasses.replace(args, n_directions=4, top_directions=4, num_envs=48)
-seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
-tr = Trainer(args)
-m = Path("models/ars_shares_ccl/seed1/model")
-tr.network.load_state_dict(load_file(str(m / "policy.safetensors")))
-z = np.load(m / "vecnormalize.npz")
-tr.stats.mean, tr.stats.var, tr.stats.count = z["obs_mean"].copy(), z["obs_var"].copy(), float(z["obs_count"])
-theta = tr.network.flat().double().numpy()
-S = steps()
-labels = ["theta"] + list(S)
-thetas = torch.as_tensor(np.stack([theta] + [theta + S[k] for k in S]), dtype=torch.float32)
-assert len(labels) == 8, labels
-rng = np.random.default_rng(424242)
+tr = kept_trainer(args)
+labels, thetas = stepped_thetas(tr.network.flat().double().numpy())
 res = {}
-for part, name in enumerate(args.scenarios()):
-    seeds = rng.integers(0, 10000, 16)
+for part, name, seeds in fresh_parts(args):
     r = tr._episodes(part, thetas, seeds)              # (8, 16)
     d = r[1:] - r[0]                                   # paired with theta on the same episodes
     res[name] = {lab: [float(d[i].mean()), float(d[i].std(ddof=1) / np.sqrt(16)), int((d[i] > 0).sum())]

@@ -10,12 +10,7 @@ from agents import runner
 exec(open("runs/diag_steps.py").read())
 
 _, args = load_config("configs/agents/ars_shares.yaml", Args, "ars")
-seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
-tr = Trainer(dataclasses.replace(args, n_directions=1, top_directions=1))
-m = Path("models/ars_shares_ccl/seed1/model")
-tr.network.load_state_dict(load_file(str(m / "policy.safetensors")))
-z = np.load(m / "vecnormalize.npz")
-tr.stats.mean, tr.stats.var, tr.stats.count = z["obs_mean"].copy(), z["obs_var"].copy(), float(z["obs_count"])
+tr = kept_trainer(dataclasses.replace(args, n_directions=1, top_directions=1))
 theta = tr.network.flat().double().numpy()
 S = steps()
 build = eval_policy(args)

@@ -17,21 +17,10 @@ def _shaped(self, reward, info):
     SPREAD.append(np.asarray(info['reward_thrust_spread'], float))
     return np.asarray(reward, float)
 Trainer._shaped = _shaped
-seed_everything(args.seed, args.torch_threads, args.torch_deterministic)
-tr = Trainer(args)
-m = Path("models/ars_shares_ccl/seed1/model")
-tr.network.load_state_dict(load_file(str(m / "policy.safetensors")))
-z = np.load(m / "vecnormalize.npz")
-tr.stats.mean, tr.stats.var, tr.stats.count = z["obs_mean"].copy(), z["obs_var"].copy(), float(z["obs_count"])
-theta = tr.network.flat().double().numpy()
-S = steps()
-labels = ["theta"] + list(S)
-thetas = torch.as_tensor(np.stack([theta] + [theta + S[k] for k in S]), dtype=torch.float32)
-assert len(labels) == 8, labels
-rng = np.random.default_rng(424242)
+tr = kept_trainer(args)
+labels, thetas = stepped_thetas(tr.network.flat().double().numpy())
 res = {}
-for part, name in enumerate(args.scenarios()):
-    seeds = rng.integers(0, 10000, 16)
+for part, name, seeds in fresh_parts(args):
     SPREAD.clear()
     r = tr._episodes(part, thetas, seeds)              # (8, 16)
     sp = np.sum(SPREAD, axis=0).reshape(8, 16); ds = sp[1:] - sp[0]
