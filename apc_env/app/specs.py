@@ -65,9 +65,7 @@ class PolicySpec:
         """Keywords the evaluation env needs for this policy: an agent's env version and action mode."""
         if self.path is None:
             return {"privileged": True} if self.privileged else {}
-        from agents.loading import policy_info
-
-        return dict(policy_info(self.path)["env_kwargs"])
+        return dict(_policy_info(self.path)["env_kwargs"])  # the model's files read once per version of them
 
     def __call__(self, layout: Any) -> Any:
         if self.baseline is not None:
