@@ -58,14 +58,12 @@ class ThrustMap:
             f, keep = np.unique(thrust[i, : top + 1], return_index=True)
             inverse[i] = np.interp(self.thrust_grid_n, f, power[keep], left=0.0, right=min(power[top], op["power_w"][i, top]))
         self.power_w = inverse  # (V, F)
-        # where each row stops rising and from where it is flat (beyond the row's largest steady thrust the
-        # inverse holds the power delivered there, which can lie below the last point: the row drops once)
-        steps = np.diff(inverse, axis=1)
-        falls = steps < 0
+        # where each row stops rising (beyond the row's largest steady thrust the inverse holds the power
+        # delivered there, which can lie below the last point: the row drops once, then stays flat)
+        falls = np.diff(inverse, axis=1) < 0
+        if falls.sum(axis=1).max(initial=0) > 1:  # the split's count assumes it (:func:`_split_kernel`)
+            raise RuntimeError("ThrustMap: a row of the inverse table drops more than once")
         self.rise_to = np.where(falls.any(axis=1), np.argmax(falls, axis=1), THRUST_POINTS - 1).astype(np.int64)
-        moving = steps != 0
-        last_move = THRUST_POINTS - 2 - np.argmax(moving[:, ::-1], axis=1)
-        self.flat_from = np.where(moving.any(axis=1), last_move + 1, 0).astype(np.int64)
 
     def power_curves(self, wind_m_s: np.ndarray, thrust_points: slice | int = slice(None)) -> np.ndarray:
         """(..., F) steady power over the thrust grid at each wind (linear in v between table rows);
@@ -111,7 +109,7 @@ def equal_thrust_split(
     wind, cap = np.asarray(wind_m_s, dtype=np.float64), np.asarray(cap_w, dtype=np.float64)
     on = np.ones(cap.shape, dtype=bool) if on is None else np.asarray(on, dtype=bool)
     out = np.empty(cap.shape)
-    _split_kernel(total, wind, cap, on, tmap.power_w, tmap.rise_to, tmap.flat_from, WIND_GRID_M_S[0], WIND_GRID_M_S[-1],
+    _split_kernel(total, wind, cap, on, tmap.power_w, tmap.rise_to, WIND_GRID_M_S[0], WIND_GRID_M_S[-1],
                   WIND_GRID_M_S[1] - WIND_GRID_M_S[0], tmap.rated_power_w, out)
     return out
 
@@ -135,26 +133,26 @@ def _farm_power(table_w, rows, weights, caps, n_turbines, f):
 
 
 @njit(cache=True)
-def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, rise_to, flat_from, wind_lo, wind_hi, wind_step, rated_w,
-                  out):
+def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, rise_to, wind_lo, wind_hi, wind_step, rated_w, out):
     """:func:`equal_thrust_split_numpy`, farm by farm with scalars, in numpy's order of operations:
     the curves' sum over turbines in turbine order, the shares' sum pairwise (:func:`row_sum`).
 
     The command's place among the thrust points is the count of points whose farm total (each
-    computed as numpy sums it) is below the command. Each table row rises up to ``rise_to`` and
-    is flat from ``flat_from`` on (it may drop once in between), so the farm's capped total rises
-    (exactly: rounding keeps the order of sums and products of non-negative terms) up to the
-    smallest of its turbines' ``rise_to`` and is constant from the largest of their ``flat_from``:
-    the rising part is counted by bisection, the flat part with one total, the points between one
-    by one. The same count as numpy's, O(N log F) table reads a farm where no row drops."""
+    computed as numpy sums it) is below the command. Each table row rises up to ``rise_to``, drops
+    there once at most and never falls again (:class:`ThrustMap` checks it), so between the drops of
+    the farm's rows (at most two a turbine) the farm's capped total never falls (exactly: rounding keeps the order of sums and
+    products of non-negative terms): the points below the command are counted by bisection in each
+    of those stretches. The same count as numpy's, O(N log F) table reads a stretch."""
     n_turbines, n_thrust = cap_w.shape[1], table_w.shape[1]
     rows = np.empty(n_turbines, np.int64)
     weights = np.empty(n_turbines)
     caps = np.empty(n_turbines)
     share = np.empty(n_turbines)
+    drops = np.empty(2 * n_turbines + 1, np.int64)  # the stretches' ends, ascending, n_thrust last
     for b in range(cap_w.shape[0]):
         n_on = 0
-        head, tail = n_thrust - 1, 0
+        drops[0] = n_thrust
+        n_drops = 1
         for i in range(n_turbines):
             caps[i] = _clip(cap_w[b, i], 0.0, rated_w) if on[b, i] else 0.0
             n_on += 1 if on[b, i] else 0
@@ -162,22 +160,36 @@ def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, rise_to, flat_from, win
             row = min(np.int64(pos), table_w.shape[0] - 2)
             rows[i] = row
             weights[i] = pos - row
-            head = min(head, rise_to[row], rise_to[row + 1])
-            tail = max(tail, flat_from[row], flat_from[row + 1])
+            for r in (row, row + 1):  # the first point after the row's drop ends a stretch (insertion, unique)
+                d = rise_to[r] + 1
+                j = 0
+                while drops[j] < d:
+                    j += 1
+                if drops[j] != d:
+                    for m in range(n_drops, j, -1):
+                        drops[m] = drops[m - 1]
+                    drops[j] = d
+                    n_drops += 1
         total = total_w[b]
-        lo, hi = 0, head + 1  # points 0 .. head rise: those below the command are lo of them
-        while lo < hi:
-            mid = (lo + hi) // 2
-            if _farm_power(table_w, rows, weights, caps, n_turbines, mid) < total:
-                lo = mid + 1
+        k = 0
+        start = 0
+        for j in range(n_drops):  # in each stretch, the points below the command come first
+            lo, hi = start, drops[j]
+            if _farm_power(table_w, rows, weights, caps, n_turbines, lo) >= total:
+                hi = lo  # none (most stretches are all above or all below: two reads each)
+            elif _farm_power(table_w, rows, weights, caps, n_turbines, hi - 1) < total:
+                lo = hi  # all
             else:
-                hi = mid
-        k = lo
-        flat = max(tail, head + 1)
-        for f in range(head + 1, flat):
-            k += 1 if _farm_power(table_w, rows, weights, caps, n_turbines, f) < total else 0
-        if flat < n_thrust and _farm_power(table_w, rows, weights, caps, n_turbines, flat) < total:
-            k += n_thrust - flat
+                lo += 1  # the first is below and the last is not
+                hi -= 1
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if _farm_power(table_w, rows, weights, caps, n_turbines, mid) < total:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            k += lo - start
+            start = drops[j]
         k = min(max(k, 1), n_thrust - 1)
         g0 = _farm_power(table_w, rows, weights, caps, n_turbines, k - 1)
         g1 = _farm_power(table_w, rows, weights, caps, n_turbines, k)

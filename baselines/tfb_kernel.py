@@ -115,9 +115,9 @@ def _echo_delay(x, b, n, window, tolerance, step, previous):
 
 
 @njit(cache=True)
-def _zero_sum(m, low, high, n):
-    """:func:`zero_sum` of one farm's moves, in place (``m`` holds the moves, then the result)."""
-    tmp = np.empty(n)
+def _zero_sum(m, low, high, n, tmp):
+    """:func:`zero_sum` of one farm's moves, in place (``m`` holds the moves, then the result; ``tmp`` work
+    space of ``n``)."""
     for i in range(n):
         m[i] = _clip(m[i], low[i], high[i])
     for i in range(n):
@@ -134,9 +134,9 @@ def _zero_sum(m, low, high, n):
 
 
 @njit(cache=True)
-def _within_band(d, low, high, movable, n):
-    """:func:`within_band` of one farm, in place (``d`` holds the demands, then the result)."""
-    clipped, up, down, tmp = np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+def _within_band(d, low, high, movable, n, clipped, up, down, tmp):
+    """:func:`within_band` of one farm, in place (``d`` holds the demands, then the result; ``clipped``,
+    ``up``, ``down``, ``tmp`` work space of ``n``, allocated once per call of :func:`feedback`, not per farm)."""
     for i in range(n):
         clipped[i] = _clip(d[i], low[i], high[i])
         tmp[i] = d[i] - clipped[i]
@@ -159,6 +159,7 @@ def feedback(p, x, window, demand_w, next_state):
     free, acting, movable = np.empty(n, np.bool_), np.empty(n, np.bool_), np.empty(n, np.bool_)
     tmp, error, lead, cap, headroom = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
     move, low, high, target, band = np.empty(n), np.empty(n), np.empty(n), np.empty(n), np.empty(n)
+    clipped, up, down = np.empty(n), np.empty(n), np.empty(n)
     o_int, o_app, o_err, o_lead, o_hist = 4 + n, 4 + 2 * n, 4 + 3 * n, 4 + 4 * n, 4 + 5 * n
     for b in range(n_farms):
         fresh = st[b, 1] == 0.0
@@ -190,7 +191,7 @@ def feedback(p, x, window, demand_w, next_state):
             move[i] = gain * lead[i] if acting[i] else 0.0
             low[i] = -share if acting[i] else 0.0
             high[i] = headroom[i] if acting[i] else 0.0
-        _zero_sum(move, low, high, n)
+        _zero_sum(move, low, high, n, tmp)
         for i in range(n):
             on = x.in_service[b, i]
             share = x.share_w[b, i]
@@ -201,7 +202,7 @@ def feedback(p, x, window, demand_w, next_state):
             high[i] = max(min(model + r, max(cap[i], share)), low[i]) if on else 0.0
             band[i] = target[i] if on else 0.0
             movable[i] = on and free[i]
-        _within_band(band, low, high, movable, n)
+        _within_band(band, low, high, movable, n, clipped, up, down, tmp)
         next_state[b, 0] = x.u_p_w[b]
         next_state[b, 1] = 1.0
         next_state[b, 2] = step + 1
