@@ -19,10 +19,15 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numba import njit
 from stable_baselines3.common.vec_env import VecNormalize
+
+from apc_env.core.numba_cache import invalidate_stale_cache
 
 from . import limits
 from .safefiles import ModelFileError, read_arrays
+
+invalidate_stale_cache(__file__, [Path(__file__)], "normalization")
 
 FILE_NAME = "vecnormalize.npz"
 NORM_EPSILON = 1e-8
@@ -159,5 +164,28 @@ class ObsNormalizer:
         return int(self.mean.shape[-1])
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
+        """The float32 normalised batch (B, D) or observation (D,) (a batch in one compiled pass)."""
+        if obs.ndim == 2 and obs.shape[1] == self.mean.shape[0] and obs.dtype in (np.float32, np.float64):
+            out = np.empty(obs.shape, np.float32)
+            _normalize(obs, self.mean, self._std, self.clip, out)
+            return out
+        return self.numpy(obs)
+
+    def numpy(self, obs: np.ndarray) -> np.ndarray:
+        """:meth:`__call__` in numpy: the reference the compiled pass equals to the bit."""
         z = np.minimum(np.maximum((obs - self.mean) / self._std, -self.clip), self.clip)  # np.clip's values
         return z.astype(np.float32)
+
+
+@njit(cache=True)
+def _normalize(obs, mean, std, clip, out):  # pragma: no cover - compiled
+    """``ObsNormalizer.numpy`` of a (B, D) batch into ``out``, element by element with numpy's operations:
+    the float64 difference and quotient, ``np.maximum`` then ``np.minimum`` (a NaN stays NaN), float32 last."""
+    for b in range(obs.shape[0]):
+        for j in range(obs.shape[1]):
+            z = (np.float64(obs[b, j]) - mean[j]) / std[j]
+            if z < -clip:
+                z = -clip
+            if z > clip:
+                z = clip
+            out[b, j] = np.float32(z)

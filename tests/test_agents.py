@@ -549,6 +549,21 @@ def test_training_evaluation_batches_scenarios_bitwise(ppo_run):
         np.testing.assert_array_equal(MeanAction(network)(x[:rows]), network.predict(x[:rows], deterministic=True)[0])
 
 
+def test_compiled_normaliser_equals_numpy_bitwise():
+    """The normaliser's compiled pass equals its numpy formula to the bit: float32 and float64 batches,
+    values beyond the clip, signed zeros, NaN and infinities; a 1-D observation takes the numpy path."""
+    rng = np.random.default_rng(3)
+    for b, d in ((1, 1), (7, 103), (630, 40), (20, 151)):
+        norm = ObsNormalizer(rng.normal(size=d) * 10, rng.uniform(0.0, 2.0, d) ** 3, 5.0, 1e-8)
+        for dtype in (np.float32, np.float64):
+            x = (rng.normal(size=(b, d)) * 100).astype(dtype)
+            x.flat[rng.integers(0, x.size, 5)] = [np.nan, np.inf, -np.inf, 0.0, -0.0]
+            got, ref = norm(x), norm.numpy(x)
+            assert got.dtype == ref.dtype == np.float32
+            assert np.array_equal(got.view(np.uint32), ref.view(np.uint32)), (b, d, dtype)
+        assert np.array_equal(norm(x[0]), norm.numpy(x[0]), equal_nan=True)
+
+
 def test_loaded_residual_policy_equals_the_wrapper(ppo_run):
     """Evaluating the loaded policy == running its network through the dispatch wrapper."""
     _, model_path = ppo_run
