@@ -12,8 +12,8 @@ A script module provides:
   (run before training only);
 - ``main(args, out_dir, resume=False, progress=True, callbacks=None) -> Path``: train into a
   run folder (:mod:`agents.runner`) and return the saved model folder;
-- ``build_network(args, observation_space, action_space)``: the policy network, built from
-  the config alone (an object with SB3's ``predict(obs, deterministic=...)``, an
+- ``build_network(args, observation_space, action_space, acting=False)``: the policy network, built from
+  the config alone (``acting``: to act only, without an optimizer) (an object with SB3's ``predict(obs, deterministic=...)``, an
   ``observation_space`` and torch's ``state_dict``/``load_state_dict``), into which a saved
   model's tensors are loaded (:mod:`agents.loading`): no SB3 ``load``, nothing unpickled;
 - ``parameter_count(args, observation_shape, action_shape)``: the number of parameters

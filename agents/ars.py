@@ -197,8 +197,9 @@ class SharedNetwork(nn.Module):
         return np.clip(out, -1.0, 1.0)[:, None], None
 
 
-def build_network(args: Args, observation_space, action_space) -> SharedNetwork:
-    """The shared network as the config describes it (its hidden layers drawn from torch's generator)."""
+def build_network(args: Args, observation_space, action_space, acting: bool = False) -> SharedNetwork:
+    """The shared network as the config describes it (its hidden layers drawn from torch's generator; it has no
+    optimizer, ``acting`` or not)."""
     return SharedNetwork(observation_space, args.net_arch)
 
 

@@ -136,6 +136,22 @@ class BaseArgs:
         return interface_kwargs(self.env_action_mode)
 
 
+class NoOptimizer:
+    """The optimizer of an SB3 policy built to act only (a loaded model, :func:`agents.loading.load_network`).
+
+    SB3's policies build their optimizer in ``__init__``, and the first torch optimizer of a process imports
+    ``torch._dynamo``: about 1.2 s of a loaded PPO agent's 3 s start here, in every leaderboard worker and every
+    ``apc-bench evaluate``, for an optimizer that never steps. Training builds its model with the real one."""
+
+    def __init__(self, params: Any, lr: float = 0.0, **kwargs: Any) -> None:
+        self.param_groups: list[dict[str, Any]] = []
+
+
+def sb3_policy_kwargs(kwargs: dict[str, Any], acting: bool) -> dict[str, Any]:
+    """SB3 ``policy_kwargs``, with :class:`NoOptimizer` for a network built to act only."""
+    return {**kwargs, "optimizer_class": NoOptimizer} if acting else kwargs
+
+
 def interface_kwargs(env_action_mode: str) -> dict[str, Any]:
     """``{"version": ..., "action_mode": ...}`` of an agent whose config has ``env_action_mode`` (the action mode
     left out when it is the default ``demand``, so a demand agent's env keywords are what they always were)."""

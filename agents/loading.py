@@ -36,20 +36,21 @@ from .safefiles import ModelFileError, member
 __all__ = ["build_network", "load_network", "load_policy", "policy_info"]
 
 
-def build_network(folder: ModelFolder) -> Any:
-    """The untrained network of a model folder, as its config describes it (torch's RNG left untouched)."""
+def build_network(folder: ModelFolder, acting: bool = False) -> Any:
+    """The untrained network of a model folder, as its config describes it (torch's RNG left untouched);
+    ``acting``: built to act only, without an optimizer (a checkpoint's resume needs one)."""
     import torch
 
     obs_space = spaces.Box(-np.inf, np.inf, folder.observation_shape, dtype=np.float32)
     act_space = spaces.Box(-1.0, 1.0, folder.action_shape, dtype=np.float32)
     with torch.random.fork_rng(devices=[]):
-        return script(folder.algo).build_network(folder.args, obs_space, act_space)
+        return script(folder.algo).build_network(folder.args, obs_space, act_space, acting)
 
 
 def load_network(path: str | Path) -> tuple[ModelFolder, Any]:
     """``(folder, network)`` of a saved model: checked, rebuilt from its config, its tensors loaded."""
     folder = read_model(path)
-    network = build_network(folder)
+    network = build_network(folder, acting=True)
     load_tensors_into(network, read_policy_tensors(folder, network), folder.policy_file)
     network.set_training_mode(False)
     return folder, network

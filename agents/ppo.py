@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, seed_everything
+from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, sb3_policy_kwargs, seed_everything
 
 __all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count",
            "policy_kwargs"]
@@ -103,12 +103,14 @@ def make_model(args: Args, env, tensorboard_log: str):
     return PPO("MlpPolicy", env, policy_kwargs=policy_kwargs(args), **ppo_kwargs(args, tensorboard_log))
 
 
-def build_network(args: Args, observation_space, action_space):
-    """PPO's policy network as ``make_model`` builds it, for loading saved tensors into."""
+def build_network(args: Args, observation_space, action_space, acting: bool = False):
+    """PPO's policy network as ``make_model`` builds it, for loading saved tensors
+    into; ``acting``: without an optimizer (:class:`agents.common.NoOptimizer`)."""
     from stable_baselines3 import PPO
 
     policy_class = PPO.policy_aliases["MlpPolicy"]
-    return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+    return policy_class(observation_space, action_space, lambda _: args.learning_rate,
+                        **sb3_policy_kwargs(policy_kwargs(args), acting))
 
 
 def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:

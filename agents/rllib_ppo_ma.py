@@ -213,9 +213,9 @@ class TurbineActors(nn.Module):
         return np.clip(out, -1.0, 1.0), None
 
 
-def build_network(args: Args, observation_space, action_space):
+def build_network(args: Args, observation_space, action_space, acting: bool = False):
     """The exported policy as the config describes it: one actor, or one per turbine (``action_space``
-    (N,): a per-turbine model's N turbines, as its model.json records them)."""
+    (N,): a per-turbine model's N turbines, as its model.json records them); no optimizer, ``acting`` or not."""
     n = int(action_space.shape[0]) if args.policies == "per_turbine" else None
     return TurbineActors(observation_space, args.net_arch, n)
 

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from . import limits
-from .common import make_env, mlp_parameters, seed_everything
+from .common import make_env, mlp_parameters, sb3_policy_kwargs, seed_everything
 from .ppo import Args as PPOArgs
 from .ppo import ppo_kwargs
 
@@ -49,12 +49,14 @@ def make_model(args: Args, env, tensorboard_log: str):
     return RecurrentPPO("MlpLstmPolicy", env, policy_kwargs=policy_kwargs(args), **ppo_kwargs(args, tensorboard_log))
 
 
-def build_network(args: Args, observation_space, action_space):
-    """The recurrent policy network as ``make_model`` builds it, for loading saved tensors into."""
+def build_network(args: Args, observation_space, action_space, acting: bool = False):
+    """The recurrent policy network as ``make_model`` builds it, for loading saved tensors
+    into; ``acting``: without an optimizer (:class:`agents.common.NoOptimizer`)."""
     from sb3_contrib import RecurrentPPO
 
     policy_class = RecurrentPPO.policy_aliases["MlpLstmPolicy"]
-    return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+    return policy_class(observation_space, action_space, lambda _: args.learning_rate,
+                        **sb3_policy_kwargs(policy_kwargs(args), acting))
 
 
 def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:

@@ -13,7 +13,7 @@ import math
 from dataclasses import dataclass
 from pathlib import Path
 
-from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, seed_everything
+from .common import BaseArgs, eval_policy, make_env, make_policy, mlp_parameters, sb3_policy_kwargs, seed_everything
 
 __all__ = ["Args", "build_network", "eval_policy", "main", "make_env", "make_model", "make_policy", "parameter_count",
            "policy_kwargs"]
@@ -81,12 +81,14 @@ def make_model(args: Args, env, tensorboard_log: str):
     )
 
 
-def build_network(args: Args, observation_space, action_space):
-    """SAC's policy (actor, critics, target critics) as ``make_model`` builds it, for loading saved tensors into."""
+def build_network(args: Args, observation_space, action_space, acting: bool = False):
+    """SAC's policy (actor, critics, target critics) as ``make_model`` builds it, for loading saved tensors
+    into; ``acting``: without an optimizer (:class:`agents.common.NoOptimizer`)."""
     from stable_baselines3 import SAC
 
     policy_class = SAC.policy_aliases["MlpPolicy"]
-    return policy_class(observation_space, action_space, lambda _: args.learning_rate, **policy_kwargs(args))
+    return policy_class(observation_space, action_space, lambda _: args.learning_rate,
+                        **sb3_policy_kwargs(policy_kwargs(args), acting))
 
 
 def parameter_count(args: Args, observation_shape: tuple[int, ...], action_shape: tuple[int, ...]) -> int:

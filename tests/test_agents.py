@@ -549,6 +549,23 @@ def test_training_evaluation_batches_scenarios_bitwise(ppo_run):
         np.testing.assert_array_equal(MeanAction(network)(x[:rows]), network.predict(x[:rows], deterministic=True)[0])
 
 
+def test_a_loaded_network_has_no_optimizer_and_acts_as_built_for_training():
+    """A network loaded to act is built without an optimizer (torch's first one imports torch._dynamo, about a
+    second), and acts exactly as the same tensors in the network built for training (with its Adam)."""
+    from agents.common import NoOptimizer
+    from agents.loading import build_network
+    from agents.modelfile import load_tensors_into, read_policy_tensors
+
+    folder, network = load_network(MODELS / "ppo_residual_teq_ccl" / "seed1")
+    assert isinstance(network.optimizer, NoOptimizer)
+    trained = build_network(folder)
+    assert not isinstance(trained.optimizer, NoOptimizer)
+    load_tensors_into(trained, read_policy_tensors(folder, trained), folder.policy_file)
+    trained.set_training_mode(False)
+    x = np.random.default_rng(1).standard_normal((9, network.observation_space.shape[0])).astype(np.float32)
+    np.testing.assert_array_equal(network.predict(x, deterministic=True)[0], trained.predict(x, deterministic=True)[0])
+
+
 def test_compiled_normaliser_equals_numpy_bitwise():
     """The normaliser's compiled pass equals its numpy formula to the bit: float32 and float64 batches,
     values beyond the clip, signed zeros, NaN and infinities; a 1-D observation takes the numpy path."""
