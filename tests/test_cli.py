@@ -196,6 +196,21 @@ def test_negative_seeds_are_refused_before_any_work(tmp_path, capsys):
     assert not any(tmp_path.iterdir())  # nothing was started
 
 
+def test_leaderboard_says_when_the_shipped_agents_are_left_out(tmp_path, capsys, monkeypatch):
+    """Without torch the default leaderboard runs the baselines alone, and says so in one line (a Python
+    without the training extra otherwise loses five of its 17 policies silently)."""
+    import apc_env.app.leaderboard as lb
+
+    monkeypatch.setattr(lb, "shipped_agents", lambda folder=lb.SHIPPED_MODELS: [])
+    code, out, err = run(["leaderboard", "--seeds", "0", "-3", "--out", str(tmp_path / "lb")], capsys)
+    assert code == 2 and out == ""
+    assert err.splitlines()[0].startswith("note: the shipped agents are left out: torch is not installed"), err
+    assert "pip install torch==2.13.0" in err.splitlines()[0]
+    monkeypatch.undo()
+    code, _, err = run(["leaderboard", "--seeds", "0", "-3", "--out", str(tmp_path / "lb")], capsys)
+    assert "note:" not in err
+
+
 def _unwritable(tmp_path):
     """A folder that cannot be written (root ignores permission bits: then a path under /sys)."""
     import os

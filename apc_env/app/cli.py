@@ -413,13 +413,17 @@ def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
 def _cmd_leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .leaderboard import (
-        DEFAULT_SEEDS, LeaderboardInterrupted, check_leaderboard, default_policies, default_scenarios, run_leaderboard,
+        DEFAULT_SEEDS, SHIPPED_MODELS, LeaderboardInterrupted, check_leaderboard, default_policies, default_scenarios,
+        run_leaderboard, shipped_agents,
     )
 
     if args.workers < 1:
         _fail(f"--workers: must be >= 1, got {args.workers}")
     _check_ray(args)
     policies = list(args.policies) if args.policies else default_policies()
+    if not args.policies and not shipped_agents() and (SHIPPED_MODELS / "agents.txt").is_file():
+        print("note: the shipped agents are left out: torch is not installed in this Python (the training "
+              "extra: pip install torch==2.13.0 && pip install -e '.[train]')", file=sys.stderr)
     policies += [a for a in args.agents if a not in policies]
     for p in policies:
         _check_policy(parser, p, "--agents" if p in args.agents else "--policies")
