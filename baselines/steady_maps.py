@@ -59,7 +59,7 @@ class ThrustMap:
             inverse[i] = np.interp(self.thrust_grid_n, f, power[keep], left=0.0, right=min(power[top], op["power_w"][i, top]))
         self.power_w = inverse  # (V, F)
         # where each row stops rising (beyond the row's largest steady thrust the inverse holds the power
-        # delivered there, which can lie below the last point: the row drops once, then stays flat)
+        # delivered there, which can lie below the last point: the row drops there, once)
         falls = np.diff(inverse, axis=1) < 0
         if falls.sum(axis=1).max(initial=0) > 1:  # the split's count assumes it (:func:`_split_kernel`)
             raise RuntimeError("ThrustMap: a row of the inverse table drops more than once")
@@ -140,9 +140,10 @@ def _split_kernel(total_w, wind_m_s, cap_w, on, table_w, rise_to, wind_lo, wind_
     The command's place among the thrust points is the count of points whose farm total (each
     computed as numpy sums it) is below the command. Each table row rises up to ``rise_to``, drops
     there once at most and never falls again (:class:`ThrustMap` checks it), so between the drops of
-    the farm's rows (at most two a turbine) the farm's capped total never falls (exactly: rounding keeps the order of sums and
-    products of non-negative terms): the points below the command are counted by bisection in each
-    of those stretches. The same count as numpy's, O(N log F) table reads a stretch."""
+    the farm's rows (at most two a turbine) the farm's capped total never falls (exactly: rounding
+    keeps the order of sums and products of non-negative terms), and the points below the command
+    come first in each of those stretches: two reads tell a stretch that is all below or all above,
+    and a bisection counts the one that holds the command. The same count as numpy's."""
     n_turbines, n_thrust = cap_w.shape[1], table_w.shape[1]
     rows = np.empty(n_turbines, np.int64)
     weights = np.empty(n_turbines)
