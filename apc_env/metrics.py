@@ -439,19 +439,30 @@ def pjm_scores(w: Window) -> dict[str, float | None]:
     scale = np.mean(np.abs(sig))
     if sig.size < 3 or np.std(sig) <= 1e-9 * w.farm_rated_w or scale <= 0:
         return none
+    from .metric_kernels import best_delay  # compiled: best_delay_numpy's loop, to the bit
+
+    max_lag = min(int(PJM_MAX_DELAY_S / PJM_SAMPLE_S), sig.size - 3)
+    corr, delay = best_delay(np.ascontiguousarray(sig, dtype=np.float64), np.ascontiguousarray(resp, dtype=np.float64),
+                             max_lag, PJM_SAMPLE_S, PJM_MAX_DELAY_S)
+    accuracy = float(min(max(corr, 0.0), 1.0))
+    delay = float(min(max(delay, 0.0), 1.0))
+    precision = float(min(max(1.0 - float(np.mean(np.abs(resp - sig))) / float(scale), 0.0), 1.0))
+    return {"pjm_accuracy": accuracy, "pjm_delay": delay, "pjm_precision": precision,
+            "pjm_composite": (accuracy + delay + precision) / 3.0}
+
+
+def best_delay_numpy(sig: np.ndarray, resp: np.ndarray, max_lag: int) -> tuple[float, float]:
+    """(correlation, delay score) at the delay of 0 .. ``max_lag`` samples that maximises their sum, in numpy:
+    the reference :func:`apc_env.metric_kernels.best_delay` (what :func:`pjm_scores` calls) equals to the bit."""
     best = (-np.inf, 0.0, 0.0)
-    for d in range(0, min(int(PJM_MAX_DELAY_S / PJM_SAMPLE_S), sig.size - 3) + 1):
+    for d in range(0, max_lag + 1):
         a, b = sig[: sig.size - d], resp[d:]
         sa, sb = np.std(a), np.std(b)
         corr = float(np.mean((a - a.mean()) * (b - b.mean())) / (sa * sb)) if sa > 0 and sb > 0 else 0.0
         delay = abs(d * PJM_SAMPLE_S - PJM_MAX_DELAY_S) / PJM_MAX_DELAY_S
         if corr + delay > best[0]:
             best = (corr + delay, corr, delay)
-    accuracy = float(min(max(best[1], 0.0), 1.0))
-    delay = float(min(max(best[2], 0.0), 1.0))
-    precision = float(min(max(1.0 - float(np.mean(np.abs(resp - sig))) / float(scale), 0.0), 1.0))
-    return {"pjm_accuracy": accuracy, "pjm_delay": delay, "pjm_precision": precision,
-            "pjm_composite": (accuracy + delay + precision) / 3.0}
+    return best[1], best[2]
 
 
 for _key, _label, _what in (
@@ -469,10 +480,18 @@ for _key, _label, _what in (
         "time mean of the std of the in-service turbines' thrust, the paper's balance criterion",
         fmt=".1f", in_training=True)
 def _thrust_spread_kn(w: Window) -> float:
-    f = w.thrust_kn
     if w.traj.in_service is None:
-        return float(np.mean(np.std(f, axis=1, ddof=0)))
-    on = w.traj.in_service[w.mask]
+        return float(np.mean(np.std(w.thrust_kn, axis=1, ddof=0)))
+    from .metric_kernels import thrust_spread_kn  # compiled: thrust_spread_numpy, to the bit
+
+    return float(thrust_spread_kn(np.ascontiguousarray(w.traj.thrust_n[w.mask], dtype=np.float64),
+                                  np.ascontiguousarray(w.traj.in_service[w.mask], dtype=np.bool_)))
+
+
+def thrust_spread_numpy(thrust_n: np.ndarray, on: np.ndarray) -> float:
+    """The thrust spread (kN) of (T, N) thrusts (N) and in-service flags in numpy: the reference
+    :func:`apc_env.metric_kernels.thrust_spread_kn` (what the metric calls) equals to the bit."""
+    f = thrust_n / 1e3
     m = np.maximum(on.sum(axis=1), 1)
     mean = np.where(on, f, 0.0).sum(axis=1) / m
     var = np.where(on, (f - mean[:, None]) ** 2, 0.0).sum(axis=1) / m

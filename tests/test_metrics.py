@@ -241,6 +241,43 @@ def test_compiled_rainflow_cycles_are_the_packages_to_the_bit():
         assert list(zip(ranges.tolist(), counts.tolist())) == want
 
 
+def test_compiled_pjm_delay_search_is_numpys_to_the_bit():
+    """apc_env.metric_kernels.best_delay finds the correlation and delay score of the numpy loop, bitwise: delayed
+    and noisy responses of many lengths (one leaf of numpy's pairwise sum and several), constant responses
+    (a zero standard deviation), coarse signals with ties."""
+    from apc_env.metrics import best_delay_numpy
+    from apc_env.metric_kernels import best_delay
+
+    rng = np.random.default_rng(5)
+    for trial in range(400):
+        n = int(rng.choice([3, 4, 8, 9, 40, 41, 127, 128, 129, 361]))
+        sig = rng.standard_normal(n) * rng.choice([1.0, 3e7])
+        resp = np.roll(sig, int(rng.integers(0, 6))) * rng.uniform(0.5, 1.5) + rng.standard_normal(n) * 1e5
+        if trial % 7 == 0:
+            resp[:] = resp[0]
+        if trial % 5 == 0:
+            sig = np.round(sig / 1e7) * 1e7
+        lag = min(30, n - 3)
+        got, want = best_delay(sig, resp, lag, 10.0, 300.0), best_delay_numpy(sig, resp, lag)
+        assert [np.float64(v).tobytes() for v in got] == [np.float64(v).tobytes() for v in want], trial
+
+
+def test_compiled_thrust_spread_is_numpys_to_the_bit():
+    """apc_env.metric_kernels.thrust_spread_kn equals thrust_spread_numpy bitwise: farms of 1 to 80 turbines,
+    turbines out of service (a whole row of them too), thrusts of every sign and size, windows of 1 to 3000
+    steps (several leaves of numpy's pairwise sum over time)."""
+    from apc_env.metric_kernels import thrust_spread_kn
+    from apc_env.metrics import thrust_spread_numpy
+
+    rng = np.random.default_rng(6)
+    for t_len, n in ((1, 1), (3, 9), (129, 9), (3000, 9), (700, 25), (200, 80), (50, 8)):
+        thrust = rng.normal(6e5, 2e5, (t_len, n)) * rng.choice([1.0, -1.0, 1e-3], (t_len, n))
+        on = rng.random((t_len, n)) > 0.1
+        on[0] = False
+        got, want = thrust_spread_kn(thrust, on), thrust_spread_numpy(thrust, on)
+        assert np.float64(got).tobytes() == np.float64(want).tobytes(), (t_len, n)
+
+
 def test_trajectory_is_read_only_copy():
     thrust = np.full((3, 2), 1e5)
     traj = make_traj(3, 2, thrust_n=thrust)
