@@ -2,8 +2,8 @@
 
 Each equals its numpy reference in :mod:`apc_env.metrics` (``best_delay_numpy``,
 ``thrust_spread_numpy``) bitwise, which ``tests/test_metrics.py`` asserts: the same means,
-standard deviations and products, each sum numpy's (its identity 0.0 plus the pairwise sum of a
-contiguous row, :mod:`apc_env.core.sums`), the same divisions. In numpy the delay search made five
+standard deviations and products, each sum numpy's ``add.reduce`` of a contiguous row
+(:func:`apc_env.core.sums.row_sum`), the same divisions. In numpy the delay search made five
 small numpy calls for each of its 31 delays (about 1.6 ms a run) and the spread a dozen passes over
 the (T, N) thrusts (about 0.9 ms): together half of a leaderboard run's metrics.
 """
@@ -17,7 +17,7 @@ from numba import njit
 
 from .core import sums
 from .core.numba_cache import invalidate_stale_cache
-from .core.sums import pairwise_sum, row_sum
+from .core.sums import row_sum
 
 invalidate_stale_cache(__file__, [Path(__file__), Path(sums.__file__)], "metric_kernels")
 
@@ -35,22 +35,22 @@ def best_delay(sig, resp, max_lag, sample_s, max_delay_s):  # pragma: no cover -
     best, best_corr, best_delay_score = -np.inf, 0.0, 0.0
     for d in range(max_lag + 1):
         m = n - d
-        mean_a = (0.0 + pairwise_sum(sig, 0, m)) / m
-        mean_b = (0.0 + pairwise_sum(resp, d, m)) / m
+        mean_a = row_sum(sig[:m]) / m
+        mean_b = row_sum(resp[d:]) / m
         for i in range(m):
             da[i] = sig[i] - mean_a
             db[i] = resp[d + i] - mean_b
         for i in range(m):
             work[i] = da[i] * da[i]
-        sa = np.sqrt((0.0 + pairwise_sum(work, 0, m)) / m)
+        sa = np.sqrt(row_sum(work[:m]) / m)
         for i in range(m):
             work[i] = db[i] * db[i]
-        sb = np.sqrt((0.0 + pairwise_sum(work, 0, m)) / m)
+        sb = np.sqrt(row_sum(work[:m]) / m)
         corr = 0.0
         if sa > 0 and sb > 0:
             for i in range(m):
                 work[i] = da[i] * db[i]
-            corr = ((0.0 + pairwise_sum(work, 0, m)) / m) / (sa * sb)
+            corr = (row_sum(work[:m]) / m) / (sa * sb)
         delay = abs(d * sample_s - max_delay_s) / max_delay_s
         if corr + delay > best:
             best, best_corr, best_delay_score = corr + delay, corr, delay
