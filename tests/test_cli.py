@@ -201,7 +201,10 @@ def test_leaderboard_says_when_the_shipped_agents_are_left_out(tmp_path, capsys,
     without the training extra otherwise loses five of its 17 policies silently)."""
     import apc_env.app.leaderboard as lb
 
-    monkeypatch.setattr(lb, "shipped_agents", lambda folder=lb.SHIPPED_MODELS: [])
+    real_find_spec = lb.importlib.util.find_spec
+    monkeypatch.setattr(lb.importlib.util, "find_spec",
+                        lambda name, *a: None if name == "torch" else real_find_spec(name, *a))
+    assert lb.shipped_agents() == []
     code, out, err = run(["leaderboard", "--seeds", "0", "-3", "--out", str(tmp_path / "lb")], capsys)
     assert code == 2 and out == ""
     assert err.splitlines()[0].startswith("note: the shipped agents are left out: torch is not installed"), err

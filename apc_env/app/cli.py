@@ -413,15 +413,15 @@ def _cmd_evaluate(args: argparse.Namespace, parser: argparse.ArgumentParser) -> 
 
 def _cmd_leaderboard(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     from .leaderboard import (
-        DEFAULT_SEEDS, SHIPPED_MODELS, LeaderboardInterrupted, check_leaderboard, default_policies, default_scenarios,
-        run_leaderboard, shipped_agents,
+        DEFAULT_SEEDS, LeaderboardInterrupted, agents_left_out, check_leaderboard, default_policies, default_scenarios,
+        run_leaderboard,
     )
 
     if args.workers < 1:
         _fail(f"--workers: must be >= 1, got {args.workers}")
     _check_ray(args)
     policies = list(args.policies) if args.policies else default_policies()
-    if not args.policies and not shipped_agents() and (SHIPPED_MODELS / "agents.txt").is_file():
+    if not args.policies and agents_left_out():
         print("note: the shipped agents are left out: torch is not installed in this Python (the training "
               "extra: pip install torch==2.13.0 && pip install -e '.[train]')", file=sys.stderr)
     policies += [a for a in args.agents if a not in policies]

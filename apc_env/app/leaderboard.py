@@ -141,14 +141,18 @@ SHIPPED_MODELS = Path(__file__).resolve().parents[2] / "models"
 """The shipped agents' folder (``models/`` of the repository)."""
 
 
+def agents_left_out(folder: Path = SHIPPED_MODELS) -> bool:
+    """Whether :func:`shipped_agents` leaves out the agents ``folder`` lists because the training extra (torch)
+    is not installed in this Python (the CLI says so: the default leaderboard then runs the baselines alone)."""
+    return (folder / "agents.txt").is_file() and importlib.util.find_spec("torch") is None
+
+
 def shipped_agents(folder: Path = SHIPPED_MODELS) -> list[str]:
     """The shipped agents as ``NAME=PATH`` specs: each configuration ``models/NAME/`` (listed in its
     ``agents.txt``: the run that represents it, e.g. ``seed1``), named after the configuration; none if
     the folder or the training extra (torch) is missing."""
     index = folder / "agents.txt"
-    if not index.is_file():
-        return []
-    if importlib.util.find_spec("torch") is None:  # the training extra is not installed
+    if not index.is_file() or agents_left_out(folder):
         return []
     out = []
     for line in index.read_text().splitlines():
