@@ -80,12 +80,12 @@ def test_threaded_kernels_equal_numpy_bitwise(scenario):
     """numba's threads over farms (core, adapters, and the one-pass adapters when there is no
     SCADA) give the serial bits: 70 farms are three chunks of the core and two of the adapters."""
     from apc_env.core import SimParams
-    from apc_env.core.kernels import threads_allowed
+    from apc_env.core.threads import threads_allowed
 
     if not threads_allowed() or numba.config.NUMBA_NUM_THREADS < 2:
         pytest.skip("numba's threads are not available in this process")
     fused, _ = _pair(scenario, 70, num_threads=2, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0)
-    assert fused.model.threads(70) == 2
+    assert fused.model.thread_chooser.fixed_threads(70) == 2
     reference = WakedFarmVectorEnv(70, scenario, episode_s=2.0, eval_start_s=0.5, signal_start_s=1.0,
                                    sim=SimParams(num_threads=1))
     reference._batch.fused = False

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 
 from apc_env.core import FarmConditions, FarmModel, SimParams, grid_layout
-from apc_env.core import kernels
+from apc_env.core import kernels, threads
 from apc_env.core.state import CTL_FIELDS, WAKE_FIELDS
 from apc_env.core.wake import WakeParams
 
@@ -182,7 +182,7 @@ def _hash_run(num_threads: int, n_farms: int = 24) -> str:
 
 
 def _child_hash(queue) -> None:
-    queue.put((kernels.threads_allowed(), _hash_run(2)))
+    queue.put((threads.threads_allowed(), _hash_run(2)))
 
 
 _POOL = numba.config.NUMBA_NUM_THREADS
@@ -204,11 +204,12 @@ def test_parallel_kernels_equal_serial_bitwise_and_forked_children_run_serial():
     assert not allowed and child_hash == serial
 
 
-def test_threads_only_when_asked():
-    """Serial by default at any batch size; threads only on request, within numba's pool; a bad
-    request is refused before any work."""
-    assert SimParams().num_threads == 1 and FarmModel().threads(100_000) == 1
-    for bad in (0, -1, 1.5, True, "2"):
+def test_threads_auto_by_default_and_fixed_when_asked():
+    """``"auto"`` by default (the measured rule, tests/test_threads.py); a fixed count on request,
+    within numba's pool; a bad request is refused before any work."""
+    assert SimParams().num_threads == "auto" and FarmModel().thread_chooser.auto
+    assert FarmModel(SimParams(num_threads=1)).thread_chooser.fixed_threads(100_000) == 1
+    for bad in (0, -1, 1.5, True, "2", "Auto", None):
         with pytest.raises(ValueError, match="num_threads"):
             SimParams(num_threads=bad)
     with pytest.raises(ValueError, match="numpy backend runs serial"):
@@ -216,8 +217,8 @@ def test_threads_only_when_asked():
     with pytest.raises(ValueError, match=f"numba has {_POOL} thread"):
         FarmModel(SimParams(num_threads=_POOL + 1))
     if _POOL >= 2:
-        model = FarmModel(SimParams(num_threads=2))
-        assert model.threads(1) == 1 and model.threads(2) == 2  # fewer farms than threads: serial
+        chooser = FarmModel(SimParams(num_threads=2)).thread_chooser
+        assert chooser.fixed_threads(1) == 1 and chooser.fixed_threads(2) == 2  # fewer farms than threads: serial
 
 
 @numba.njit(parallel=True)

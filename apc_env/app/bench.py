@@ -151,7 +151,7 @@ def single_env(steps: int) -> float:
 
 def vector_env(num_envs: int, steps: int, num_threads: int | None = None) -> float:
     """Farm steps/s of the vector env on ``paper_13`` with random actions, every info key built;
-    ``num_threads`` None: the default (serial)."""
+    ``num_threads`` None: the default (``"auto"``, :mod:`apc_env.core.threads`)."""
     from ..envs import WakedFarmVectorEnv
 
     env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if num_threads is None else {"num_threads": num_threads}))
@@ -280,8 +280,8 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     pool = numba.config.NUMBA_NUM_THREADS
     threads = min(pool, cores())
     rows: list[dict[str, Any]] = []
-    print(f"{cores()} CPUs, numba's pool {pool} thread(s); compiled kernels serial unless asked "
-          f"(SimParams().num_threads = {SimParams().num_threads}); {_load()} at the start")
+    print(f"{cores()} CPUs, numba's pool {pool} thread(s); compiled kernels on threads only while timed calls "
+          f"show they pay (SimParams().num_threads = {SimParams().num_threads!r}); {_load()} at the start")
     print("| measure | median | / CartPole | target | met |\n|---|---|---|---|---|")
     yard: dict[str, float] = {}
 
@@ -323,9 +323,10 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         row(what, value, unit, tgt, met, ratio_value, target)
 
     def vector_rows() -> None:
-        """CartPole's vector env, the vector env by default (serial) and on numba's threads,
-        side by side in each repeat; the rows of the default and the threads against CartPole."""
-        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb)}
+        """CartPole's vector env, the vector env by default (``"auto"``), serial and on numba's threads,
+        side by side in each repeat; the rows of each against CartPole."""
+        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
+                    "serial": lambda: vector_env(big, nb, num_threads=1)}
         if threads > 1:
             measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
         got = side_by_side(measures, reps)
@@ -333,12 +334,16 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         row(f"CartPole-v1 vector env, {big} envs, beside the next rows (yardstick)", float(np.median(got["vec"])),
             "steps/s")
         r = float(np.median(ratio["default"]))
-        row(f"vector env, {big} farms, default (serial)", float(np.median(got["default"])), "farm steps/s",
+        row(f"vector env, {big} farms, default (auto)", float(np.median(got["default"])), "farm steps/s",
             ">= 0.25 x CartPole", "yes" if r >= 0.25 else "NO", r)
+        row(f"vector env, {big} farms, num_threads=1 (serial)", float(np.median(got["serial"])), "farm steps/s", "", "",
+            float(np.median(ratio["serial"])))
+        row(f"vector env, {big} farms: default / serial",
+            float(np.median([d / s for d, s in zip(got["default"], got["serial"])])), "x")
         if threads > 1:
             row(f"vector env, {big} farms, num_threads={threads}", float(np.median(got["threads"])),
                 "farm steps/s", "", "", float(np.median(ratio["threads"])))
-            speedup = float(np.median([t / d for t, d in zip(got["threads"], got["default"])]))
+            speedup = float(np.median([t / d for t, d in zip(got["threads"], got["serial"])]))
             row(f"vector env, {big} farms: num_threads={threads} / serial", speedup, "x")
 
     yard["raw"] = _median(lambda: cartpole(ncp), reps)
@@ -346,8 +351,10 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
     add("core, 1 farm", lambda: core(1, n1), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms (serial, the default)", lambda: core(big, nb), "farm steps/s", versus="vec",
+    add(f"core, {big} farms, default (auto)", lambda: core(big, nb), "farm steps/s", versus="vec",
         ratio_target=0.25)
+    add(f"core, {big} farms, num_threads=1 (serial)", lambda: core(big, nb, SimParams(num_threads=1)), "farm steps/s",
+        versus="vec")
     if threads > 1:
         add(f"core, {big} farms, num_threads={threads}", lambda: core(big, nb, SimParams(num_threads=threads)),
             "farm steps/s", versus="vec")
@@ -395,9 +402,9 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
 
 def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, threads: int) -> None:
     """The "busy machine" rows: with one CPU-bound process per core beside them, CartPole's vector
-    env, the vector env by default (serial) and with ``num_threads`` asked, side by side. The
-    default must not fall below the serial figure: it is the serial code, measured beside an
-    explicit ``num_threads=1`` (the same code twice: the 0.9 allows for the noise of two figures)."""
+    env, the vector env by default (``"auto"``), serial and with ``num_threads`` asked, side by side.
+    The default must not fall below the serial figure: its probes of threads must cost next to
+    nothing when the cores are busy (the 0.9 allows for the noise of two figures)."""
     with busy_machine() as n:
         label = f", busy ({n} spinning processes)"
         measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
@@ -409,7 +416,7 @@ def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, t
     med = {k: float(np.median(v)) for k, v in got.items()}
     row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", med["vec"], "steps/s")
     r = float(np.median(ratio["default"]))
-    row(f"vector env, {big} farms{label}, default", med["default"], "farm steps/s", ">= 0.25 x CartPole",
+    row(f"vector env, {big} farms{label}, default (auto)", med["default"], "farm steps/s", ">= 0.25 x CartPole",
         "yes" if r >= 0.25 else "NO", r)
     row(f"vector env, {big} farms{label}, num_threads=1 (serial)", med["serial"], "farm steps/s", "", "",
         float(np.median(ratio["serial"])))

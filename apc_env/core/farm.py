@@ -23,6 +23,7 @@ advances it in place (see :mod:`.state` for which arrays are new each step).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any, Callable
 
 import numpy as np
 
@@ -31,6 +32,7 @@ from .estimator import EstimatorLaw, EstimatorParams, available_power_w
 from .inflow import InflowParams, kaimal_batch, lanes, wind_frame
 from .state import CTL_FIELDS, FLAG_FIELDS, WAKE_FIELDS, FarmState
 from .steady import parked_operating_point, steady_operating_point
+from .threads import AUTO
 from .turbine import AeroTable, TurbineParams, load_aero_table
 from .wake import WakeParams
 from .wake import turbulence as crespo
@@ -48,10 +50,12 @@ class SimParams:
 
     ``backend``: ``"numba"`` (compiled kernels, the default) or ``"numpy"`` (the readable
     reference the kernels are tested against). ``num_threads``: how many of numba's threads
-    the compiled kernels (and the env's compiled adapters) split the farms of a batch over;
-    the default, 1, runs them serial, and nothing runs in threads unless asked. Threads pay
-    only where cores are free: each step's parallel loop ends at a barrier, and on a machine
-    busy with other work a descheduled thread holds it up (docs/speed.md has the figures).
+    the compiled kernels (and the env's compiled adapters) split the farms of a batch over:
+    ``"auto"`` (the default) times the calls of each kernel and runs threads only while they
+    pay, never on a batch under 128 farms (:mod:`.threads` has the rule); a whole number fixes
+    the count (1: serial). Threads pay only where cores are free: each step's parallel loop ends
+    at a barrier, and on a machine busy with other work a descheduled thread holds it up, so a
+    fixed count above 1 is for a machine you have to yourself (docs/speed.md has the figures).
     At most numba's pool size (``NUMBA_NUM_THREADS``, all cores by default). A batch of fewer
     farms than threads, a forked child and a second Python thread run serial (numba's threads
     are not fork-safe). Threads never change a bit: farms are independent.
@@ -66,7 +70,7 @@ class SimParams:
     n_substeps: int = 1
     wake_dt_s: float = 1.0
     backend: str = "numba"
-    num_threads: int = 1
+    num_threads: int | str = AUTO
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.control_dt_s) and self.control_dt_s > 0):
@@ -80,9 +84,10 @@ class SimParams:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: must be one of {BACKENDS}, got {self.backend!r}")
-        if isinstance(self.num_threads, bool) or not isinstance(self.num_threads, (int, np.integer)) or self.num_threads < 1:
-            raise ValueError(f"num_threads: must be a whole number >= 1 (1: serial), got {self.num_threads!r}")
-        if self.num_threads > 1 and self.backend != "numba":
+        if self.num_threads != AUTO and (isinstance(self.num_threads, bool) or not isinstance(self.num_threads, (int, np.integer))
+                                         or self.num_threads < 1):
+            raise ValueError(f"num_threads: must be 'auto' or a whole number >= 1 (1: serial), got {self.num_threads!r}")
+        if self.num_threads != AUTO and self.num_threads > 1 and self.backend != "numba":
             raise ValueError(f"num_threads: the {self.backend} backend runs serial; threads need backend='numba'")
 
     @property
@@ -340,10 +345,19 @@ class FarmModel:
         else:
             self._numpy.wake_tick(self, state, mask)
 
-    def threads(self, n_farms: int) -> int:
-        """How many of numba's threads compiled kernels over ``n_farms`` farms run on in this process
-        and thread (1: serial; ``SimParams.num_threads``; the env's compiled adapters follow the core)."""
-        return self._kernels.threads(n_farms) if self.compiled_control else 1
+    @property
+    def thread_chooser(self) -> Any:
+        """The :class:`~.threads.ThreadChooser` of the compiled kernels (None for the numpy backend)."""
+        return self._kernels.chooser if self.compiled_control else None
+
+    def run_kernel(self, family: str, n_farms: int, serial: Callable[..., Any], parallel: Callable[..., Any],
+                   *args: Any, tasks: bool = True) -> Any:
+        """A compiled kernel over ``n_farms`` farms, serial or on threads as this model's
+        :class:`~.threads.ThreadChooser` says (``SimParams.num_threads``): the one way the env's compiled
+        adapters run their kernels, so that they follow the core's threads."""
+        if not self.compiled_control:
+            return serial(*args)
+        return self._kernels.chooser.run(family, n_farms, serial, parallel, *args, tasks=tasks)
 
     def static_geometry(self, state: FarmState) -> WakeGeometry:
         """The wake pairs of every farm along its initial direction: the steady wake a reset settles in, and

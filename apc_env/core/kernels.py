@@ -12,28 +12,25 @@ agreement with numpy), so SIMD changes no bit. Farms are independent, so a farm'
 depend on the batch or on the thread that computes it.
 
 Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick
-over chunks of 32) run only when asked, on ``SimParams.num_threads`` threads (default 1: the
-serial kernels), and only from the main thread of the process that first started numba's
-threads. numba's ``workqueue`` layer is neither thread- nor fork-safe (and with any layer a
-forked child inherits no thread pool), so a forked child, or a second thread, runs the serial
-kernels instead.
+over chunks of 32) run when :class:`~.threads.ThreadChooser` says (``SimParams.num_threads``: a
+fixed count, or ``"auto"``, the default, which times the calls and keeps threads only while they
+pay), and only from the main thread of the process that first started numba's threads. numba's
+``workqueue`` layer is neither thread- nor fork-safe (and with any layer a forked child inherits
+no thread pool), so a forked child, or a second thread, runs the serial kernels instead.
 """
 
 from __future__ import annotations
 
-import os
-import threading
 from typing import TYPE_CHECKING
 
-import numba
 import numpy as np
 
 from .control_kernels import ControlConstants, _control_parallel, _control_serial, control_constants
 from .records import as_record
-from .slabs import call_threaded, parallel_tasks
 from .state import FarmState
 from .steady import BISECTION_STEPS, MIN_ROTOR_SPEED_RAD_S, pitch_grid_rad
 from .steady_kernels import STEADY_KEYS, steady_points
+from .threads import ThreadChooser
 from .wake.geometry import point_classes
 from .wake_kernels import (
     RotorPoints, WakeConstants, _wake_parallel, _wake_serial, reset_ambient, reset_tick_wind, wake_constants,
@@ -42,34 +39,7 @@ from .wake_kernels import (
 if TYPE_CHECKING:
     from .farm import FarmModel
 
-__all__ = ["STEADY_KEYS", "ControlConstants", "KernelSet", "WakeConstants", "check_num_threads", "control_constants",
-           "threads_allowed", "wake_constants"]
-
-
-# ---------------------------------------------------------------------- dispatch
-_THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
-
-
-def threads_allowed() -> bool:
-    """May this call run a parallel kernel? Main thread, and the process that owns numba's threads.
-
-    Reads numba's configured pool size (``NUMBA_NUM_THREADS``), not ``get_num_threads()``, which
-    would start the pool: a serial run never starts numba's threads.
-    """
-    if numba.config.NUMBA_NUM_THREADS < 2 or threading.current_thread() is not threading.main_thread():
-        return False
-    if not _THREAD_OWNER:
-        _THREAD_OWNER.append(os.getpid())
-    return _THREAD_OWNER[0] == os.getpid()
-
-
-def check_num_threads(num_threads: int) -> None:
-    """ValueError unless numba's pool here has ``num_threads`` threads (``NUMBA_NUM_THREADS``, read
-    when numba is imported: all cores unless set)."""
-    pool = numba.config.NUMBA_NUM_THREADS
-    if num_threads > pool:
-        raise ValueError(f"num_threads: {num_threads} asked, but numba has {pool} thread(s) here "
-                         f"(NUMBA_NUM_THREADS); ask at most {pool}, or set NUMBA_NUM_THREADS before starting Python")
+__all__ = ["STEADY_KEYS", "ControlConstants", "KernelSet", "WakeConstants", "control_constants", "wake_constants"]
 
 
 _EMPTY_XI = np.zeros((0, 1, 1), dtype=np.float32)
@@ -87,18 +57,10 @@ class KernelSet:
         self.coeffs = np.ascontiguousarray(m.table.coeffs)
         points = np.ascontiguousarray(m.points, dtype=float)
         self.rotor = tuple(RotorPoints(points, *point_classes(points)))  # plain: see _wake_serial
-        self.num_threads = m.sim.num_threads
-        if self.num_threads > 1:
-            check_num_threads(self.num_threads)
+        self.chooser = ThreadChooser(m.sim.num_threads)
         self.pitch_grid_rad = pitch_grid_rad()
         sim = m.sim
         self.steps_per_tick, self.control_dt_s, self.sample_dt_s = sim.steps_per_wake_tick, sim.control_dt_s, sim.inflow.sample_dt_s
-
-    def threads(self, n_farms: int) -> int:
-        """The threads kernels over ``n_farms`` farms run on here: ``SimParams.num_threads`` when it
-        asks for more than one, the batch has at least as many farms and :func:`threads_allowed`; else 1."""
-        n = self.num_threads
-        return n if 1 < n <= n_farms and threads_allowed() else 1
 
     def control_step(self, state: FarmState, demand: np.ndarray) -> int:
         """One control step of every farm; demands are clipped inside. Returns the kernel's status:
@@ -106,11 +68,7 @@ class KernelSet:
         ctl, flags = state.new_blocks()
         args = (state.ctl, ctl, flags, demand, state.wake, state.steps, state.time_s, state.trip_time_s,
                 self.control, self.coeffs)
-        threads = self.threads(ctl.shape[1])
-        if threads > 1:
-            status = call_threaded(threads, _control_parallel, *args, parallel_tasks(threads))
-        else:
-            status = _control_serial(*args)
+        status = self.chooser.run("control", ctl.shape[1], _control_serial, _control_parallel, *args)
         if status >= 0:
             state.commit_blocks(ctl, flags)
         return status
@@ -133,11 +91,7 @@ class KernelSet:
         farms = np.arange(bsz) if mask is None else np.flatnonzero(mask)
         arrays = (state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m, state.time_s)
         args = (farms, arrays, _inflow(state), self.wake, self.rotor)
-        threads = self.threads(farms.size)
-        if threads > 1:
-            call_threaded(threads, _wake_parallel, *args)
-        else:
-            _wake_serial(*args)
+        self.chooser.run("wake", farms.size, _wake_serial, _wake_parallel, *args, tasks=False)
 
     def reset_ambient(self, state: FarmState) -> np.ndarray:
         """(B, N) the ambient speed at every rotor now: what a reset settles the farm in."""

@@ -1,10 +1,10 @@
 """How a parallel kernel splits a batch of farms among numba's threads, and how many threads it
 gets: one rule for the core's kernels and the env's fused adapters.
 
-Threads run only when asked (``SimParams.num_threads``; the default, 1, is serial): numba's
-parallel loops make every thread of the call meet at a barrier, so on a machine whose cores
-are busy with other work a descheduled thread holds up every step (the 1024-farm vector env
-ran 7-15 x slower with numba's default of one thread per core beside other jobs).
+When threads run is :mod:`.threads`'s rule (``SimParams.num_threads``): numba's parallel loops
+make every thread of the call meet at a barrier, so on a machine whose cores are busy with other
+work a descheduled thread holds up every step (the 1024-farm vector env ran 7-15 x slower with
+numba's default of one thread per core beside other jobs).
 
 Farms are independent, so any split gives the same bits; the split only sets the cost. A few
 large slabs per thread, each allocating its scratch rows once and writing a contiguous run of

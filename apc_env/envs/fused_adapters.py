@@ -10,7 +10,6 @@ import numpy as np
 
 from apc_env.core import FarmState
 from apc_env.core.records import as_record
-from apc_env.core.slabs import call_threaded, parallel_tasks
 from apc_env.core.state import CTL, FLAG
 from apc_env.scoring import reward_weights
 
@@ -95,20 +94,15 @@ class CompiledAdapters:
         prev_thrust, prev_pitch = np.empty((2, *b._action_shape))
         out = (b._prev_thrust_n, b._prev_pitch_rad, prev_thrust, prev_pitch, power, ref, reward, terms)
         clock, reference, plan = self.clock(), b.reference.arrays(), self.reward_plan
-        threads = b.model.threads(num)
         obs = None
         if not b.scada.active:  # both kernels in one call
             obs = np.empty((num, b.layout.size), np.float32)
-            args = (self.shown(), clock, reference, plan, out, self.obs_plan, obs)
-            if threads > 1:
-                call_threaded(threads, fused_kernels.after_step_observe_parallel, *args, parallel_tasks(threads))
-            else:
-                fused_kernels.after_step_observe(*args)
-        elif threads > 1:
-            call_threaded(threads, fused_kernels.after_step_parallel, state.ctl, clock, reference, plan, out,
-                          parallel_tasks(threads))
+            b.model.run_kernel("after_step_observe", num, fused_kernels.after_step_observe,
+                               fused_kernels.after_step_observe_parallel,
+                               self.shown(), clock, reference, plan, out, self.obs_plan, obs)
         else:
-            fused_kernels.after_step(state.ctl, clock, reference, plan, out)
+            b.model.run_kernel("after_step", num, fused_kernels.after_step, fused_kernels.after_step_parallel,
+                               state.ctl, clock, reference, plan, out)
         b._prev_thrust_n, b._prev_pitch_rad = prev_thrust, prev_pitch
         b.farm_power_w, b.farm_reference_now_w, b.reward = power, ref, reward
         b.reward_terms = dict(zip(b.reward_keys, terms))
@@ -121,9 +115,5 @@ class CompiledAdapters:
         b = self.batch
         out = np.empty((b.num, b.layout.size), np.float32)
         args = (self.shown(), self.clock(), b.reference.arrays(), self.obs_plan, b.farm_power_w, out)
-        threads = b.model.threads(b.num)
-        if threads > 1:
-            call_threaded(threads, fused_kernels.observation_parallel, *args, parallel_tasks(threads))
-        else:
-            fused_kernels.observation(*args)
+        b.model.run_kernel("observation", b.num, fused_kernels.observation, fused_kernels.observation_parallel, *args)
         return out

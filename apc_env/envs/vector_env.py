@@ -64,9 +64,10 @@ class WakedFarmVectorEnv(VectorEnv):
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
     ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
     all) keeps only those entries in ``info``: ``()`` skips building it, which training loops
-    that read no info (the SB3 bridge) use. ``num_threads`` (default: ``sim``'s, 1 = serial) splits
-    the farms of each step over that many of numba's threads (it replaces ``SimParams.num_threads``
-    of ``sim``): worth it for big batches on a machine with idle cores only, see
+    that read no info (the SB3 bridge) use. ``num_threads`` (default: ``sim``'s, ``"auto"``) splits
+    the farms of each step over numba's threads (it replaces ``SimParams.num_threads`` of ``sim``):
+    ``"auto"`` times the kernels and runs threads only while they pay (never under 128 farms), a
+    whole number fixes the count (1: serial; more: for a machine whose cores are idle), see
     ``docs/speed.md``.
     """
 
@@ -85,7 +86,7 @@ class WakedFarmVectorEnv(VectorEnv):
         privileged: bool = False,
         action_mode: str = "demand",
         info_keys: Sequence[str] | None = None,
-        num_threads: int | None = None,
+        num_threads: int | str | None = None,
         **overrides: Any,
     ) -> None:
         mode = parse_autoreset_mode(autoreset_mode)

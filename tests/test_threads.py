@@ -1,0 +1,105 @@
+"""The measured thread rule (``SimParams.num_threads = "auto"``, :mod:`apc_env.core.threads`) on a fake
+clock: threads kept where they pay, dropped at once when they stop paying, and on a machine that
+stays busy probed so rarely that the probes cost next to nothing. The real kernels' bits do not
+depend on the rule (tests/test_fused.py, tests/test_kernels.py hold threads to serial)."""
+
+from __future__ import annotations
+
+import pytest
+
+from apc_env.core import threads
+
+N_FARMS = 1024
+
+
+class FakeMachine:
+    """A clock that kernels advance by their cost: ``serial_s`` and ``threaded_s`` a farm."""
+
+    def __init__(self, serial_s: float = 1e-6, threaded_s: float = 0.6e-6) -> None:
+        self.now_s, self.serial_s, self.threaded_s = 0.0, serial_s, threaded_s
+        self.calls = {"serial": 0, "threaded": 0}
+
+    def timer(self) -> float:
+        return self.now_s
+
+    def serial(self, n: int) -> str:
+        self.calls["serial"] += 1
+        self.now_s += self.serial_s * n
+        return "serial"
+
+    def parallel(self, n: int) -> str:
+        self.calls["threaded"] += 1
+        self.now_s += self.threaded_s * n
+        return "threaded"
+
+
+@pytest.fixture
+def machine(monkeypatch):
+    """A fake machine with a pool of 2 threads, numba's own thread count left alone."""
+    monkeypatch.setattr(threads, "pool_size", lambda: 2)
+    monkeypatch.setattr(threads, "call_threaded", lambda n, kernel, *args: kernel(*args[:-1]))
+    return FakeMachine()
+
+
+def _chooser(machine: FakeMachine, allowed: bool = True) -> threads.ThreadChooser:
+    return threads.ThreadChooser("auto", timer=machine.timer, allowed=lambda: allowed, clock=threads.ProbeClock())
+
+
+def _calls(chooser: threads.ThreadChooser, machine: FakeMachine, n: int, n_farms: int = N_FARMS) -> list[str]:
+    return [chooser.run("control", n_farms, machine.serial, machine.parallel, n_farms) for _ in range(n)]
+
+
+def test_threads_kept_where_they_pay(machine):
+    """Quiet cores: after the serial calls that time the serial kernel, a first threaded call (not
+    judged: it loads the kernel), a probe that pays, then threads, with a serial refresh a stretch."""
+    chooser = _chooser(machine)
+    got = _calls(chooser, machine, 2000)
+    first = threads.FIRST_PROBE
+    assert got[:first] == ["serial"] * first and got[first:first + 2] == ["threaded"] * 2
+    assert chooser.threaded("control")
+    assert got[first + 2:].count("serial") == pytest.approx((2000 - first - 2) / threads.REFRESH_CALLS, abs=1)
+
+
+def test_threads_dropped_when_they_stop_paying_and_kept_through_a_hiccup(machine):
+    chooser = _chooser(machine)
+    _calls(chooser, machine, 50)
+    machine.threaded_s = 2.0 * machine.serial_s  # one slow call, twice serial: a passing hiccup
+    _calls(chooser, machine, 1)
+    machine.threaded_s = 0.6e-6
+    assert _calls(chooser, machine, 1) == ["threaded"] and chooser.threaded("control")
+    machine.threaded_s = 15.0 * machine.serial_s  # the cores are taken: one call is enough
+    _calls(chooser, machine, 1)
+    assert not chooser.threaded("control")
+    assert _calls(chooser, machine, 100) == ["serial"] * 100  # and the next probe waits
+
+
+def test_a_busy_machine_is_probed_rarely(machine):
+    """Threads 15 x slower than serial (beside one busy process per core): every probe fails,
+    each failure doubles the wait up to MAX_WAIT_S, and over a long run the probes cost well
+    under a hundredth of the time."""
+    machine.threaded_s = 15.0 * machine.serial_s
+    chooser = _chooser(machine)
+    got = _calls(chooser, machine, 200_000)  # 204.8 s of serial calls at 1 ms each
+    probes = got.count("threaded") - 1  # the first threaded call only loads the kernel
+    waits = [threads.FIRST_WAIT_S * 2 ** k for k in range(20)]
+    expected = 1 + sum(1 for k in range(20) if sum(min(w, threads.MAX_WAIT_S) for w in waits[:k + 1]) < 204.8)
+    assert probes == pytest.approx(expected, abs=1)
+    wasted_s = probes * (machine.threaded_s - machine.serial_s) * N_FARMS
+    assert wasted_s / machine.now_s < 0.005
+    assert not chooser.threaded("control")
+
+
+def test_small_batches_and_other_threads_never_run_threaded(machine):
+    chooser = _chooser(machine)
+    assert set(_calls(chooser, machine, 500, n_farms=threads.AUTO_MIN_FARMS - 1)) == {"serial"}
+    blocked = _chooser(machine, allowed=False)  # a forked child, a second Python thread
+    assert set(_calls(blocked, machine, 500)) == {"serial"}
+    assert machine.calls["threaded"] == 0
+
+
+def test_a_fixed_count_is_kept_whatever_the_times(machine):
+    machine.threaded_s = 15.0 * machine.serial_s
+    chooser = threads.ThreadChooser(2, timer=machine.timer, allowed=lambda: True, clock=threads.ProbeClock())
+    assert set(_calls(chooser, machine, 300)) == {"threaded"}
+    serial = threads.ThreadChooser(1, timer=machine.timer, allowed=lambda: True, clock=threads.ProbeClock())
+    assert set(_calls(serial, machine, 300)) == {"serial"}
