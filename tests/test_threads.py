@@ -55,9 +55,10 @@ def test_threads_kept_where_they_pay(machine):
     chooser = _chooser(machine)
     got = _calls(chooser, machine, 2000)
     first = threads.FIRST_PROBE
-    assert got[:first] == ["serial"] * first and got[first:first + 2] == ["threaded"] * 2
+    probe = 1 + threads.PROBE_CALLS  # the first threaded call loads the kernel, then the probe's calls
+    assert got[:first] == ["serial"] * first and got[first:first + probe] == ["threaded"] * probe
     assert chooser.threaded("control")
-    assert got[first + 2:].count("serial") == pytest.approx((2000 - first - 2) / threads.REFRESH_CALLS, abs=1)
+    assert got[first + probe:].count("serial") == pytest.approx((2000 - first - probe) / threads.REFRESH_CALLS, abs=1)
 
 
 def test_threads_dropped_when_they_stop_paying_and_kept_through_a_hiccup(machine):

@@ -12,9 +12,12 @@ adapters), in the main thread of the process that owns numba's threads only:
 
 - a batch of fewer than :data:`AUTO_MIN_FARMS` farms always runs serial (threads did not pay
   there: 0.70-1.04 x serial at 16-128 farms, docs/speed.md), and starts no thread;
-- otherwise the calls run serial and are timed, and now and then one call runs threaded: a
-  probe. Threads are kept only if a probe ran a farm in less than :data:`KEEP_BELOW` of the
-  serial time. Each failed probe doubles the wall time until the next probe in this process
+- otherwise the calls run serial and are timed, and now and then :data:`PROBE_CALLS` calls run
+  threaded: a probe. Threads are kept only if the fastest of them ran a farm in less than
+  :data:`KEEP_BELOW` of the serial time (the first threaded call after serial ones wakes the
+  pool and moves half the farms' data to the other core: at 1024 farms it ran 1.1-1.6 x serial
+  where the next ran 0.6 x), and a probe whose call takes over :data:`ABORT_ABOVE` x serial
+  (a busy core) ends at once. Each failed probe doubles the wall time until the next probe in this process
   (:class:`ProbeClock`, from :data:`FIRST_WAIT_S` to :data:`MAX_WAIT_S`), so on a machine that
   stays busy the probes cost under a thousandth of the time;
 - while threaded, every call is timed too, and when the running average of the threaded calls'
@@ -54,7 +57,11 @@ MAX_WAIT_S = 30.0
 """The longest wait between probes: on a machine that stays busy a probe (a threaded call beside
 busy cores, about 10 ms at 1024 farms) then costs under a thousandth of the time."""
 KEEP_BELOW = 0.9
-"""Threads are kept when a probe's time per farm is below this fraction of the serial time."""
+"""Threads are kept when a probe's fastest time per farm is below this fraction of the serial time."""
+PROBE_CALLS = 3
+"""Threaded calls a probe makes."""
+ABORT_ABOVE = 3.0
+"""A probe call slower than this many times serial (per farm) fails the probe at once."""
 REFRESH_CALLS = 256
 """While threaded, one serial call this often keeps the serial time current."""
 _SMOOTHING = 0.25
@@ -133,6 +140,8 @@ class _Family:
     serial_s: float | None = None  # running average of a serial call's time per farm
     threaded_s: float = 0.0  # running average of a threaded call's, since threads were last kept
     serial_calls: int = 0
+    probe_left: int = 0  # threaded calls left in the running probe
+    probe_best_s: float = 0.0  # the fastest of its calls so far, per farm
     countdown: int = REFRESH_CALLS  # threaded calls until the next serial refresh
 
 
@@ -191,7 +200,12 @@ class ThreadChooser:
         if fam.threaded:
             fam.countdown -= 1
             return fam.countdown > 0
-        return fam.serial_calls >= FIRST_PROBE and self._clock.due(now_s)
+        if fam.probe_left > 0:
+            return True
+        if fam.serial_calls >= FIRST_PROBE and self._clock.due(now_s):
+            fam.probe_left, fam.probe_best_s = PROBE_CALLS, float("inf")
+            return True
+        return False
 
     def _judge(self, fam: _Family, threaded: bool, per_farm_s: float, now_s: float) -> None:
         """Update ``fam`` with a call's time per farm and keep, drop or try threads."""
@@ -205,9 +219,14 @@ class ThreadChooser:
             fam.threaded_s = _smooth(fam.threaded_s, per_farm_s)
             if fam.threaded_s <= fam.serial_s:
                 return
-        elif per_farm_s < KEEP_BELOW * fam.serial_s:  # a probe that pays: threads
-            fam.threaded, fam.threaded_s = True, per_farm_s
-            self._clock.paid()
-            return
-        fam.threaded = False  # a failed probe, or threads slower than serial of late: serial, and wait longer
+        elif per_farm_s <= ABORT_ABOVE * fam.serial_s:
+            fam.probe_left -= 1
+            fam.probe_best_s = min(fam.probe_best_s, per_farm_s)
+            if fam.probe_left > 0:
+                return
+            if fam.probe_best_s < KEEP_BELOW * fam.serial_s:  # a probe that pays: threads
+                fam.threaded, fam.threaded_s = True, fam.probe_best_s
+                self._clock.paid()
+                return
+        fam.threaded, fam.probe_left = False, 0  # a failed probe, or threads slower than serial of late: serial, and wait longer
         self._clock.failed(now_s)
