@@ -58,7 +58,8 @@ def test_threads_kept_where_they_pay(machine):
     probe = 1 + threads.PROBE_CALLS  # the first threaded call loads the kernel, then the probe's calls
     assert got[:first] == ["serial"] * first and got[first:first + probe] == ["threaded"] * probe
     assert chooser.threaded("control")
-    assert got[first + probe:].count("serial") == pytest.approx((2000 - first - probe) / threads.REFRESH_CALLS, abs=1)
+    refreshes = (2000 - first - probe) / (threads.REFRESH_CALLS + 2)  # each two serial calls
+    assert got[first + probe:].count("serial") == pytest.approx(2 * refreshes, abs=2)
 
 
 def test_threads_dropped_when_they_stop_paying_and_kept_through_a_hiccup(machine):
@@ -104,3 +105,31 @@ def test_a_fixed_count_is_kept_whatever_the_times(machine):
     assert set(_calls(chooser, machine, 300)) == {"threaded"}
     serial = threads.ThreadChooser(1, timer=machine.timer, allowed=lambda: True, clock=threads.ProbeClock())
     assert set(_calls(serial, machine, 300)) == {"serial"}
+
+
+def test_threads_that_win_probes_and_lose_soon_after_are_probed_more_and_more_rarely(machine):
+    """Cores busy now and then: threads run 0.6 x serial through each probe and a few calls after
+    it, then 15 x. Each such stretch counts as a failure, so the waits double as for failed probes,
+    and over a long run the threads' slow calls cost under a hundredth of the time."""
+    chooser = _chooser(machine)
+    clock = chooser._clock
+    fast_left, extra_s = [0], [0.0]
+
+    def parallel(n: int) -> str:
+        machine.calls["threaded"] += 1
+        slow = fast_left[0] <= 0
+        fast_left[0] -= 1
+        cost_s = (15.0 * machine.serial_s if slow else 0.6e-6) * n
+        machine.now_s += cost_s
+        extra_s[0] += cost_s - machine.serial_s * n
+        return "threaded"
+
+    waits = []
+    for _ in range(200_000):
+        if not chooser.threaded("control"):
+            fast_left[0] = 1 + threads.PROBE_CALLS + 3  # the probe wins, the threads after it last 3 calls
+        chooser.run("control", N_FARMS, machine.serial, parallel, N_FARMS)
+        if not waits or waits[-1] != clock.wait_s:
+            waits.append(clock.wait_s)
+    assert waits[-1] == threads.MAX_WAIT_S and waits == sorted(waits)
+    assert extra_s[0] / machine.now_s < 0.01

@@ -390,6 +390,8 @@ class FarmModel:
             raise ValueError("power_demand_w: contains NaN or inf")
         demand = np.clip(demand, 0.0, self.sim.turbine.rated_power_w)
         duration_s = _durations(duration_s, bsz)
+        if self.compiled_control:
+            self._kernels.chooser.restart()  # new arrays: their first threaded calls are not judged
         stream, cross = wind_frame(cond.turbine_xy_m, cond.wind_direction_deg)
         length = history_length(self.max_lag_ticks(cond, stream))
         fluct, lane_idx, offset = self._fluctuations(cond, rngs, duration_s, stream, cross)

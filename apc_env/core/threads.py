@@ -7,23 +7,29 @@ every step (the 1024-farm vector env ran 0.06 x serial beside one spinning proce
 while on idle cores two threads ran it 1.5-1.6 x serial. Which of the two a machine is can change
 at any moment, so ``"auto"`` does not guess from the load average: it times the calls.
 
-The rule (:class:`ThreadChooser`), per kernel family (the control step, the wake tick, the env's
-adapters), in the main thread of the process that owns numba's threads only:
+The rule (:class:`ThreadChooser`), one mode for all the kernels of a model (the control step,
+the wake tick, the env's adapters: they read each other's arrays, so a kernel run serial after a
+threaded one first pulls half the farms' data back from the other core, and kernels judged one by
+one misjudged each other), in the main thread of the process that owns numba's threads only:
 
 - a batch of fewer than :data:`AUTO_MIN_FARMS` farms always runs serial (threads did not pay
   there: 0.70-1.04 x serial at 16-128 farms, docs/speed.md), and starts no thread;
-- otherwise the calls run serial and are timed, and now and then :data:`PROBE_CALLS` calls run
-  threaded: a probe. Threads are kept only if the fastest of them ran a farm in less than
-  :data:`KEEP_BELOW` of the serial time (the first threaded call after serial ones wakes the
-  pool and moves half the farms' data to the other core: at 1024 farms it ran 1.1-1.6 x serial
-  where the next ran 0.6 x), and a probe whose call takes over :data:`ABORT_ABOVE` x serial
-  (a busy core) ends at once. Each failed probe doubles the wall time until the next probe in this process
+- otherwise the calls run serial and are timed; each kernel's serial time is the median of its
+  last :data:`SERIAL_SAMPLES` calls. Now and then the next :data:`PROBE_CALLS` calls run
+  threaded: a probe. Threads are kept only if the probe's second half (in the first, threads
+  wake and the data moves to the other core) took less than :data:`KEEP_BELOW` of what its
+  kernels take serial; a call over :data:`ABORT_ABOVE` x serial (a busy core) ends
+  the probe at once. Each failed probe doubles the wall time until the next one in this process
   (:class:`ProbeClock`, from :data:`FIRST_WAIT_S` to :data:`MAX_WAIT_S`), so on a machine that
   stays busy the probes cost under a thousandth of the time;
-- while threaded, every call is timed too, and when the running average of the threaded calls'
-  time per farm exceeds the serial time the family goes back to serial (one call 15 x slower
-  than usual, as beside a busy core, is enough; a passing hiccup of twice is not); one serial
-  call every :data:`REFRESH_CALLS` keeps that serial time current.
+- while threaded, every call is timed too, against its kernel's serial time: when the running
+  sums of the two cross, the model goes back to serial and the wait doubles, as for a failed
+  probe (one call 15 x slower than usual, as beside a busy core, is enough; a passing hiccup of
+  twice is not), but for :data:`GRACE_CALLS` calls after a reset or a refresh, whose first
+  threaded calls place the data again. A serial refresh every :data:`REFRESH_CALLS` calls (each
+  kernel's second serial call timed) keeps the serial times current, and only threads that lasted that long
+  halve the wait. So on cores that are busy now and then, where threads win a probe and lose
+  soon after, the probes grow rarer too.
 
 Threads never change a bit (farms are independent), so the rule changes only the time. Its
 cost is two clock reads and a few comparisons a call.
@@ -32,9 +38,11 @@ cost is two clock reads and a few comparisons a call.
 from __future__ import annotations
 
 import os
+import statistics
 import threading
 import time
-from dataclasses import dataclass
+from collections import deque
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numba
@@ -50,27 +58,40 @@ quiet: 2 threads ran 0.70 x serial at 16 farms, 0.88 x at 64, 1.04 x at 128, 1.2
 1.64 x at 1024. Below it no thread pool is started at all."""
 
 FIRST_PROBE = 8
-"""Serial calls of a family timed before its first probe: the serial time a probe is held to."""
-FIRST_WAIT_S = 0.25
+"""Serial calls of a kernel timed before it probes or is judged: the serial time a probe is held to."""
+FIRST_WAIT_S = 1.0
 """Wall time after a failed probe before the next one in this process; doubled by each failure."""
 MAX_WAIT_S = 30.0
 """The longest wait between probes: on a machine that stays busy a probe (a threaded call beside
-busy cores, about 10 ms at 1024 farms) then costs under a thousandth of the time."""
+busy cores, 2-10 ms at 1024 farms) then costs under a thousandth of the time."""
 KEEP_BELOW = 0.9
-"""Threads are kept when a probe's fastest time per farm is below this fraction of the serial time."""
-PROBE_CALLS = 3
-"""Threaded calls a probe makes."""
+"""Threads are kept when a probe's counted calls took less than this fraction of their serial time."""
+PROBE_CALLS = 40
+"""Threaded calls a probe makes, of any kernel (the env's step makes two or three: control, adapters,
+now and then the wake tick); only the second half is counted: the first threaded calls after serial
+ones wake the pool and the idle core and move the farms' data (at 1024 farms the adapters ran
+2.3 x serial in the first call, 0.85-0.95 x in the next ten, 0.55 x once settled; a probe of 12
+calls kept threads in some runs and not in others)."""
+GRACE_CALLS = PROBE_CALLS // 2
+"""Threaded calls not judged after a serial refresh or a reset, for the same reason (only the
+:data:`ABORT_ABOVE` rule holds): a new env's first threaded calls, unjudged, dropped threads that
+ran 1.6 x serial once settled."""
 ABORT_ABOVE = 3.0
 """A probe call slower than this many times serial (per farm) fails the probe at once."""
 REFRESH_CALLS = 256
-"""While threaded, one serial call this often keeps the serial time current."""
-_SMOOTHING = 0.25
-"""Weight of the newest time in a family's running average."""
-
-
-def _smooth(average: float, new: float) -> float:
-    """A running average with the newest value weighted :data:`_SMOOTHING`."""
-    return average + _SMOOTHING * (new - average)
+"""While threaded, a serial refresh this often keeps the serial time current: two serial calls, the
+second timed (the first moves the farms' data back to one core)."""
+SERIAL_SAMPLES = 8
+"""The serial time is the median of this many recent serial calls: the first calls after a reset
+ran up to 7 x the later ones, and a running average started from them let threads that ran
+2.5 x serial pass for faster."""
+_SMOOTHING = 0.03
+"""While threaded, the running sums keep 1 - this of their past at each call."""
+GOMP_SPINCOUNT = "30000"
+"""How long numba's OpenMP workers spin after a parallel loop before they sleep, set (only if unset)
+just before numba starts its pool. libgomp's default, 300,000, spun about 10 ms of a core after
+every probe here, taken from whatever else runs on a busy machine; 30,000 spun 0.9 ms and kept
+the threaded step's speed (447 against 448 us at 1024 farms on idle cores; 0: 630 us)."""
 
 
 _THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
@@ -124,7 +145,7 @@ class ProbeClock:
         self.next_s = now_s + self.wait_s
 
     def paid(self) -> None:
-        """A probe found threads faster: the next failure waits half as long."""
+        """Threads paid for a whole stretch of :data:`REFRESH_CALLS` calls: the next failure waits half as long."""
         self.wait_s = 0.5 * self.wait_s
 
 
@@ -132,17 +153,32 @@ PROBE_CLOCK = ProbeClock()
 """This process's probe clock (threads are per process: numba's pool is)."""
 
 
+class _Serial:
+    """A kernel's recent serial times per farm and their median (a cold first call, or one cut short
+    by the scheduler, moves it little)."""
+
+    def __init__(self) -> None:
+        self.samples: deque[float] = deque(maxlen=SERIAL_SAMPLES)
+        self.median_s = 0.0
+
+    def record(self, per_farm_s: float) -> None:
+        self.samples.append(per_farm_s)
+        self.median_s = float(statistics.median(self.samples))
+
+
 @dataclass
-class _Family:
-    """What the rule knows about one kernel family of one model: its mode and recent times per farm."""
+class _Mode:
+    """What the rule knows of one model's kernels: the mode and the running sums that judge it."""
 
     threaded: bool = False
-    serial_s: float | None = None  # running average of a serial call's time per farm
-    threaded_s: float = 0.0  # running average of a threaded call's, since threads were last kept
-    serial_calls: int = 0
     probe_left: int = 0  # threaded calls left in the running probe
-    probe_best_s: float = 0.0  # the fastest of its calls so far, per farm
+    counted_s: float = 0.0  # threaded time of the calls counted (probe, or running while threaded)
+    serial_equiv_s: float = 0.0  # what the same calls take serial, by their kernels' medians
+    first_done: set = field(default_factory=set)  # kernels that made their first serial call of a refresh
+    grace_left: int = 0  # threaded calls not judged (but for a call over ABORT_ABOVE x serial) after a new start
+    placed: set = field(default_factory=set)  # kernels whose first threaded call since a new start has run
     countdown: int = REFRESH_CALLS  # threaded calls until the next serial refresh
+    refresh_left: int = 0  # serial calls left in the running refresh
 
 
 class ThreadChooser:
@@ -157,7 +193,8 @@ class ThreadChooser:
         self.num_threads = pool_size() if self.auto else int(num_threads)
         self._timer, self._allowed = timer, allowed
         self._clock = PROBE_CLOCK if clock is None else clock
-        self._families: dict[str, _Family] = {}
+        self._serial: dict[str, _Serial] = {}
+        self._mode = _Mode()
 
     def fixed_threads(self, n_farms: int) -> int:
         """The threads a call over ``n_farms`` farms runs on under a fixed ``num_threads``: that many when it
@@ -173,21 +210,24 @@ class ThreadChooser:
             return self._call(self.fixed_threads(n_farms), serial, parallel, args, tasks)
         if n_farms < max(AUTO_MIN_FARMS, self.num_threads) or self.num_threads < 2 or not self._allowed():
             return serial(*args)
-        fam = self._families.setdefault(family, _Family())
+        times = self._serial.get(family)
+        if times is None:
+            times = self._serial[family] = _Serial()
         start = self._timer()
-        threaded = self._pick(fam, start)
+        threaded = self._pick(times, start)
+        if threaded and not self._clock.warm:  # numba's pool starts now (a library read at its start)
+            os.environ.setdefault("GOMP_SPINCOUNT", GOMP_SPINCOUNT)
         out = self._call(self.num_threads if threaded else 1, serial, parallel, args, tasks)
         end = self._timer()
         if threaded and id(parallel) not in self._clock.warm:  # its first call (loads it, may start the pool): not judged
             self._clock.warm.add(id(parallel))
         else:
-            self._judge(fam, threaded, (end - start) / n_farms, end)
+            self._judge(family, times, threaded, (end - start) / n_farms, end)
         return out
 
-    def threaded(self, family: str) -> bool:
-        """Whether ``family``'s calls run threaded now under ``"auto"`` (False before any call)."""
-        fam = self._families.get(family)
-        return bool(fam and fam.threaded)
+    def threaded(self, family: str | None = None) -> bool:
+        """Whether the kernels run threaded now under ``"auto"`` (False before any call of ``family``, if named)."""
+        return self._mode.threaded and (family is None or family in self._serial)
 
     def _call(self, threads: int, serial: Callable[..., Any], parallel: Callable[..., Any], args: tuple,
               tasks: bool) -> Any:
@@ -195,38 +235,76 @@ class ThreadChooser:
             return serial(*args)
         return call_threaded(threads, parallel, *args, *((parallel_tasks(threads),) if tasks else ()))
 
-    def _pick(self, fam: _Family, now_s: float) -> bool:
-        """Whether this call runs threaded: the family's mode, except a probe (serial) or a refresh (threaded) when due."""
-        if fam.threaded:
-            fam.countdown -= 1
-            return fam.countdown > 0
-        if fam.probe_left > 0:
+    def _pick(self, times: _Serial, now_s: float) -> bool:
+        """Whether this call runs threaded: the mode, except a probe (serial) or a refresh (threaded) when due."""
+        mode = self._mode
+        if mode.threaded:
+            if mode.refresh_left == 0:
+                mode.countdown -= 1
+                if mode.countdown <= 0:
+                    mode.refresh_left, mode.first_done = 2 * len(self._serial), set()
+            return mode.refresh_left == 0
+        if mode.probe_left > 0:
             return True
-        if fam.serial_calls >= FIRST_PROBE and self._clock.due(now_s):
-            fam.probe_left, fam.probe_best_s = PROBE_CALLS, float("inf")
+        if len(times.samples) >= FIRST_PROBE and self._clock.due(now_s):
+            mode.probe_left, mode.counted_s, mode.serial_equiv_s = PROBE_CALLS, 0.0, 0.0
             return True
         return False
 
-    def _judge(self, fam: _Family, threaded: bool, per_farm_s: float, now_s: float) -> None:
-        """Update ``fam`` with a call's time per farm and keep, drop or try threads."""
+    def _judge(self, family: str, times: _Serial, threaded: bool, per_farm_s: float, now_s: float) -> None:
+        """Update the times with a call's time per farm and keep, drop or try threads."""
+        mode = self._mode
         if not threaded:
-            fam.serial_calls += 1
-            fam.serial_s = per_farm_s if fam.serial_s is None else _smooth(fam.serial_s, per_farm_s)
-            fam.countdown = REFRESH_CALLS  # after a refresh: threads for another stretch
+            if mode.threaded:
+                self._refreshed(family, times, per_farm_s)
+            else:
+                times.record(per_farm_s)
             return
-        assert fam.serial_s is not None  # a family probes after FIRST_PROBE serial calls
-        if fam.threaded:
-            fam.threaded_s = _smooth(fam.threaded_s, per_farm_s)
-            if fam.threaded_s <= fam.serial_s:
-                return
-        elif per_farm_s <= ABORT_ABOVE * fam.serial_s:
-            fam.probe_left -= 1
-            fam.probe_best_s = min(fam.probe_best_s, per_farm_s)
-            if fam.probe_left > 0:
-                return
-            if fam.probe_best_s < KEEP_BELOW * fam.serial_s:  # a probe that pays: threads
-                fam.threaded, fam.threaded_s = True, fam.probe_best_s
-                self._clock.paid()
-                return
-        fam.threaded, fam.probe_left = False, 0  # a failed probe, or threads slower than serial of late: serial, and wait longer
+        known = len(times.samples) >= FIRST_PROBE  # a kernel without its serial times is not judged
+        if mode.threaded and family not in mode.placed:  # its first threaded call on new arrays: page faults
+            mode.placed.add(family)
+            return
+        if known and per_farm_s > ABORT_ABOVE * times.median_s:
+            self._drop(now_s)
+            return
+        if mode.threaded:
+            if mode.grace_left > 0:
+                mode.grace_left -= 1
+            elif known:
+                mode.counted_s = (1.0 - _SMOOTHING) * mode.counted_s + per_farm_s  # sums that forget
+                mode.serial_equiv_s = (1.0 - _SMOOTHING) * mode.serial_equiv_s + times.median_s
+                if mode.counted_s > mode.serial_equiv_s:
+                    self._drop(now_s)
+            return
+        if known and mode.probe_left <= PROBE_CALLS // 2:
+            mode.counted_s += per_farm_s
+            mode.serial_equiv_s += times.median_s
+        mode.probe_left -= 1
+        if mode.probe_left > 0:
+            return
+        if mode.serial_equiv_s > 0.0 and mode.counted_s < KEEP_BELOW * mode.serial_equiv_s:  # a probe that pays
+            mode.threaded, mode.countdown, mode.placed = True, REFRESH_CALLS, set(self._serial)
+        else:
+            self._drop(now_s)
+
+    def _refreshed(self, family: str, times: _Serial, per_farm_s: float) -> None:
+        """A serial call of a refresh: each kernel's first moves the data back to one core (not recorded)."""
+        mode = self._mode
+        if family in mode.first_done:
+            times.record(per_farm_s)
+        mode.first_done.add(family)
+        mode.refresh_left -= 1
+        if mode.refresh_left <= 0:  # threads lasted a whole stretch; each kernel's next threaded call moves the data again
+            mode.refresh_left, mode.countdown, mode.grace_left, mode.placed = 0, REFRESH_CALLS, GRACE_CALLS, set()
+            self._clock.paid()
+
+    def restart(self) -> None:
+        """New arrays (a reset): each kernel's first threaded call on them faults their pages in (it ran
+        10 x serial at 1024 farms) and is not judged at all, and the next :data:`GRACE_CALLS` threaded
+        calls only by the :data:`ABORT_ABOVE` rule."""
+        self._mode.grace_left, self._mode.placed = GRACE_CALLS, set()
+
+    def _drop(self, now_s: float) -> None:
+        """A failed probe, or threads slower than serial of late: serial, and the next probe waits longer."""
+        self._mode.threaded, self._mode.probe_left = False, 0
         self._clock.failed(now_s)
