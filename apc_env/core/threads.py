@@ -77,7 +77,7 @@ GRACE_CALLS = PROBE_CALLS // 2
 :data:`ABORT_ABOVE` rule holds): a new env's first threaded calls, unjudged, dropped threads that
 ran 1.6 x serial once settled."""
 ABORT_ABOVE = 3.0
-"""A probe call slower than this many times serial (per farm) fails the probe at once."""
+"""A threaded call slower than this many times serial (per farm) fails a probe, or ends threads, at once."""
 REFRESH_CALLS = 256
 """While threaded, a serial refresh this often keeps the serial time current: two serial calls, the
 second timed (the first moves the farms' data back to one core)."""
@@ -89,7 +89,7 @@ _SMOOTHING = 0.03
 """While threaded, the running sums keep 1 - this of their past at each call."""
 GOMP_SPINCOUNT = "30000"
 """How long numba's OpenMP workers spin after a parallel loop before they sleep, set (only if unset)
-just before numba starts its pool. libgomp's default, 300,000, spun about 10 ms of a core after
+for the call in which numba starts its pool, and removed after it. libgomp's default, 300,000, spun about 10 ms of a core after
 every probe here, taken from whatever else runs on a busy machine; 30,000 spun 0.9 ms and kept
 the threaded step's speed (447 against 448 us at 1024 farms on idle cores; 0: 630 us)."""
 
@@ -215,9 +215,14 @@ class ThreadChooser:
             times = self._serial[family] = _Serial()
         start = self._timer()
         threaded = self._pick(times, start)
-        if threaded and not self._clock.warm:  # numba's pool starts now (a library read at its start)
-            os.environ.setdefault("GOMP_SPINCOUNT", GOMP_SPINCOUNT)
-        out = self._call(self.num_threads if threaded else 1, serial, parallel, args, tasks)
+        spin = threaded and not self._clock.warm and "GOMP_SPINCOUNT" not in os.environ
+        if spin:  # numba's pool may start in this call: libgomp reads the setting as it loads
+            os.environ["GOMP_SPINCOUNT"] = GOMP_SPINCOUNT
+        try:
+            out = self._call(self.num_threads if threaded else 1, serial, parallel, args, tasks)
+        finally:
+            if spin:  # not left to the processes started later (torch's own libgomp reads it too)
+                del os.environ["GOMP_SPINCOUNT"]
         end = self._timer()
         if threaded and id(parallel) not in self._clock.warm:  # its first call (loads it, may start the pool): not judged
             self._clock.warm.add(id(parallel))
