@@ -159,11 +159,17 @@ class _Serial:
 
     def __init__(self) -> None:
         self.samples: deque[float] = deque(maxlen=SERIAL_SAMPLES)
-        self.median_s = 0.0
+        self._median_s: float | None = 0.0
 
     def record(self, per_farm_s: float) -> None:
         self.samples.append(per_farm_s)
-        self.median_s = float(statistics.median(self.samples))
+        self._median_s = None  # taken when a threaded call is judged: a serial run pays no sort a call
+
+    @property
+    def median_s(self) -> float:
+        if self._median_s is None:
+            self._median_s = float(statistics.median(self.samples))
+        return self._median_s
 
 
 @dataclass
