@@ -446,7 +446,7 @@ def test_bench_quick_smoke(capsys):
 
     rows = run_bench(quick=True)
     names = {r["what"] for r in rows}
-    assert {"core, 1 farm", "single env via gymnasium.make", "vector env, 64 farms, default (auto)",
+    assert {"core, 1 farm", "single env via gymnasium.make", "vector env, 64 farms, default (serial)",
             "PettingZoo parallel env", "env reset, paper_13"} <= names
     assert any(n.startswith("vector env, 64 farms, busy") for n in names)  # the busy-machine rows ran
     assert all(r["value"] > 0 for r in rows)

@@ -37,7 +37,7 @@ def test_make_vec_vector_entry_point():
     assert reward.shape == terminated.shape == truncated.shape == (4,)
     assert reward.dtype == np.float64 and terminated.dtype == bool and truncated.dtype == bool
     assert [s.name for s in env.unwrapped.scenarios] == ["paper_12.75"] * 4
-    assert not env.unwrapped.model.thread_chooser.threaded("control")  # 4 farms: always serial
+    assert not env.unwrapped.model.thread_chooser.threaded("control")  # serial unless asked
     env.close()
 
 

@@ -149,9 +149,9 @@ def single_env(steps: int) -> float:
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
 
 
-def vector_env(num_envs: int, steps: int, num_threads: int | None = None) -> float:
+def vector_env(num_envs: int, steps: int, num_threads: int | str | None = None) -> float:
     """Farm steps/s of the vector env on ``paper_13`` with random actions, every info key built;
-    ``num_threads`` None: the default (``"auto"``, :mod:`apc_env.core.threads`)."""
+    ``num_threads`` None: the default (``SimParams.num_threads``)."""
     from ..envs import WakedFarmVectorEnv
 
     env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if num_threads is None else {"num_threads": num_threads}))
@@ -280,8 +280,8 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     pool = numba.config.NUMBA_NUM_THREADS
     threads = min(pool, cores())
     rows: list[dict[str, Any]] = []
-    print(f"{cores()} CPUs, numba's pool {pool} thread(s); compiled kernels on threads only while timed calls "
-          f"show they pay (SimParams().num_threads = {SimParams().num_threads!r}); {_load()} at the start")
+    print(f"{cores()} CPUs, numba's pool {pool} thread(s); compiled kernels {default_threads()} by default "
+          f"(SimParams().num_threads = {SimParams().num_threads!r}); {_load()} at the start")
     print("| measure | median | / CartPole | target | met |\n|---|---|---|---|---|")
     yard: dict[str, float] = {}
 
@@ -323,38 +323,26 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         row(what, value, unit, tgt, met, ratio_value, target)
 
     def vector_rows() -> None:
-        """CartPole's vector env, the vector env by default (``"auto"``), serial and on numba's threads,
-        side by side in each repeat; the rows of each against CartPole."""
-        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
-                    "serial": lambda: vector_env(big, nb, num_threads=1)}
-        if threads > 1:
-            measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
-        got = side_by_side(measures, reps)
-        ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
+        """CartPole's vector env and the vector env by default, serial, with ``"auto"`` and on numba's
+        threads, side by side in each repeat; the rows of each against CartPole."""
+        got = side_by_side(_vector_measures(big, nb, nv, threads), reps)
         row(f"CartPole-v1 vector env, {big} envs, beside the next rows (yardstick)", float(np.median(got["vec"])),
             "steps/s")
-        r = float(np.median(ratio["default"]))
-        row(f"vector env, {big} farms, default (auto)", float(np.median(got["default"])), "farm steps/s",
-            ">= 0.25 x CartPole", "yes" if r >= 0.25 else "NO", r)
-        row(f"vector env, {big} farms, num_threads=1 (serial)", float(np.median(got["serial"])), "farm steps/s", "", "",
-            float(np.median(ratio["serial"])))
-        row(f"vector env, {big} farms: default / serial",
-            float(np.median([d / s for d, s in zip(got["default"], got["serial"])])), "x")
-        if threads > 1:
-            row(f"vector env, {big} farms, num_threads={threads}", float(np.median(got["threads"])),
-                "farm steps/s", "", "", float(np.median(ratio["threads"])))
-            speedup = float(np.median([t / d for t, d in zip(got["threads"], got["serial"])]))
-            row(f"vector env, {big} farms: num_threads={threads} / serial", speedup, "x")
+        _vector_rows(row, got, big, "", threads, busy=False)
 
     yard["raw"] = _median(lambda: cartpole(ncp), reps)
     add("CartPole-v1, raw steps (yardstick)", yard["raw"], "steps/s")
     yard["vec"] = _median(lambda: cartpole_vector(big, nv), reps)
     add(f"CartPole-v1 vector env, {big} envs (yardstick)", yard["vec"], "steps/s")
     add("core, 1 farm", lambda: core(1, n1), "farm steps/s", 100_000, versus="raw")
-    add(f"core, {big} farms, default (auto)", lambda: core(big, nb), "farm steps/s", versus="vec",
+    add(f"core, {big} farms, default ({default_threads()})", lambda: core(big, nb), "farm steps/s", versus="vec",
         ratio_target=0.25)
-    add(f"core, {big} farms, num_threads=1 (serial)", lambda: core(big, nb, SimParams(num_threads=1)), "farm steps/s",
-        versus="vec")
+    if SimParams().num_threads != 1:
+        add(f"core, {big} farms, num_threads=1 (serial)", lambda: core(big, nb, SimParams(num_threads=1)),
+            "farm steps/s", versus="vec")
+    if SimParams().num_threads != "auto":
+        add(f"core, {big} farms, num_threads='auto'", lambda: core(big, nb, SimParams(num_threads="auto")),
+            "farm steps/s", versus="vec")
     if threads > 1:
         add(f"core, {big} farms, num_threads={threads}", lambda: core(big, nb, SimParams(num_threads=threads)),
             "farm steps/s", versus="vec")
@@ -400,34 +388,60 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
     return rows
 
 
+def default_threads() -> str:
+    """What the default ``SimParams.num_threads`` is, for the rows' names."""
+    n = SimParams().num_threads
+    return "serial" if n == 1 else ("auto" if n == "auto" else f"{n} threads")
+
+
+def _vector_measures(big: int, nb: int, nv: int, threads: int) -> dict[str, Callable[[], float]]:
+    """CartPole's vector env, and the vector env by default, serial, with ``"auto"`` and (on a
+    pool of 2 or more) on ``threads`` threads."""
+    measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
+                "serial": lambda: vector_env(big, nb, num_threads=1),
+                "auto": lambda: vector_env(big, nb, num_threads="auto")}
+    if threads > 1:
+        measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
+    return measures
+
+
+def _vector_rows(row: Callable[..., None], got: dict[str, list[float]], big: int, label: str, threads: int,
+                 busy: bool) -> None:
+    """The rows of :func:`_vector_measures`' figures: each against CartPole, and against serial in the same
+    repeat; busy, the default must not fall below serial (the 0.9 allows for the noise of two figures)."""
+    ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
+
+    def vs_serial(key: str) -> float:
+        return float(np.median([a / b for a, b in zip(got[key], got["serial"])]))
+
+    r = float(np.median(ratio["default"]))
+    row(f"vector env, {big} farms{label}, default ({default_threads()})", float(np.median(got["default"])),
+        "farm steps/s", ">= 0.25 x CartPole", "yes" if r >= 0.25 else "NO", r)
+    names = {"serial": "num_threads=1 (serial)", "auto": "num_threads='auto'", "threads": f"num_threads={threads}"}
+    for key in ("serial", "auto", "threads"):
+        if key not in got:
+            continue
+        row(f"vector env, {big} farms{label}, {names[key]}", float(np.median(got[key])), "farm steps/s", "", "",
+            float(np.median(ratio[key])))
+        if key == "serial":
+            d = vs_serial("default")
+            if busy:
+                row(f"vector env, {big} farms{label}: default / serial", d, "x", ">= 0.9 (never below serial)",
+                    "yes" if d >= 0.9 else "NO")
+            else:
+                row(f"vector env, {big} farms{label}: default / serial", d, "x")
+        else:
+            row(f"vector env, {big} farms{label}: {names[key]} / serial", vs_serial(key), "x")
+
+
 def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, threads: int) -> None:
-    """The "busy machine" rows: with one CPU-bound process per core beside them, CartPole's vector
-    env, the vector env by default (``"auto"``), serial and with ``num_threads`` asked, side by side.
-    The default must not fall below the serial figure: its probes of threads must cost next to
-    nothing when the cores are busy (the 0.9 allows for the noise of two figures)."""
+    """The "busy machine" rows: with one CPU-bound process per core beside them, the measures of
+    :func:`_vector_measures` side by side. The default must not fall below the serial figure."""
     with busy_machine() as n:
         label = f", busy ({n} spinning processes)"
-        measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
-                    "serial": lambda: vector_env(big, nb, num_threads=1)}
-        if threads > 1:
-            measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
-        got = side_by_side(measures, reps)
-    ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
-    med = {k: float(np.median(v)) for k, v in got.items()}
-    row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", med["vec"], "steps/s")
-    r = float(np.median(ratio["default"]))
-    row(f"vector env, {big} farms{label}, default (auto)", med["default"], "farm steps/s", ">= 0.25 x CartPole",
-        "yes" if r >= 0.25 else "NO", r)
-    row(f"vector env, {big} farms{label}, num_threads=1 (serial)", med["serial"], "farm steps/s", "", "",
-        float(np.median(ratio["serial"])))
-    vs_serial = float(np.median([d / s for d, s in zip(got["default"], got["serial"])]))
-    row(f"vector env, {big} farms{label}: default / serial", vs_serial, "x", ">= 0.9 (never below serial)",
-        "yes" if vs_serial >= 0.9 else "NO")
-    if threads > 1:
-        row(f"vector env, {big} farms{label}, num_threads={threads}", med["threads"], "farm steps/s", "", "",
-            float(np.median(ratio["threads"])))
-        row(f"vector env, {big} farms{label}: num_threads={threads} / serial",
-            float(np.median([t / s for t, s in zip(got["threads"], got["serial"])])), "x")
+        got = side_by_side(_vector_measures(big, nb, nv, threads), reps)
+    row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", float(np.median(got["vec"])), "steps/s")
+    _vector_rows(row, got, big, label, threads, busy=True)
 
 
 def ppo_env_share(steps: int | None, repeats: int) -> dict[str, float] | None:

@@ -13,7 +13,7 @@ depend on the batch or on the thread that computes it.
 
 Threads: the parallel variants (``prange`` over slabs of farms, :mod:`.slabs`; the wake tick
 over chunks of 32) run when :class:`~.threads.ThreadChooser` says (``SimParams.num_threads``: a
-fixed count, or ``"auto"``, the default, which times the calls and keeps threads only while they
+fixed count, 1 by default, or ``"auto"``, which times the calls and keeps threads only while they
 pay), and only from the main thread of the process that first started numba's threads. numba's
 ``workqueue`` layer is neither thread- nor fork-safe (and with any layer a forked child inherits
 no thread pool), so a forked child, or a second thread, runs the serial kernels instead.

@@ -1,7 +1,7 @@
 """How many of numba's threads each compiled kernel call runs on: the one owner of that rule.
 
-``SimParams.num_threads`` is a whole number (1: serial; n: n threads whenever the batch has at
-least n farms) or ``"auto"``, the default: a measured rule. numba's parallel loops end at a
+``SimParams.num_threads`` is a whole number (1, the default: serial; n: n threads whenever the
+batch has at least n farms) or ``"auto"``: a measured rule. numba's parallel loops end at a
 barrier, so on a machine whose cores are busy with other work a descheduled thread holds up
 every step (the 1024-farm vector env ran 0.06 x serial beside one spinning process per core),
 while on idle cores two threads ran it 1.5-1.6 x serial. Which of the two a machine is can change
@@ -50,7 +50,8 @@ import numba
 from .slabs import call_threaded, parallel_tasks
 
 AUTO = "auto"
-"""``SimParams.num_threads`` for the measured rule (the default)."""
+"""``SimParams.num_threads`` for the measured rule (asked for; the default is 1, serial: beside busy
+cores the rule's probes cost 2-10 % in the bench's short windows, docs/speed.md)."""
 
 AUTO_MIN_FARMS = 128
 """The smallest batch ``"auto"`` tries threads on. Measured on the 2-core machine, vector env,
