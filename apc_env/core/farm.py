@@ -86,11 +86,12 @@ class SimParams:
             )
         if self.backend not in BACKENDS:
             raise ValueError(f"backend: must be one of {BACKENDS}, got {self.backend!r}")
-        if self.num_threads != AUTO and (isinstance(self.num_threads, bool) or not isinstance(self.num_threads, (int, np.integer))
-                                         or self.num_threads < 1):
-            raise ValueError(f"num_threads: must be 'auto' or a whole number >= 1 (1: serial), got {self.num_threads!r}")
-        if self.num_threads != AUTO and self.num_threads > 1 and self.backend != "numba":
-            raise ValueError(f"num_threads: the {self.backend} backend runs serial; threads need backend='numba'")
+        if self.num_threads != AUTO:
+            n = self.num_threads
+            if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+                raise ValueError(f"num_threads: must be 'auto' or a whole number >= 1 (1: serial), got {n!r}")
+            if n > 1 and self.backend != "numba":
+                raise ValueError(f"num_threads: the {self.backend} backend runs serial; threads need backend='numba'")
 
     @property
     def physics_dt_s(self) -> float:

@@ -1,5 +1,5 @@
-"""How a parallel kernel splits a batch of farms among numba's threads, and how many threads it
-gets: one rule for the core's kernels and the env's fused adapters.
+"""How a parallel kernel splits a batch of farms among numba's threads: one split for the core's
+kernels and the env's fused adapters (how many threads a call gets is :mod:`.threads`'s rule).
 
 When threads run is :mod:`.threads`'s rule (``SimParams.num_threads``): numba's parallel loops
 make every thread of the call meet at a barrier, so on a machine whose cores are busy with other
