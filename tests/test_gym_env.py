@@ -446,8 +446,10 @@ def test_bench_quick_smoke(capsys):
 
     rows = run_bench(quick=True)
     names = {r["what"] for r in rows}
-    assert {"core, 1 farm", "single env via gymnasium.make", "vector env, 64 farms, default (serial)",
+    assert {"core, 1 farm", "single env via gymnasium.make", "vector env, 64 farms, default (auto)",
             "PettingZoo parallel env", "env reset, paper_13"} <= names
     assert any(n.startswith("vector env, 64 farms, busy") for n in names)  # the busy-machine rows ran
-    assert all(r["value"] > 0 for r in rows)
+    shares = [r for r in rows if "ran threaded" in r["what"]]
+    assert len(shares) == 2 and all(r["value"] == 0.0 for r in shares)  # 64 farms: "auto" is serial
+    assert all(r["value"] > 0 for r in rows if r not in shares)
     assert "| single env via gymnasium.make |" in capsys.readouterr().out

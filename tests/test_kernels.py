@@ -204,11 +204,11 @@ def test_parallel_kernels_equal_serial_bitwise_and_forked_children_run_serial():
     assert not allowed and child_hash == serial
 
 
-def test_threads_only_when_asked():
-    """Serial by default at any batch size; a fixed count or ``"auto"`` (the measured rule,
-    tests/test_threads.py) on request, within numba's pool; a bad request is refused before any work."""
-    assert SimParams().num_threads == 1 and FarmModel().thread_chooser.fixed_threads(100_000) == 1
-    assert FarmModel(SimParams(num_threads="auto")).thread_chooser.auto
+def test_threads_by_the_rule_or_as_asked():
+    """``"auto"`` (the measured rule, tests/test_threads.py) by default; serial or a fixed count on
+    request, within numba's pool; a bad request is refused before any work."""
+    assert SimParams().num_threads == "auto" and FarmModel().thread_chooser.auto
+    assert FarmModel(SimParams(num_threads=1)).thread_chooser.fixed_threads(100_000) == 1
     for bad in (0, -1, 1.5, True, "2", "Auto", None):
         with pytest.raises(ValueError, match="num_threads"):
             SimParams(num_threads=bad)

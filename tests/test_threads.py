@@ -5,6 +5,8 @@ depend on the rule (tests/test_fused.py, tests/test_kernels.py hold threads to s
 
 from __future__ import annotations
 
+import math
+
 import pytest
 
 from apc_env.core import threads
@@ -41,8 +43,31 @@ def machine(monkeypatch):
     return FakeMachine()
 
 
-def _chooser(machine: FakeMachine, allowed: bool = True) -> threads.ThreadChooser:
-    return threads.ThreadChooser("auto", timer=machine.timer, allowed=lambda: allowed, clock=threads.ProbeClock())
+class FakeCores:
+    """/proc/stat and this process's CPU time on the fake machine's clock: ``others`` cores busy with
+    other processes (our own calls keep one core busy, so they add to both and cancel)."""
+
+    def __init__(self, machine: FakeMachine, others: float = 0.0) -> None:
+        self.machine, self.others = machine, others
+        self.busy_s, self.at_s = 0.0, 0.0
+
+    def read_busy_s(self) -> float:
+        now = self.machine.now_s
+        self.busy_s += (now - self.at_s) * (1.0 + self.others)
+        self.at_s = now
+        return self.busy_s
+
+    def cpu_time_s(self) -> float:
+        return self.machine.now_s
+
+    def monitor(self) -> threads.CoreMonitor:
+        return threads.CoreMonitor(self.read_busy_s, self.cpu_time_s, cores=2)
+
+
+def _chooser(machine: FakeMachine, allowed: bool = True, cores: FakeCores | None = None) -> threads.ThreadChooser:
+    cores = cores or FakeCores(machine)
+    return threads.ThreadChooser("auto", timer=machine.timer, allowed=lambda: allowed, clock=threads.ProbeClock(),
+                                 monitor=cores.monitor())
 
 
 def _calls(chooser: threads.ThreadChooser, machine: FakeMachine, n: int, n_farms: int = N_FARMS) -> list[str]:
@@ -50,11 +75,12 @@ def _calls(chooser: threads.ThreadChooser, machine: FakeMachine, n: int, n_farms
 
 
 def test_threads_kept_where_they_pay(machine):
-    """Quiet cores: after the serial calls that time the serial kernel, a first threaded call (not
-    judged: it loads the kernel), a probe that pays, then threads, with a serial refresh a stretch."""
+    """Quiet cores: after the serial calls that time the serial kernel and the two readings of the
+    cores' use a span apart, a first threaded call (not judged: it loads the kernel), a probe that
+    pays, then threads, with a serial refresh a stretch."""
     chooser = _chooser(machine)
     got = _calls(chooser, machine, 2000)
-    first = threads.FIRST_PROBE
+    first = max(threads.FIRST_PROBE, math.ceil(threads.LOAD_INTERVAL_S / (machine.serial_s * N_FARMS)))
     probe = 1 + threads.PROBE_CALLS  # the first threaded call loads the kernel, then the probe's calls
     assert got[:first] == ["serial"] * first and got[first:first + probe] == ["threaded"] * probe
     assert chooser.threaded("control")
@@ -64,7 +90,8 @@ def test_threads_kept_where_they_pay(machine):
 
 def test_threads_dropped_when_they_stop_paying_and_kept_through_a_hiccup(machine):
     chooser = _chooser(machine)
-    _calls(chooser, machine, 50)
+    _calls(chooser, machine, 200)
+    assert chooser.threaded("control")
     machine.threaded_s = 2.0 * machine.serial_s  # one slow call, twice serial: a passing hiccup
     _calls(chooser, machine, 1)
     machine.threaded_s = 0.6e-6
@@ -133,3 +160,38 @@ def test_threads_that_win_probes_and_lose_soon_after_are_probed_more_and_more_ra
             waits.append(clock.wait_s)
     assert waits[-1] == threads.MAX_WAIT_S and waits == sorted(waits)
     assert extra_s[0] / machine.now_s < 0.01
+
+
+def test_threads_only_on_free_cores_and_dropped_when_another_process_starts(machine):
+    """The cores' use (/proc/stat less our own CPU time): beside a process using a core no probe
+    runs at all, even where the threads' calls alone would pass for faster; when one starts while
+    threaded, the next reading ends threads; when it stops, threads come back."""
+    cores = FakeCores(machine, others=1.0)
+    chooser = _chooser(machine, cores=cores)
+    assert set(_calls(chooser, machine, 2000)) == {"serial"}
+    cores.others = 0.0
+    _calls(chooser, machine, 300)
+    assert chooser.threaded("control")
+    cores.others = 1.0
+    got = _calls(chooser, machine, 500)
+    spell = int(threads.LOAD_INTERVAL_S / (machine.threaded_s * N_FARMS)) + 2  # at most a span to see it
+    assert "threaded" not in got[spell:] and not chooser.threaded("control")
+    cores.others = 0.1  # a daemon's blip: still free
+    _calls(chooser, machine, 300)
+    assert chooser.threaded("control")
+
+
+def test_a_stale_reading_is_not_trusted(machine):
+    """A reading older than LOAD_STALE_S says nothing of now: the monitor reads again and answers at the
+    next reading, a span later, so threads never start on a picture of the machine from before."""
+    cores = FakeCores(machine)
+    monitor = cores.monitor()
+    assert monitor.others_cores(machine.now_s) is None  # one reading: no span yet
+    machine.now_s += 1.5 * threads.LOAD_INTERVAL_S
+    assert monitor.others_cores(machine.now_s) == pytest.approx(0.0)
+    machine.now_s += 10 * threads.LOAD_STALE_S
+    cores.others = 2.0
+    assert monitor.others_cores(machine.now_s) is None and not monitor.free_for(2, machine.now_s)
+    machine.now_s += 1.5 * threads.LOAD_INTERVAL_S
+    assert monitor.others_cores(machine.now_s) == pytest.approx(2.0) and not monitor.free_for(2, machine.now_s)
+    assert threads.CoreMonitor(None).others_cores(0.0) is None  # no /proc/stat: never free, "auto" is serial

@@ -161,6 +161,20 @@ def vector_env(num_envs: int, steps: int, num_threads: int | str | None = None) 
     return _rate(lambda: num_envs * sum(1 for a in actions if env.step(a)))
 
 
+def auto_threaded_share(num_envs: int, steps: int) -> float:
+    """The share of the compiled kernel calls that ``num_threads="auto"`` ran threaded over ``steps`` steps of
+    a new vector env (as :func:`vector_env` steps it): on a busy machine it must be 0."""
+    from ..envs import WakedFarmVectorEnv
+
+    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", num_threads="auto")
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
+    for a in actions:
+        env.step(a)
+    calls = env.model.thread_chooser.calls
+    return calls["threaded"] / max(1, calls["serial"] + calls["threaded"])
+
+
 def parallel(steps: int) -> float:
     from ..envs.parallel_env import parallel_env
 
@@ -329,6 +343,8 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         row(f"CartPole-v1 vector env, {big} envs, beside the next rows (yardstick)", float(np.median(got["vec"])),
             "steps/s")
         _vector_rows(row, got, big, "", threads, busy=False)
+        share = auto_threaded_share(big, nb)
+        row(f"vector env, {big} farms: share of kernel calls num_threads='auto' ran threaded", 100.0 * share, "%")
 
     yard["raw"] = _median(lambda: cartpole(ncp), reps)
     add("CartPole-v1, raw steps (yardstick)", yard["raw"], "steps/s")
@@ -395,11 +411,12 @@ def default_threads() -> str:
 
 
 def _vector_measures(big: int, nb: int, nv: int, threads: int) -> dict[str, Callable[[], float]]:
-    """CartPole's vector env, and the vector env by default, serial, with ``"auto"`` and (on a
-    pool of 2 or more) on ``threads`` threads."""
+    """CartPole's vector env, and the vector env by default, serial, with ``"auto"`` (unless that is the
+    default) and (on a pool of 2 or more) on ``threads`` threads."""
     measures = {"vec": lambda: cartpole_vector(big, nv), "default": lambda: vector_env(big, nb),
-                "serial": lambda: vector_env(big, nb, num_threads=1),
-                "auto": lambda: vector_env(big, nb, num_threads="auto")}
+                "serial": lambda: vector_env(big, nb, num_threads=1)}
+    if SimParams().num_threads != "auto":
+        measures["auto"] = lambda: vector_env(big, nb, num_threads="auto")
     if threads > 1:
         measures["threads"] = lambda: vector_env(big, nb, num_threads=threads)
     return measures
@@ -440,8 +457,11 @@ def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, t
     with busy_machine() as n:
         label = f", busy ({n} spinning processes)"
         got = side_by_side(_vector_measures(big, nb, nv, threads), reps)
+        share = max(auto_threaded_share(big, nb) for _ in range(max(1, reps)))
     row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", float(np.median(got["vec"])), "steps/s")
     _vector_rows(row, got, big, label, threads, busy=True)
+    row(f"vector env, {big} farms{label}: share of kernel calls num_threads='auto' ran threaded, most of {reps} runs",
+        100.0 * share, "%", "0 (never threads on busy cores)", "yes" if share == 0.0 else "NO")
 
 
 def ppo_env_share(steps: int | None, repeats: int) -> dict[str, float] | None:

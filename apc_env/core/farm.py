@@ -50,14 +50,14 @@ class SimParams:
 
     ``backend``: ``"numba"`` (compiled kernels, the default) or ``"numpy"`` (the readable
     reference the kernels are tested against). ``num_threads``: how many of numba's threads
-    the compiled kernels (and the env's compiled adapters) split the farms of a batch over: 1
-    (the default) runs them serial, a larger number fixes the count, and ``"auto"`` times the
-    calls and runs threads only while they pay, never on a batch under 128 farms (:mod:`.threads`
-    has the rule). Threads pay only where cores are free: each step's parallel loop ends at a
-    barrier, and on a machine busy with other work a descheduled thread holds it up, so a fixed
-    count above 1 is for a machine you have to yourself; ``"auto"`` ran 1.4 x serial on idle
-    cores and 0.90-0.98 x beside busy ones in the bench's short windows, which is why it is not
-    the default (docs/speed.md has the figures). At most numba's pool size
+    the compiled kernels (and the env's compiled adapters) split the farms of a batch over:
+    ``"auto"`` (the default) runs threads only while the other processes of the machine leave the
+    cores free (Linux's /proc/stat, read every tenth of a second) and the timed calls show that
+    threads pay, never on a batch under 128 farms (:mod:`.threads` has the rule); 1 runs serial,
+    a larger number fixes the count. Threads pay only where cores are free: each step's parallel
+    loop ends at a barrier, and on a machine busy with other work a descheduled thread holds it
+    up, so a fixed count above 1 is for a machine you have to yourself. ``"auto"`` ran 1.2-1.5 x
+    serial on idle cores and made no threaded call beside busy ones (docs/speed.md has the figures). At most numba's pool size
     (``NUMBA_NUM_THREADS``, all cores by default). A batch of fewer farms than threads, a forked
     child and a second Python thread run serial (numba's threads are not fork-safe). Threads
     never change a bit: farms are independent.
@@ -72,7 +72,7 @@ class SimParams:
     n_substeps: int = 1
     wake_dt_s: float = 1.0
     backend: str = "numba"
-    num_threads: int | str = 1
+    num_threads: int | str = AUTO
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.control_dt_s) and self.control_dt_s > 0):

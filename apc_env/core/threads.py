@@ -1,11 +1,13 @@
 """How many of numba's threads each compiled kernel call runs on: the one owner of that rule.
 
-``SimParams.num_threads`` is a whole number (1, the default: serial; n: n threads whenever the
-batch has at least n farms) or ``"auto"``: a measured rule. numba's parallel loops end at a
+``SimParams.num_threads`` is ``"auto"`` (the default: a measured rule) or a whole number (1:
+serial; n: n threads whenever the batch has at least n farms). numba's parallel loops end at a
 barrier, so on a machine whose cores are busy with other work a descheduled thread holds up
 every step (the 1024-farm vector env ran 0.06 x serial beside one spinning process per core),
-while on idle cores two threads ran it 1.5-1.6 x serial. Which of the two a machine is can change
-at any moment, so ``"auto"`` does not guess from the load average: it times the calls.
+while on idle cores two threads ran it 1.2-1.6 x serial. Which of the two a machine is can change
+at any moment, so ``"auto"`` does not guess from the load average: it reads what the other
+processes ran on the cores over the last tenth of a second (:class:`CoreMonitor`), and it times
+the calls.
 
 The rule (:class:`ThreadChooser`), one mode for all the kernels of a model (the control step,
 the wake tick, the env's adapters: they read each other's arrays, so a kernel run serial after a
@@ -14,6 +16,12 @@ one misjudged each other), in the main thread of the process that owns numba's t
 
 - a batch of fewer than :data:`AUTO_MIN_FARMS` farms always runs serial (threads did not pay
   there: 0.70-1.04 x serial at 16-128 farms, docs/speed.md), and starts no thread;
+- threads run only while the other processes used less than :data:`OTHERS_BELOW_CORES` of a core
+  beyond the ones the threads leave them, over a span of :data:`LOAD_INTERVAL_S` to
+  :data:`LOAD_STALE_S` (/proc/stat's busy time of this process's cores less this process's own
+  CPU time); when one starts, the next reading ends threads, and where there is no /proc/stat
+  (not Linux) ``"auto"`` is serial. The timed calls alone found a busy machine only by slow
+  threaded calls: probes beside busy cores cost 2-10 % of the bench's short windows;
 - otherwise the calls run serial and are timed; each kernel's serial time is the median of its
   last :data:`SERIAL_SAMPLES` calls. Now and then the next :data:`PROBE_CALLS` calls run
   threaded: a probe. Threads are kept only if the probe's second half (in the first, threads
@@ -25,14 +33,16 @@ one misjudged each other), in the main thread of the process that owns numba's t
 - while threaded, every call is timed too, against its kernel's serial time: when the running
   sums of the two cross, the model goes back to serial and the wait doubles, as for a failed
   probe (one call 15 x slower than usual, as beside a busy core, is enough; a passing hiccup of
-  twice is not), but for :data:`GRACE_CALLS` calls after a reset or a refresh, whose first
+  twice is not, nor a stall of 3-7 x, which idle cores of this machine show now and then and which
+  the :data:`ABORT_ABOVE` rule of probes let drop threads that ran 1.2-1.5 x serial), but for :data:`GRACE_CALLS` calls after a reset or a refresh, whose first
   threaded calls place the data again. A serial refresh every :data:`REFRESH_CALLS` calls (each
   kernel's second serial call timed) keeps the serial times current, and only threads that lasted that long
   halve the wait. So on cores that are busy now and then, where threads win a probe and lose
   soon after, the probes grow rarer too.
 
 Threads never change a bit (farms are independent), so the rule changes only the time. Its
-cost is two clock reads and a few comparisons a call.
+cost is two clock reads and a few comparisons a call, and a 50 us read of /proc/stat every tenth
+of a second while a batch of 128 farms or more steps.
 """
 
 from __future__ import annotations
@@ -50,8 +60,7 @@ import numba
 from .slabs import call_threaded, parallel_tasks
 
 AUTO = "auto"
-"""``SimParams.num_threads`` for the measured rule (asked for; the default is 1, serial: beside busy
-cores the rule's probes cost 2-10 % in the bench's short windows, docs/speed.md)."""
+"""``SimParams.num_threads`` for the measured rule, the default (1 runs serial, a larger number fixes the count)."""
 
 AUTO_MIN_FARMS = 128
 """The smallest batch ``"auto"`` tries threads on. Measured on the 2-core machine, vector env,
@@ -78,7 +87,7 @@ GRACE_CALLS = PROBE_CALLS // 2
 :data:`ABORT_ABOVE` rule holds): a new env's first threaded calls, unjudged, dropped threads that
 ran 1.6 x serial once settled."""
 ABORT_ABOVE = 3.0
-"""A threaded call slower than this many times serial (per farm) fails a probe, or ends threads, at once."""
+"""A probe's threaded call slower than this many times serial (per farm) fails the probe at once."""
 REFRESH_CALLS = 256
 """While threaded, a serial refresh this often keeps the serial time current: two serial calls, the
 second timed (the first moves the farms' data back to one core)."""
@@ -93,6 +102,20 @@ GOMP_SPINCOUNT = "30000"
 for the call in which numba starts its pool, and removed after it. libgomp's default, 300,000, spun about 10 ms of a core after
 every probe here, taken from whatever else runs on a busy machine; 30,000 spun 0.9 ms and kept
 the threaded step's speed (447 against 448 us at 1024 farms on idle cores; 0: 630 us)."""
+
+
+OTHERS_BELOW_CORES = 0.5
+"""Threads may run only while the other processes used less than this many cores beyond those the
+threads leave them (on 2 cores and 2 threads: under half a core). One CPU-bound process beside
+us reads as about 1 core, two as about 1.3 (they share the cores with us); an idle machine reads
+0-0.1 (:class:`CoreMonitor`)."""
+LOAD_INTERVAL_S = 0.1
+"""The shortest span between two readings of the cores' use (/proc/stat counts in 10 ms ticks: a
+tenth of a second reads a core to about 0.1)."""
+LOAD_STALE_S = 1.0
+"""The longest span a reading of the cores' use is trusted over, and for: a reading older than this
+(the machine may have changed) is replaced, and threads wait for the next one. A reset of 1024
+farms takes about 0.6 s, and its span is the one a new env's first probe is judged on."""
 
 
 _THREAD_OWNER: list[int] = []  # the pid that first launched numba's threads
@@ -154,6 +177,74 @@ PROBE_CLOCK = ProbeClock()
 """This process's probe clock (threads are per process: numba's pool is)."""
 
 
+def _busy_reader() -> Callable[[], float] | None:
+    """A reader of the CPU seconds the cores this process may run on have been busy (Linux's
+    /proc/stat: user, nice, system, irq, softirq and steal, the last being time a hypervisor gave
+    to another machine), or None where there is no /proc/stat to read."""
+    try:
+        cores = {f"cpu{c}" for c in os.sched_getaffinity(0)}
+        tick_s = 1.0 / os.sysconf("SC_CLK_TCK")
+    except (AttributeError, OSError, ValueError):
+        return None
+
+    def read() -> float:
+        busy = 0
+        with open("/proc/stat", "rb") as f:
+            for line in f:
+                if not line.startswith(b"cpu"):
+                    break
+                fields = line.split()
+                if fields[0].decode() in cores:
+                    busy += sum(int(x) for x in fields[1:4]) + sum(int(x) for x in fields[6:9])
+        return busy * tick_s
+
+    try:
+        read()
+    except (OSError, ValueError, IndexError):
+        return None
+    return read
+
+
+class CoreMonitor:
+    """How many cores the other processes of the machine used of late: the busy time of this process's
+    cores (:func:`_busy_reader`) less this process's own CPU time (all its threads), over the span
+    between two readings of at least :data:`LOAD_INTERVAL_S`. One per process: the machine is
+    shared by every model. ``read_busy_s`` None: no such reading here (not Linux), and ``"auto"``
+    runs serial, since without it a busy machine would be found only by slow threaded calls."""
+
+    def __init__(self, read_busy_s: Callable[[], float] | None, cpu_time_s: Callable[[], float] = time.process_time,
+                 cores: int | None = None) -> None:
+        self._read, self._cpu = read_busy_s, cpu_time_s
+        self.cores = len(os.sched_getaffinity(0)) if cores is None and hasattr(os, "sched_getaffinity") else (cores or 1)
+        self._last: tuple[float, float, float] | None = None  # (time, busy s, own CPU s) of the last reading
+        self._others: tuple[float, float] | None = None  # (time, cores) of the last span
+
+    def others_cores(self, now_s: float) -> float | None:
+        """The cores the other processes used over the last span, None if there is no fresh one yet
+        (a reading is taken now, the answer comes with the next)."""
+        if self._read is None:
+            return None
+        last = self._last
+        if last is None or now_s - last[0] >= LOAD_INTERVAL_S:
+            busy_s, cpu_s = self._read(), self._cpu()
+            if last is not None and now_s - last[0] <= LOAD_STALE_S:
+                self._others = (now_s, ((busy_s - last[1]) - (cpu_s - last[2])) / (now_s - last[0]))
+            self._last = (now_s, busy_s, cpu_s)
+        if self._others is None or now_s - self._others[0] > LOAD_STALE_S:
+            return None
+        return self._others[1]
+
+    def free_for(self, threads: int, now_s: float) -> bool:
+        """Whether ``threads`` threads would find their cores free: the others used fewer than the
+        cores the threads leave them, plus :data:`OTHERS_BELOW_CORES`."""
+        others = self.others_cores(now_s)
+        return others is not None and others < self.cores - threads + OTHERS_BELOW_CORES
+
+
+CORE_MONITOR = CoreMonitor(_busy_reader())
+"""This process's monitor of the cores (its readings are taken on :func:`time.perf_counter`)."""
+
+
 class _Serial:
     """A kernel's recent serial times per farm and their median (a cold first call, or one cut short
     by the scheduler, moves it little)."""
@@ -194,14 +285,17 @@ class ThreadChooser:
     :func:`threads_allowed` test (replaced in the rule's tests)."""
 
     def __init__(self, num_threads: int | str, *, timer: Callable[[], float] = time.perf_counter,
-                 allowed: Callable[[], bool] = threads_allowed, clock: ProbeClock | None = None) -> None:
+                 allowed: Callable[[], bool] = threads_allowed, clock: ProbeClock | None = None,
+                 monitor: CoreMonitor | None = None) -> None:
         check_num_threads(num_threads)
         self.auto = num_threads == AUTO
         self.num_threads = pool_size() if self.auto else int(num_threads)
         self._timer, self._allowed = timer, allowed
         self._clock = PROBE_CLOCK if clock is None else clock
+        self._monitor = CORE_MONITOR if monitor is None else monitor
         self._serial: dict[str, _Serial] = {}
         self._mode = _Mode()
+        self.calls = {"serial": 0, "threaded": 0}  # how the calls ran (the bench's busy rows report it)
 
     def fixed_threads(self, n_farms: int) -> int:
         """The threads a call over ``n_farms`` farms runs on under a fixed ``num_threads``: that many when it
@@ -244,13 +338,19 @@ class ThreadChooser:
     def _call(self, threads: int, serial: Callable[..., Any], parallel: Callable[..., Any], args: tuple,
               tasks: bool) -> Any:
         if threads < 2:
+            self.calls["serial"] += 1
             return serial(*args)
+        self.calls["threaded"] += 1
         return call_threaded(threads, parallel, *args, *((parallel_tasks(threads),) if tasks else ()))
 
     def _pick(self, times: _Serial, now_s: float) -> bool:
         """Whether this call runs threaded: the mode, except a probe (serial) or a refresh (threaded) when due."""
         mode = self._mode
+        free = self._monitor.free_for(self.num_threads, now_s)  # every call: keeps the readings a span apart
         if mode.threaded:
+            if not free:  # another process took a core
+                mode.threaded = False
+                return False
             if mode.refresh_left == 0:
                 mode.countdown -= 1
                 if mode.countdown <= 0:
@@ -258,7 +358,7 @@ class ThreadChooser:
             return mode.refresh_left == 0
         if mode.probe_left > 0:
             return True
-        if len(times.samples) >= FIRST_PROBE and self._clock.due(now_s):
+        if free and len(times.samples) >= FIRST_PROBE and self._clock.due(now_s):
             mode.probe_left, mode.counted_s, mode.serial_equiv_s = PROBE_CALLS, 0.0, 0.0
             return True
         return False
@@ -276,7 +376,7 @@ class ThreadChooser:
         if mode.threaded and family not in mode.placed:  # its first threaded call on new arrays: page faults
             mode.placed.add(family)
             return
-        if known and per_farm_s > ABORT_ABOVE * times.median_s:
+        if known and not mode.threaded and per_farm_s > ABORT_ABOVE * times.median_s:  # a probe on taken cores
             self._drop(now_s)
             return
         if mode.threaded:
@@ -313,8 +413,11 @@ class ThreadChooser:
     def restart(self) -> None:
         """New arrays (a reset): each kernel's first threaded call on them faults their pages in (it ran
         10 x serial at 1024 farms) and is not judged at all, and the next :data:`GRACE_CALLS` threaded
-        calls only by the :data:`ABORT_ABOVE` rule."""
+        calls only by the :data:`ABORT_ABOVE` rule. A reading of the cores' use is taken (when due):
+        the span over the reset is the one the first probe is judged on, not one after it."""
         self._mode.grace_left, self._mode.placed = GRACE_CALLS, set()
+        if self.auto:
+            self._monitor.others_cores(self._timer())
 
     def _drop(self, now_s: float) -> None:
         """A failed probe, or threads slower than serial of late: serial, and the next probe waits longer."""

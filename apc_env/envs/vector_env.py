@@ -64,11 +64,12 @@ class WakedFarmVectorEnv(VectorEnv):
     with ``s + i``; a list of seeds (None entries keep a sub-env's generator) is accepted;
     ``options={"reset_mask": mask}`` resets only the masked sub-envs. ``info_keys`` (default:
     all) keeps only those entries in ``info``: ``()`` skips building it, which training loops
-    that read no info (the SB3 bridge) use. ``num_threads`` (default: ``sim``'s, 1 = serial) splits
+    that read no info (the SB3 bridge) use. ``num_threads`` (default: ``sim``'s, ``"auto"``) splits
     the farms of each step over numba's threads (it replaces ``SimParams.num_threads`` of ``sim``):
-    a whole number fixes the count (more than 1: for a machine whose cores are idle), and
-    ``"auto"`` times the kernels and runs threads only while they pay (never under 128 farms;
-    1.4 x serial on idle cores, 0.90-0.98 x beside busy ones), see ``docs/speed.md``.
+    ``"auto"`` runs threads only while the machine's other processes leave the cores free and the
+    timed calls show they pay (never under 128 farms; 1.2-1.5 x serial on idle cores, no threaded
+    call beside busy ones), 1 runs serial, a larger number fixes the count (for a machine whose
+    cores are idle), see ``docs/speed.md``.
     """
 
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
