@@ -167,12 +167,14 @@ def auto_threaded_share(num_envs: int, steps: int) -> float:
     from ..envs import WakedFarmVectorEnv
 
     env = WakedFarmVectorEnv(num_envs, scenario="paper_13", num_threads="auto")
+    calls = env.model.thread_chooser.calls  # the model's (envs of equal SimParams share one): counted from here
+    before = dict(calls)
     env.reset(seed=0)
     actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
     for a in actions:
         env.step(a)
-    calls = env.model.thread_chooser.calls
-    return calls["threaded"] / max(1, calls["serial"] + calls["threaded"])
+    threaded, serial = calls["threaded"] - before["threaded"], calls["serial"] - before["serial"]
+    return threaded / max(1, threaded + serial)
 
 
 def parallel(steps: int) -> float:
