@@ -278,7 +278,8 @@ def test_state_bytes_follow_the_formula_and_fit_64_kb_per_paper_farm():
         model.step(state, np.full((1, 9), 2.5e6))
     length = state.hist.shape[1]
     assert length == history_len_for(10 * 126.0, 12.75) == 101  # sized to the longest lag, row 1 to row 3
-    assert state.nbytes() == estimate_state_nbytes(1, 9, 1000.0, length) <= 64_000
+    slots = state.wake_pairs[3][1].shape[2]  # the compiled tick's pair tables: 2 upstream rotors at most
+    assert slots == 2 and state.nbytes() == estimate_state_nbytes(1, 9, 1000.0, length, wake_pair_slots=slots) <= 64_000
     # linear in turbines and in episode length
     long = model.reset(cond, np.full((1, 9), 2.5e6), [np.random.default_rng(0)], 2000.0)
     for _ in range(12):
@@ -299,6 +300,6 @@ def test_vector_env_refuses_a_batch_that_does_not_fit(monkeypatch):
 
     monkeypatch.setattr(memory, "available_memory_bytes", lambda: 2 * 10**9)
     monkeypatch.setattr(vector_env, "EpisodeBatch", never)
-    with pytest.raises(MemoryError, match=r"100000 farms .* needs about 13\.96 GB, more than 50% of the 2\.00 GB"):
+    with pytest.raises(MemoryError, match=r"100000 farms .* needs about 14\.32 GB, more than 50% of the 2\.00 GB"):
         gym.make_vec("apc_env/WakedFarm-v0", num_envs=100_000, vectorization_mode="vector_entry_point",
                      scenario="paper_13")

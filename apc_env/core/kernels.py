@@ -33,7 +33,7 @@ from .steady_kernels import STEADY_KEYS, steady_points
 from .threads import ThreadChooser
 from .wake.geometry import point_classes
 from .wake_kernels import (
-    RotorPoints, WakeConstants, _wake_parallel, _wake_serial, reset_ambient, reset_tick_wind, wake_constants,
+    RotorPoints, WakeConstants, _wake_parallel, _wake_serial, find_pairs, reset_ambient, reset_tick_wind, wake_constants,
 )
 
 if TYPE_CHECKING:
@@ -90,8 +90,24 @@ class KernelSet:
         bsz = state.head.size
         farms = np.arange(bsz) if mask is None else np.flatnonzero(mask)
         arrays = (state.hist, state.head, state.ctl, state.wake, state.stream_m, state.cross_m, state.time_s)
-        args = (farms, arrays, _inflow(state), self.wake, self.rotor)
+        inflow = _inflow(state)
+        args = (farms, arrays, inflow, self.wake, self.rotor, self._pairs(state, arrays, inflow))
         self.chooser.run("wake", farms.size, _wake_serial, _wake_parallel, *args, tasks=False)
+
+    def _pairs(self, state: FarmState, arrays: tuple, inflow: tuple) -> tuple:
+        """The state's wake pairs (:func:`~.wake_kernels.find_pairs`), found again whenever its conditions or
+        wind frame are other arrays than those they were found for (a reset, a merge, a selection of farms)."""
+        found = state.wake_pairs
+        if found is not None and found[0] is state.conditions and found[1] is state.stream_m and found[2] is state.cross_m:
+            return found[3]
+        bsz, nt = state.batch_shape
+        count = np.empty((bsz, nt), dtype=np.int64)
+        find_pairs(arrays, inflow, self.wake, count, np.empty((bsz, nt, 0, 2), dtype=np.int64), np.empty((bsz, nt, 0, 4)))
+        slots = max(1, int(count.max()))
+        pairs = (count, np.zeros((bsz, nt, slots, 2), dtype=np.int64), np.zeros((bsz, nt, slots, 4)))
+        find_pairs(arrays, inflow, self.wake, *pairs)
+        state.wake_pairs = (state.conditions, state.stream_m, state.cross_m, pairs)
+        return pairs
 
     def reset_ambient(self, state: FarmState) -> np.ndarray:
         """(B, N) the ambient speed at every rotor now: what a reset settles the farm in."""

@@ -2,14 +2,16 @@
 
 Per farm of N turbines for an episode of T seconds (1 s turbulence samples, float32):
 
-    bytes = N (332 + 16 L + 4 S_w + 16 F) + 4 F n_lanes S_f + 57 (+16 K with a direction profile)
+    bytes = N (340 + 48 P + 16 L + 4 S_w + 16 F) + 4 F n_lanes S_f + 57 (+16 K with a direction profile)
 
 with L = ceil(d_max / U_min - 1) + 3 the wake history (d_max the farm's largest turbine
 distance, U_min the slowest mean wind), S_w = ceil(T + 10) + 2 wake-turbulence samples (0 if
 that is switched off), F = 1 with ambient fluctuations (S_f = S_w + the advection lead) and
-0 without. 316 N are the control and wake blocks (two control blocks: the current one and
-a spare), positions and trip times. The paper's 3 x 3 farm at 12.75 m/s and 1000 s:
-about 54 kB; linear in N and T (and in d_max / U_min through L).
+0 without, and P the compiled wake tick's pair slots per rotor (the most upstream rotors any rotor
+of the batch has in its wake cut-off, at most N - 1, the bound taken before a reset). 316 N are
+the control and wake blocks (two control blocks: the current one and a spare), positions and
+trip times. The paper's 3 x 3 farm at 12.75 m/s and 1000 s: about 55 kB (P = 2); linear in T,
+and in d_max / U_min through L.
 """
 
 from __future__ import annotations
@@ -42,18 +44,22 @@ def estimate_state_nbytes(
     fluctuation_lead_s: float = 0.0,
     direction_breaks: int = 0,
     sample_dt_s: float = 1.0,
+    wake_pair_slots: int | None = None,
 ) -> int:
     """Bytes of the core state of ``n_farms`` farms, from the shapes :meth:`FarmModel.reset` allocates.
 
     ``fluctuation_lanes`` 0: no ambient fluctuations. ``direction_breaks``: breakpoints of a
-    direction profile (0: none). Excludes the numpy path's pair lists (the compiled backend
+    direction profile (0: none). ``wake_pair_slots``: the compiled wake tick's pair slots per rotor
+    (None: N - 1, the most there can be). Excludes the numpy path's pair lists (the compiled backend
     frees them after reset) and transient arrays during reset.
     """
     n = n_turbines
+    slots = max(1, n - 1 if wake_pair_slots is None else wake_pair_slots)
     per_turbine = (2 * len(CTL_FIELDS) * 8 + 2 * len(FLAG_FIELDS) + len(WAKE_FIELDS) * 8
                    + 3 * 8  # stream, cross, trip times
                    + 16  # positions
-                   + 2 * history_len * 8)
+                   + 2 * history_len * 8
+                   + 8 + slots * 6 * 8)  # the wake tick's pair tables: a count, (j, lag) and (dx, dy, frac, factor)
     samples = math.ceil((episode_s + 10.0) / sample_dt_s) + 2
     if wake_turbulence:
         per_turbine += samples * 4

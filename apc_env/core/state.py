@@ -23,6 +23,9 @@ TRIP_TOL_S = 1e-6
 """A turbine trips in the step that starts at its trip time; the farm clock is a running sum of
 control steps, so it is compared with this tolerance (0.1 s added 100 times is 9.999999999999998)."""
 
+DERIVED = "derived"
+"""Metadata key of a field rebuilt on demand from the others (a saved state leaves it out)."""
+
 CTL_FIELDS = (
     "rotor_speed_rad_s", "gen_speed_filt_rad_s", "gen_torque_nm", "pitch_rad", "pitch_integral",
     "est_rotor_speed_rad_s", "est_integral_m_s", "wind_speed_est_m_s", "power_demand_w", "power_w",
@@ -84,6 +87,8 @@ class FarmState:
     fluct_offset_s: np.ndarray | None  # (B, N) time shift of each turbine into its series
     wake_xi: np.ndarray | None  # (S, B, N) float32 unit-std wake turbulence (time-major), or None
     geometry: Any = None  # WakeGeometry of fixed-direction farms (numpy path), built on demand
+    wake_pairs: Any = field(default=None, repr=False, metadata={DERIVED: True})  # the compiled tick's pair
+    # tables and the conditions and frame they were found for (kernels.KernelSet.wake_tick), built on demand
     spare: np.ndarray | None = field(default=None, repr=False)  # a ctl block to reuse
     spare_flags: np.ndarray | None = field(default=None, repr=False)
 
@@ -115,6 +120,8 @@ class FarmState:
         values = list(self.__dict__.values()) + list(vars(self.conditions).values())
         if self.geometry is not None:
             values += list(vars(self.geometry).values())
+        if self.wake_pairs is not None:
+            values += list(self.wake_pairs[3])
         for value in values:
             if isinstance(value, np.ndarray):
                 base = value if value.base is None else value.base

@@ -2,7 +2,9 @@
 
 It calls the compiled twins of the wake models' generic laws (:mod:`.wake`, see :mod:`.ufuncs`),
 so the numpy path (:mod:`.step_numpy`) is its readable reference and test oracle. It loops over
-farms and rotor pairs with scalars; farms are independent, so a farm's result does not depend on
+farms and rotor pairs with scalars, the pairs of a farm whose direction is fixed read from tables
+:func:`find_pairs` fills once per reset (:meth:`~.kernels.KernelSet.wake_tick` keeps them in the
+state); farms are independent, so a farm's result does not depend on
 the batch or on the thread that computes it. Dispatch and threads: :mod:`.kernels`.
 """
 
@@ -17,7 +19,7 @@ from .numba_cache import core_sources, invalidate_stale_cache
 from .records import unpack
 from .state import CTL, WAKE
 from .wake import ModelConstants, deficit, farm_cutoff_terms, model_constants, pair_cutoff_m, pair_terms
-from .wake.turbulence import CrespoConstants, added_turbulence_scaled, wake_turbulence_sigma_m_s
+from .wake.turbulence import CrespoConstants, added_turbulence_factored, downstream_factor, wake_turbulence_sigma_m_s
 
 if TYPE_CHECKING:
     from .farm import FarmModel
@@ -126,20 +128,74 @@ def _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv):  #
     return rx * ux + ry * uy, -rx * uy + ry * ux
 
 
+@njit(cache=True, inline="always")
+def _interacts(model_id, mc, dx, dy, ambient_ti, terms, diameter):  # pragma: no cover - compiled
+    """Whether rotor i at offsets (dx, dy) from rotor j is in j's wake: more than 1 m downstream and
+    within the model's lateral cut-off (:mod:`.wake.geometry`)."""
+    return dx > 1.0 and np.abs(dy) < pair_cutoff_m(model_id, mc, dx, ambient_ti, terms, diameter)
+
+
+@njit(cache=True, inline="always")
+def _lag(dx, u_adv, wake_dt):  # pragma: no cover - compiled
+    """A pair's advection delay in whole wake ticks and the fraction of one (:func:`~.wake.geometry.lag_ticks`)."""
+    lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
+    whole = int(np.floor(lag))
+    return whole, lag - whole
+
+
 @njit(cache=True)
-def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - compiled
+def find_pairs(state, inflow, params, count, ints, floats):  # pragma: no cover - compiled
+    """The wake pairs of every farm whose direction is fixed, for :func:`_wake_farms`: rotor i of farm b
+    has ``count[b, i]`` upstream rotors (-1 for a turning farm, whose pairs move), ``ints[b, i, q]`` =
+    (upstream j, whole ticks of the lag), ``floats[b, i, q]`` = (dx, dy, fraction of a tick, the
+    :func:`~.wake.turbulence.downstream_factor`), in upstream order. With ``ints`` of no slot, only the
+    counts (the caller sizes the arrays by their largest). The tests are the tick's own, so the pairs
+    and their values are the bits the tick would find."""
+    s, inflow, wc = WakeArrays(*state), WakeInflow(*inflow), unpack(params[0])
+    stream, cross, speed, ti0, turning = s.stream_m, s.cross_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
+    mc, model_id, diameter, cr = wc.models, wc.model_id, wc.diameter_m, wc.crespo
+    fill = ints.shape[2] > 0
+    nt = stream.shape[1]
+    for b in range(stream.shape[0]):
+        if turning[b]:
+            for i in range(nt):
+                count[b, i] = -1
+            continue
+        u_adv = wc.advection_factor * speed[b]
+        ambient_ti = ti0[b]
+        terms = farm_cutoff_terms(model_id, mc, ambient_ti, diameter)
+        for i in range(nt):
+            n = 0
+            for j in range(nt):
+                dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
+                if j == i or not _interacts(model_id, mc, dx, dy, ambient_ti, terms, diameter):
+                    continue
+                if fill:
+                    whole, frac = _lag(dx, u_adv, wc.wake_dt_s)
+                    ints[b, i, n, 0], ints[b, i, n, 1] = j, whole
+                    floats[b, i, n, 0], floats[b, i, n, 1], floats[b, i, n, 2] = dx, dy, frac
+                    floats[b, i, n, 3] = downstream_factor(cr, dx, diameter)
+                n += 1
+            count[b, i] = n
+
+
+@njit(cache=True)
+def _wake_farms(farms, lo, hi, s, inflow, wc, rotor, pairs):  # pragma: no cover - compiled
     """One wake tick of the farms ``farms[lo:hi]``: ``s`` the :class:`WakeArrays`, ``inflow`` the
-    :class:`WakeInflow`, ``wc`` the :class:`WakeConstants`, ``rotor`` the :class:`RotorPoints`; the
-    arrays and block rows are taken once as locals. ``turning[b]``: farm b's direction changes (its
-    pairs along the direction at emission)."""
+    :class:`WakeInflow`, ``wc`` the :class:`WakeConstants`, ``rotor`` the :class:`RotorPoints`,
+    ``pairs`` the tables of :func:`find_pairs`; the arrays and block rows are taken once as locals.
+    A farm whose direction is fixed reads its pairs from the tables (testing every ordered pair of
+    rotors each tick cost 16 % of the tick at 1024 farms of 9); a turning farm (``count`` -1) tests
+    them along the direction at emission."""
     k, control_dt, wake_dt, advection = wc.steps_per_wake_tick, wc.control_dt_s, wc.wake_dt_s, wc.advection_factor
     overlap_threshold, diameter, gain, sample_dt = wc.overlap_threshold_m_s, wc.diameter_m, wc.wake_turbulence_gain, wc.sample_dt_s
     mc, cr, model_id = wc.models, wc.crespo, wc.model_id
-    hist, head, ctl, wake, stream, cross, time_s = s.hist, s.head, s.ctl, s.wake, s.stream_m, s.cross_m, s.time_s
+    hist, head, ctl, wake, time_s = s.hist, s.head, s.ctl, s.wake, s.time_s
     xy, speed, ti0, turning = inflow.turbine_xy_m, inflow.wind_speed_m_s, inflow.turbulence_intensity, inflow.turning
     dir_t, dir_d = inflow.direction_times_s, inflow.direction_deg
     xi, fluct, fluct_lane, fluct_offset = inflow.wake_xi, inflow.fluct, inflow.fluct_lane, inflow.fluct_offset_s
     points, members, starts = rotor.points, rotor.members, rotor.starts
+    pair_count, pair_ints, pair_floats = pairs
     length = hist.shape[1]
     ct_hist, ti_hist, ct_now = hist[0], hist[1], ctl[_CT]
     f_prev, f_next, w_tick, w_rate = wake[_FPREV], wake[_FNEXT], wake[_WTICK], wake[_WRATE]
@@ -184,20 +240,21 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
                 sumsq[cls] = 0.0
             ti_max = 0.0
             waked = False
-            for j in range(nt):
-                if j == i:
-                    continue
-                if dynamic:
+            listed = pair_count[b, i]
+            for q in range(listed if listed >= 0 else nt):
+                if listed >= 0:
+                    j, whole = pair_ints[b, i, q, 0], pair_ints[b, i, q, 1]
+                    dx, dy, frac, distance_factor = (pair_floats[b, i, q, 0], pair_floats[b, i, q, 1],
+                                                     pair_floats[b, i, q, 2], pair_floats[b, i, q, 3])
+                else:
+                    j = q
+                    if j == i:
+                        continue
                     dx, dy = _pair_offsets(b, j, i, xy, dir_t, dir_d, arrival, ux_now, uy_now, u_adv)
-                else:  # inline: a call with this many array arguments costs more than the pair test
-                    dx, dy = stream[b, i] - stream[b, j], cross[b, i] - cross[b, j]
-                if not dx > 1.0:  # i is not downstream of j
-                    continue
-                if not np.abs(dy) < pair_cutoff_m(model_id, mc, dx, ambient_ti, terms, diameter):
-                    continue
-                lag = np.maximum(dx / u_adv / wake_dt - 1.0, 0.0)
-                whole = int(np.floor(lag))
-                frac = lag - whole
+                    if not _interacts(model_id, mc, dx, dy, ambient_ti, terms, diameter):
+                        continue
+                    whole, frac = _lag(dx, u_adv, wake_dt)
+                    distance_factor = downstream_factor(cr, dx, diameter)
                 pos = (h - whole) % length
                 prev = pos - 1 if pos > 0 else length - 1
                 ct_up = (1.0 - frac) * ct_hist[pos, b, j] + frac * ct_hist[prev, b, j]
@@ -211,7 +268,7 @@ def _wake_farms(farms, lo, hi, s, inflow, wc, rotor):  # pragma: no cover - comp
                     if d > threshold:
                         overlapped += cls_size[cls]
                     sumsq[cls] += d * d
-                ti_add = (overlapped * (1.0 / npts)) * added_turbulence_scaled(cr, ct_up, ambient_factor, dx, diameter)
+                ti_add = (overlapped * (1.0 / npts)) * added_turbulence_factored(cr, ct_up, ambient_factor, distance_factor)
                 ti_max = np.maximum(ti_max, ti_add)
                 waked = True
             factor = 1.0
@@ -297,25 +354,26 @@ def reset_tick_wind(inflow, wake, time_s, k, control_dt, sample_dt):  # pragma: 
 
 
 @njit(cache=True, inline="always")
-def _wake_chunk(farms, lo, hi, state, inflow, params, rotor):  # pragma: no cover - compiled
+def _wake_chunk(farms, lo, hi, state, inflow, params, rotor, pairs):  # pragma: no cover - compiled
     """:func:`_wake_farms` of ``farms[lo:hi]`` from plain tuples and the record (made NamedTuples here,
     per chunk: numba's parallel loops cannot take one from outside)."""
-    _wake_farms(farms, lo, hi, WakeArrays(*state), WakeInflow(*inflow), unpack(params[0]), RotorPoints(*rotor))
+    _wake_farms(farms, lo, hi, WakeArrays(*state), WakeInflow(*inflow), unpack(params[0]), RotorPoints(*rotor), pairs)
 
 
 @njit(cache=True)
-def _wake_serial(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+def _wake_serial(farms, state, inflow, params, rotor, pairs):  # pragma: no cover - compiled
     """One wake tick of ``farms``: ``state``, ``inflow`` and ``rotor`` the fields of :class:`WakeArrays`,
     :class:`WakeInflow` and :class:`RotorPoints` as plain tuples (numba types a plain tuple in its C
-    dispatcher, a NamedTuple in Python), ``params`` the :class:`WakeConstants` as a record."""
-    _wake_chunk(farms, 0, farms.size, state, inflow, params, rotor)
+    dispatcher, a NamedTuple in Python), ``params`` the :class:`WakeConstants` as a record, ``pairs``
+    the (count, ints, floats) of :func:`find_pairs`."""
+    _wake_chunk(farms, 0, farms.size, state, inflow, params, rotor, pairs)
 
 
 @njit(cache=True, parallel=True)
-def _wake_parallel(farms, state, inflow, params, rotor):  # pragma: no cover - compiled
+def _wake_parallel(farms, state, inflow, params, rotor, pairs):  # pragma: no cover - compiled
     """:func:`_wake_serial` in chunks of farms over numba's threads."""
     n_chunks = (farms.size + _CHUNK_FARMS - 1) // _CHUNK_FARMS
     for n in prange(n_chunks):
         lo = n * _CHUNK_FARMS
-        _wake_chunk(farms, lo, min(lo + _CHUNK_FARMS, farms.size), state, inflow, params, rotor)
+        _wake_chunk(farms, lo, min(lo + _CHUNK_FARMS, farms.size), state, inflow, params, rotor, pairs)
 

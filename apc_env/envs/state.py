@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from apc_env.core.state import DERIVED
 from apc_env.loader import FieldError, check_keys
 
 __all__ = ["array_keys", "copy_generator", "core_dataclasses", "from_tree", "to_tree"]
@@ -78,8 +79,13 @@ def _save_generator(value: np.random.Generator, arrays: dict[str, np.ndarray], p
     return {"~generator": to_tree(value.bit_generator.state, arrays, f"{path}.bit_generator")}
 
 
+def _saved_fields(cls: Any) -> list[dataclasses.Field]:
+    """The fields a saved dataclass holds: all but those rebuilt on demand (``apc_env.core.state.DERIVED``)."""
+    return [f for f in dataclasses.fields(cls) if not f.metadata.get(DERIVED)]
+
+
 def _save_dataclass(value: Any, arrays: dict[str, np.ndarray], path: str) -> dict[str, Any]:
-    fields = {f.name: to_tree(getattr(value, f.name), arrays, f"{path}.{f.name}") for f in dataclasses.fields(value)}
+    fields = {f.name: to_tree(getattr(value, f.name), arrays, f"{path}.{f.name}") for f in _saved_fields(value)}
     return {"~dataclass": type(value).__name__, "~fields": fields}
 
 
@@ -277,7 +283,7 @@ def _generator(state: Any, template: Any, path: str) -> np.random.Generator:
 
 def _dataclass(name: Any, values: Any, arrays: Any, template: Any, path: str, classes: dict[str, type] | None) -> Any:
     cls = _restore_class(name, template, path, classes)
-    fields = dataclasses.fields(cls)
+    fields = _saved_fields(cls)
     names = [f.name for f in fields]
     try:
         check_keys(values, names)  # the package's key rule: an unknown or a missing field is named

@@ -35,8 +35,22 @@ def added_turbulence(c: CrespoConstants, ct, ambient_ti, dx_m, diameter_m: float
 def added_turbulence_scaled(c: CrespoConstants, ct, ambient_factor, dx_m, diameter_m: float):
     """:func:`added_turbulence` given ``TI0 ** ti_initial``, which the compiled wake tick raises
     once per farm rather than per pair (the same product, so the same bits)."""
+    return added_turbulence_factored(c, ct, ambient_factor, downstream_factor(c, dx_m, diameter_m))
+
+
+@generic
+def downstream_factor(c: CrespoConstants, dx_m, diameter_m: float):
+    """``(x / D) ** downstream``, the part of :func:`added_turbulence` that depends on the distance only
+    (the compiled wake tick keeps it per pair of a farm whose direction is fixed)."""
+    return (np.maximum(dx_m, 1.0) / diameter_m) ** c.ti_downstream
+
+
+@generic
+def added_turbulence_factored(c: CrespoConstants, ct, ambient_factor, distance_factor):
+    """:func:`added_turbulence` from ``TI0 ** ti_initial`` and :func:`downstream_factor`: the product in
+    the order the whole law multiplies it, so the same bits."""
     a = 0.5 * (1.0 - np.sqrt(1.0 - np.minimum(np.maximum(ct, 0.0), 0.9999)))
-    return c.ti_constant * a**c.ti_ai * ambient_factor * (np.maximum(dx_m, 1.0) / diameter_m) ** c.ti_downstream
+    return c.ti_constant * a**c.ti_ai * ambient_factor * distance_factor
 
 
 @generic
