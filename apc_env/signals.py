@@ -47,6 +47,7 @@ from typing import Any, ClassVar, Protocol, runtime_checkable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from apc_env.core.ufuncs import power
 from apc_env.loader import FieldError, Range, checked, load, rule
 from apc_env.safeio import UnsafeFileError, excerpt, read_regular
 
@@ -244,7 +245,7 @@ def synthetic_series(style: str, seed: int, duration_s: float) -> np.ndarray:
     f = np.fft.rfftfreq(m, d=1.0)
     gain = np.zeros_like(f)
     fp = f[1:]
-    gain[1:] = np.sqrt((lo / fp) / ((1.0 + (lo / fp) ** 4) * (1.0 + (fp / hi) ** 8)))
+    gain[1:] = np.sqrt((lo / fp) / ((1.0 + power(lo / fp, 4.0)) * (1.0 + power(fp / hi, 8.0))))
     x = np.fft.irfft(np.fft.rfft(white) * gain, n=m)[:n]
     x -= x.mean()
     x /= np.max(np.abs(x))

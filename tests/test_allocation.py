@@ -71,6 +71,7 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     """:func:`apc_env.envs.fused_shares.shares_demand` against :mod:`apc_env.envs.allocation` on random farms with
     every edge case (outages, nothing available, beyond the caps, negative commands, blocked farms)."""
     from apc_env.core.records import as_record
+    from apc_env.core.ufuncs import exp  # as the env's adapter takes them (the C library's exp)
     from apc_env.envs import fused, fused_shares
     from apc_env.envs.allocation import SATURATED_DEMAND, cannot_follow
 
@@ -97,7 +98,7 @@ def test_compiled_split_equals_numpy_bitwise(ccl):
     no_block = np.zeros((1, 1, 1))
     shown = (no_block, no_block.astype(bool), meas, np.zeros(b, np.int64))
     clock = (steps, signal_start, np.full(b, 100, np.int64), np.full(b, 0.01))
-    fused_shares.shares_demand(np.exp(logits), shown, sources, clock, ref_now, power, (table, start, total, params), consts,
+    fused_shares.shares_demand(exp(logits), shown, sources, clock, ref_now, power, (table, start, total, params), consts,
                         ccl, u_p, u_next, got)
     if ccl:
         blocked = cannot_follow(saturated, applied, on, P_RATED).all(axis=1)

@@ -49,6 +49,29 @@ def test_single_env_same_trajectory_in_another_process():
     assert out.stdout.strip() == trajectory_hash(3)
 
 
+def _numpy_simd_targets() -> list[str]:
+    """The SIMD targets numpy dispatches to on this CPU beyond its build's baseline (numpy 2's names)."""
+    from numpy._core import _multiarray_umath as umath
+
+    return [t for t in getattr(umath, "__cpu_dispatch__", []) if getattr(umath, "__cpu_features__", {}).get(t)]
+
+
+def test_same_trajectory_whatever_simd_numpy_runs():
+    """numpy brings its own float64 exp, cbrt, pow, log... on AVX-512 CPUs, whose last bits differ from the C
+    library's; the laws take the C library's (``apc_env.core.ufuncs``), so a process where numpy runs its
+    baseline code only (``NPY_DISABLE_CPU_FEATURES``, as on an older CPU) gives the same trajectory, bitwise:
+    a reset's steady wakes, the inflow and the signals included."""
+    import os
+
+    targets = _numpy_simd_targets()
+    if not targets:
+        pytest.skip("numpy dispatches to no SIMD target beyond its baseline on this CPU: nothing to switch off")
+    code = TRAJECTORY_HASH_CODE + "\nprint(trajectory_hash(3))\n"
+    env = {**os.environ, "NPY_DISABLE_CPU_FEATURES": " ".join(targets)}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120, env=env)
+    assert out.stdout.strip() == trajectory_hash(3)
+
+
 def test_vector_env_same_seed_same_trajectory():
     def run(seed):
         env = WakedFarmVectorEnv(3, **KW)

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .ufuncs import power
+
 
 @dataclass(frozen=True)
 class InflowParams:
@@ -81,7 +83,7 @@ def kaimal_batch(
     for lo in range(0, len(rngs), chunk):
         hi = min(lo + chunk, len(rngs))
         lu = (length / speeds[lo:hi])[:, None, None]
-        amp = np.sqrt(4.0 * lu / (1.0 + 6.0 * f * lu) ** (5.0 / 3.0))
+        amp = np.sqrt(4.0 * lu / power(1.0 + 6.0 * f * lu, 5.0 / 3.0))
         # complex Gaussian coefficients: a Gaussian process with the Kaimal spectrum
         z = np.stack([rngs[b].standard_normal(size=(n_series, f.size, 2)) for b in range(lo, hi)])
         spec = np.zeros((hi - lo, n_series, f.size + 1), dtype=complex)

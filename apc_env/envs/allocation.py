@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from apc_env.core.ufuncs import exp
+
 __all__ = [
     "ACTION_MODES", "LOGIT_BOUND", "SATURATED_DEMAND", "cannot_follow", "ccl_gain", "ccl_update", "check_action_mode",
     "share_weights", "shares_to_demand", "water_fill",
@@ -66,7 +68,7 @@ def share_weights(action: np.ndarray, on: np.ndarray) -> np.ndarray:
     Logits are clipped to [-1, 1], so the weights lie in [1/e, e] and need no shift by the largest
     (unnormalised: :func:`water_fill` divides by their sum). Zero logits give exactly 1.
     """
-    return np.where(on, np.exp(np.minimum(np.maximum(action, -LOGIT_BOUND), LOGIT_BOUND)), 0.0)
+    return np.where(on, exp(np.minimum(np.maximum(action, -LOGIT_BOUND), LOGIT_BOUND)), 0.0)
 
 
 def water_fill(total_w: np.ndarray, weights: np.ndarray, cap_w: np.ndarray) -> np.ndarray:

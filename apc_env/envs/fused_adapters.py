@@ -11,6 +11,7 @@ import numpy as np
 from apc_env.core import FarmState
 from apc_env.core.records import as_record
 from apc_env.core.state import CTL, FLAG
+from apc_env.core.ufuncs import exp
 from apc_env.scoring import reward_weights
 
 from . import fused as fused_kernels
@@ -70,14 +71,14 @@ class CompiledAdapters:
 
     def shares_demand(self, logits: np.ndarray) -> np.ndarray:
         """:meth:`.EpisodeBatch.shares_demand` of clipped logits (B, N) (:func:`.fused_shares.clip_logits`, overwritten) in one
-        compiled pass (:func:`.fused_shares.shares_demand`), bitwise: the exponentials are numpy's."""
+        compiled pass (:func:`.fused_shares.shares_demand`), bitwise: the exponentials are the numpy path's (:func:`apc_env.core.ufuncs.exp`)."""
         b = self.batch
         b._check_running()
         ccl = b.action_mode == "shares_ccl"
         u_next = np.empty(b.num) if ccl else b.ccl_u_w
         demand = np.empty(b._action_shape)
         fused_shares.shares_demand(
-            np.exp(logits, out=logits), self.shown(), self.shares_sources, self.clock(), b.farm_reference_now_w,
+            exp(logits, out=logits), self.shown(), self.shares_sources, self.clock(), b.farm_reference_now_w,
             b.farm_power_w, b.reference.arrays(), self.shares_consts, ccl, b.ccl_u_w, u_next, demand,
         )
         b.ccl_u_w = u_next  # a new array (shares_ccl): a saved state's is never written into

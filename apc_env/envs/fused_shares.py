@@ -35,8 +35,8 @@ class SharesConstants(NamedTuple):
 def clip_logits(action, bound, out):  # pragma: no cover
     """The ``shares`` logits (B, N) clipped to [-bound, bound] into ``out`` (float64), as
     :func:`~.allocation.share_weights` clips them (numpy's maximum, then minimum). False, at the
-    first NaN or inf. The caller takes their exponentials with ``np.exp``: numpy's own exp,
-    whose bits may differ from the compiled one on CPUs where numpy brings its own."""
+    first NaN or inf. The caller takes their exponentials with :func:`apc_env.core.ufuncs.exp`, as the
+    numpy path does (the C library's exp on every CPU)."""
     lo, hi = -bound, bound
     for b in range(action.shape[0]):
         for i in range(action.shape[1]):

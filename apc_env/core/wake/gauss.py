@@ -13,7 +13,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..ufuncs import generic, select
+from ..ufuncs import exp, generic, select
 
 
 class GaussConstants(NamedTuple):
@@ -57,7 +57,7 @@ def pair_terms(g: GaussConstants, ct, ti, dx_m, diameter_m: float):
 @generic
 def point_deficit(amplitude, shape, r2_m2):
     """Relative deficit at squared distance ``r2_m2`` from the wake centre line."""
-    return amplitude * np.exp(shape * r2_m2)
+    return amplitude * exp(shape * r2_m2)
 
 
 @generic

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..ufuncs import cbrt
 from .turbulence import added_turbulence
 
 
@@ -38,7 +39,7 @@ def rotor_wind(p, consts, crespo, geo, ct_up, ti_up, speed_m_s, ambient_ti, shap
             waked, starts = np.unique(geo.down, return_index=True)
         sumsq = np.add.reduceat(deficit * deficit, starts, axis=0)
         u_rel = np.maximum(1.0 - np.sqrt(sumsq), 0.0)
-        fac[waked] = np.cbrt(np.mean(u_rel * u_rel * u_rel, axis=1))
+        fac[waked] = cbrt(np.mean(u_rel * u_rel * u_rel, axis=1))
     return fac.reshape(shape), ti
 
 

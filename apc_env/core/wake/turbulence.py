@@ -11,7 +11,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..ufuncs import generic
+from ..ufuncs import generic, power
 
 
 class CrespoConstants(NamedTuple):
@@ -28,7 +28,7 @@ def constants(p) -> CrespoConstants:
 @generic
 def added_turbulence(c: CrespoConstants, ct, ambient_ti, dx_m, diameter_m: float):
     """Crespo-Hernandez wake-added turbulence intensity at dx behind a rotor of thrust Ct."""
-    return added_turbulence_scaled(c, ct, ambient_ti**c.ti_initial, dx_m, diameter_m)
+    return added_turbulence_scaled(c, ct, power(ambient_ti, c.ti_initial), dx_m, diameter_m)
 
 
 @generic
@@ -42,7 +42,7 @@ def added_turbulence_scaled(c: CrespoConstants, ct, ambient_factor, dx_m, diamet
 def downstream_factor(c: CrespoConstants, dx_m, diameter_m: float):
     """``(x / D) ** downstream``, the part of :func:`added_turbulence` that depends on the distance only
     (the compiled wake tick keeps it per pair of a farm whose direction is fixed)."""
-    return (np.maximum(dx_m, 1.0) / diameter_m) ** c.ti_downstream
+    return power(np.maximum(dx_m, 1.0) / diameter_m, c.ti_downstream)
 
 
 @generic
@@ -50,7 +50,7 @@ def added_turbulence_factored(c: CrespoConstants, ct, ambient_factor, distance_f
     """:func:`added_turbulence` from ``TI0 ** ti_initial`` and :func:`downstream_factor`: the product in
     the order the whole law multiplies it, so the same bits."""
     a = 0.5 * (1.0 - np.sqrt(1.0 - np.minimum(np.maximum(ct, 0.0), 0.9999)))
-    return c.ti_constant * a**c.ti_ai * ambient_factor * distance_factor
+    return c.ti_constant * power(a, c.ti_ai) * ambient_factor * distance_factor
 
 
 @generic
