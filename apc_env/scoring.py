@@ -236,22 +236,25 @@ def farm_step_reward(w, b, error_w, thrust, prev_thrust, pitch, prev_pitch, pitc
     The one implementation of the reward (the env's compiled step inlines it, :func:`step_reward` loops
     it over a batch). ``w``: the :class:`RewardWeights`; ``error_w``: the farm error P_ref - P (W);
     ``thrust`` (N,) and ``pitch`` (N,): the farm's rows now, ``prev_thrust[b]`` and ``prev_pitch[b]`` the
-    step before, pitch in degrees once times ``pitch_scale``; ``work`` (N,) scratch. numpy's pairwise
-    sums (:mod:`apc_env.core.sums`): farms of at most 128 turbines unless ``any_size`` is given.
+    step before, pitch in degrees once times ``pitch_scale``; ``work`` three (N,) scratch rows, one per
+    sum over turbines (with one row for all three, each sum waited for the one before it: the env's
+    kernel took 85 us over 1024 farms of 9 against 16, the same bits, alternated in one process).
+    numpy's pairwise sums (:mod:`apc_env.core.sums`): farms of at most 128 turbines unless
+    ``any_size`` is given.
     """
     n = thrust.size
     err_pct = abs(error_w) * w.err_pct_per_w
+    sq, rate, pitch_step = work
+    for i in range(n):
+        rate[i] = abs(thrust[i] - prev_thrust[b, i])
+        pitch_step[i] = abs(pitch[i] * pitch_scale - prev_pitch[b, i] * pitch_scale)
     mean = _row_sum(thrust, n, any_size) / n
     for i in range(n):
         d = thrust[i] - mean
-        work[i] = d * d
-    spread_kn = np.sqrt(_row_sum(work, n, any_size) / n) * 1e-3
-    for i in range(n):
-        work[i] = abs(thrust[i] - prev_thrust[b, i])
-    rate_kn_s = _row_sum(work, n, any_size) / n * w.kn_per_n_per_s
-    for i in range(n):
-        work[i] = abs(pitch[i] * pitch_scale - prev_pitch[b, i] * pitch_scale)
-    pitch_rate = _row_sum(work, n, any_size) / n * w.per_s
+        sq[i] = d * d
+    spread_kn = np.sqrt(_row_sum(sq, n, any_size) / n) * 1e-3
+    rate_kn_s = _row_sum(rate, n, any_size) / n * w.kn_per_n_per_s
+    pitch_rate = _row_sum(pitch_step, n, any_size) / n * w.per_s
     over = err_pct - w.gate_limit_pct
     t_track = -err_pct
     t_gate = w.gate_coef * (over if over >= 0.0 else 0.0)
@@ -266,7 +269,8 @@ def farm_step_reward(w, b, error_w, thrust, prev_thrust, pitch, prev_pitch, pitc
 def _batch_step_reward(weights, error_w, thrust, prev_thrust, pitch, prev_pitch, terms, reward):  # pragma: no cover
     w = unpack(weights[0])
     n = thrust.shape[1]
-    row_thrust, row_pitch, work = np.empty(n), np.empty(n), np.empty(n)
+    row_thrust, row_pitch = np.empty(n), np.empty(n)
+    work = (np.empty(n), np.empty(n), np.empty(n))
     for b in range(thrust.shape[0]):
         for i in range(n):
             row_thrust[i] = thrust[b, i]

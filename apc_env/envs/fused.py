@@ -138,6 +138,7 @@ def _after_step_farms(b0, b1, ctl, clock, ref, plan, out):
     work = np.empty(n)
     # a farm's rows are copied into these, not sliced: a view per farm costs more than its sums
     thrust, pitch = np.empty(n), np.empty(n)
+    scratch = (work, np.empty(n), np.empty(n))  # the reward's three sums, one row each
     for b in range(b0, b1):
         steps[b] += 1
         for i in range(n):
@@ -147,7 +148,7 @@ def _after_step_farms(b0, b1, ctl, clock, ref, plan, out):
         power = farm_sum(work, n)
         set_point = set_point_w(ref, b, steps[b])
         reward[b] = farm_step_reward(weights, b, set_point - power, thrust, prev_thrust, pitch, prev_pitch,
-                                     plan.deg_per_rad, work, terms)
+                                     plan.deg_per_rad, scratch, terms)
         for i in range(n):
             next_thrust[b, i] = thrust[i]
             next_pitch[b, i] = pitch[i]
