@@ -277,7 +277,7 @@ class EpisodeBatch:
         """(B, N) power demands (W) of actions of the right form, or None at a NaN or inf. With the compiled
         adapters the finiteness test and the conversion are one compiled pass (:func:`.fused.actions_to_demand`,
         the same bits as :func:`~.observation.action_to_demand`; in the shares modes
-        :func:`.fused_shares.clip_logits`, numpy's exp, then :func:`.fused_shares.shares_demand`)."""
+        :func:`.fused_shares.clip_logits`, the C library's exp (:func:`apc_env.core.ufuncs.exp`), then :func:`.fused_shares.shares_demand`)."""
         if not self.fused:
             if not np.isfinite(action).all():
                 return None
