@@ -237,8 +237,8 @@ def farm_step_reward(w, b, error_w, thrust, prev_thrust, pitch, prev_pitch, pitc
     it over a batch). ``w``: the :class:`RewardWeights`; ``error_w``: the farm error P_ref - P (W);
     ``thrust`` (N,) and ``pitch`` (N,): the farm's rows now, ``prev_thrust[b]`` and ``prev_pitch[b]`` the
     step before, pitch in degrees once times ``pitch_scale``; ``work`` three (N,) scratch rows, one per
-    sum over turbines (with one row for all three, each sum waited for the one before it: the env's
-    kernel took 85 us over 1024 farms of 9 against 16, the same bits, alternated in one process).
+    sum over turbines (with one row shared by the three, the env's ``after_step`` kernel took 111-140 us
+    over 1024 farms of 9, with a row each 74-75 us: the same bits, the two commits alternated).
     numpy's pairwise sums (:mod:`apc_env.core.sums`): farms of at most 128 turbines unless
     ``any_size`` is given.
     """

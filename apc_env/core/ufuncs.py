@@ -9,7 +9,7 @@ their loops. So the kernels never re-type a law: they share its source.
 A law's transcendental functions are :func:`exp`, :func:`cbrt` and :func:`power`, not numpy's:
 numpy computes ``np.exp``, ``np.cbrt``, ``np.log``, ``**`` and a dozen others of float64 with
 its own SIMD code on CPUs with AVX-512, whose last bits differ from the C library's (``exp`` in
-9 % of random inputs, ``cbrt`` in 49 %), and with the C library's elsewhere. A reset's steady
+5 % of random inputs, ``cbrt`` in 49 %), and with the C library's elsewhere. A reset's steady
 wake field then differed by CPU, and a closed loop carries one bit far: a leaderboard run on an
 AVX-512 machine moved up to 1.7e-3 relative in a metric from the same run on an AVX2 one. These
 three take the C library's functions everywhere (numba's scalar loops call them, on any CPU),
