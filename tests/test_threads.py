@@ -1,5 +1,5 @@
 """The measured thread rule (``SimParams.num_threads = "auto"``, :mod:`apc_env.core.threads`) on a fake
-clock: threads kept where they pay, dropped at once when they stop paying, and on a machine that
+clock: threads kept where they pay and through a stall, dropped at once when they stop paying, and on a machine that
 stays busy probed so rarely that the probes cost next to nothing. The real kernels' bits do not
 depend on the rule (tests/test_fused.py, tests/test_kernels.py hold threads to serial)."""
 
@@ -88,18 +88,36 @@ def test_threads_kept_where_they_pay(machine):
     assert got[first + probe:].count("serial") == pytest.approx(2 * refreshes, abs=2)
 
 
-def test_threads_dropped_when_they_stop_paying_and_kept_through_a_hiccup(machine):
+def test_threads_dropped_when_they_stop_paying_and_kept_through_stalls(machine):
     chooser = _chooser(machine)
     _calls(chooser, machine, 200)
     assert chooser.threaded("control")
-    machine.threaded_s = 2.0 * machine.serial_s  # one slow call, twice serial: a passing hiccup
-    _calls(chooser, machine, 1)
-    machine.threaded_s = 0.6e-6
-    assert _calls(chooser, machine, 1) == ["threaded"] and chooser.threaded("control")
-    machine.threaded_s = 15.0 * machine.serial_s  # the cores are taken: one call is enough
-    _calls(chooser, machine, 1)
-    assert not chooser.threaded("control")
+    for slow in (2.0, 15.0, 15.0):  # a hiccup of twice serial, then stalls of 15 x (serial calls show them too)
+        machine.threaded_s = slow * machine.serial_s
+        _calls(chooser, machine, 1)
+        machine.threaded_s = 0.6e-6
+        assert _calls(chooser, machine, 1) == ["threaded"] and chooser.threaded("control")
+    machine.threaded_s = 15.0 * machine.serial_s  # the cores are taken: every call is slow
+    got = _calls(chooser, machine, 40)
+    assert not chooser.threaded("control") and got.count("threaded") < 20
     assert _calls(chooser, machine, 100) == ["serial"] * 100  # and the next probe waits
+
+
+def test_a_probe_ends_at_its_second_strike(machine):
+    """A probe's call over ABORT_ABOVE x serial is a strike: one (a stall) does not fail the probe, a
+    second within STRIKE_WINDOW threaded calls (taken cores) ends it at once."""
+    first = max(threads.FIRST_PROBE, math.ceil(threads.LOAD_INTERVAL_S / (machine.serial_s * N_FARMS)))
+    for strikes, kept in ((1, True), (2, False)):
+        m = FakeMachine()
+        chooser = _chooser(m)
+        _calls(chooser, m, first + 1 + threads.PROBE_CALLS // 2 + 2)  # serial, the loading call, into the counted half
+        for _ in range(strikes):
+            m.threaded_s = 15.0 * m.serial_s
+            _calls(chooser, m, 1)
+            m.threaded_s = 0.6e-6
+            _calls(chooser, m, 1)
+        _calls(chooser, m, threads.PROBE_CALLS)
+        assert chooser.threaded("control") is kept
 
 
 def test_a_busy_machine_is_probed_rarely(machine):
@@ -109,7 +127,7 @@ def test_a_busy_machine_is_probed_rarely(machine):
     machine.threaded_s = 15.0 * machine.serial_s
     chooser = _chooser(machine)
     got = _calls(chooser, machine, 200_000)  # 204.8 s of serial calls at 1 ms each
-    probes = got.count("threaded") - 1  # the first threaded call only loads the kernel
+    probes = (got.count("threaded") - 1) // 2  # the first threaded call loads the kernel; a probe ends at its second
     waits = [threads.FIRST_WAIT_S * 2 ** k for k in range(20)]
     expected = 1 + sum(1 for k in range(20) if sum(min(w, threads.MAX_WAIT_S) for w in waits[:k + 1]) < 204.8)
     assert probes == pytest.approx(expected, abs=1)

@@ -26,17 +26,22 @@ one misjudged each other), in the main thread of the process that owns numba's t
   last :data:`SERIAL_SAMPLES` calls. Now and then the next :data:`PROBE_CALLS` calls run
   threaded: a probe. Threads are kept only if the probe's second half (in the first, threads
   wake and the data moves to the other core) took less than :data:`KEEP_BELOW` of what its
-  kernels take serial; a call over :data:`ABORT_ABOVE` x serial (a busy core) ends
-  the probe at once. Each failed probe doubles the wall time until the next one in this process
-  (:class:`ProbeClock`, from :data:`FIRST_WAIT_S` to :data:`MAX_WAIT_S`), so on a machine that
-  stays busy the probes cost under a thousandth of the time;
+  kernels take serial; a second call over :data:`ABORT_ABOVE` x serial within
+  :data:`STRIKE_WINDOW` threaded calls (busy cores) ends the probe at once. Each failed probe
+  doubles the wall time until the next one in this process (:class:`ProbeClock`, from
+  :data:`FIRST_WAIT_S` to :data:`MAX_WAIT_S`), so on a machine that stays busy the probes cost
+  under a thousandth of the time;
 - while threaded, every call is timed too, against its kernel's serial time: when the running
-  sums of the two cross, the model goes back to serial and the wait doubles, as for a failed
-  probe (one call 15 x slower than usual, as beside a busy core, is enough; a passing hiccup of
-  twice is not, nor a stall of 3-7 x, which idle cores of this machine show now and then and which
-  the :data:`ABORT_ABOVE` rule of probes let drop threads that ran 1.2-1.5 x serial), but for :data:`GRACE_CALLS` calls after a reset or a refresh, whose first
-  threaded calls place the data again. A serial refresh every :data:`REFRESH_CALLS` calls (each
-  kernel's second serial call timed) keeps the serial times current, and only threads that lasted that long
+  sums of the two (over about the last :data:`REFRESH_CALLS` calls) cross, the model goes back
+  to serial and the wait doubles, as for a failed probe. A call counts in them as at most
+  :data:`CLIP_ABOVE` x serial, so a stall of the machine (serial calls on idle cores of this
+  VM show them too) or a burst of a few slow calls costs the threads little of their lead,
+  while cores taken for good (every call 15 x serial) end them within a dozen calls; another
+  process taking a core ends them sooner, at the monitor's next reading. The sums judge every
+  threaded call but for :data:`GRACE_CALLS` calls after a reset or a refresh, whose first
+  threaded calls place the data again (there, as in probes, a second strike ends them). A
+  serial refresh every :data:`REFRESH_CALLS` calls (each kernel's second serial call timed)
+  keeps the serial times current, and only threads that lasted that long
   halve the wait. So on cores that are busy now and then, where threads win a probe and lose
   soon after, the probes grow rarer too.
 
@@ -83,11 +88,17 @@ ones wake the pool and the idle core and move the farms' data (at 1024 farms the
 2.3 x serial in the first call, 0.85-0.95 x in the next ten, 0.55 x once settled; a probe of 12
 calls kept threads in some runs and not in others)."""
 GRACE_CALLS = PROBE_CALLS // 2
-"""Threaded calls not judged after a serial refresh or a reset, for the same reason (only the
-:data:`ABORT_ABOVE` rule holds): a new env's first threaded calls, unjudged, dropped threads that
-ran 1.6 x serial once settled."""
+"""Threaded calls the running sums do not judge after a serial refresh or a reset, for the same reason
+(only the strikes count): a new env's first threaded calls, unjudged, dropped threads that ran
+1.6 x serial once settled."""
 ABORT_ABOVE = 3.0
-"""A probe's threaded call slower than this many times serial (per farm) fails the probe at once."""
+"""A probe's (or a grace call's) threaded call slower than this many times serial (per farm) is a
+strike: the second within :data:`STRIKE_WINDOW` threaded calls fails the probe at once (or ends
+threads). In a probe's sum a call counts as at most this many times serial."""
+STRIKE_WINDOW = 8
+"""The threaded calls within which a second strike counts. One slow call is a stall: serial calls on
+idle cores of the 2-core VM showed them too (0.07-1.6 % of calls over 3 x their median, up to 90 x).
+Taken cores make every call slow, so a probe there costs one slow call more than at the first."""
 REFRESH_CALLS = 256
 """While threaded, a serial refresh this often keeps the serial time current: two serial calls, the
 second timed (the first moves the farms' data back to one core)."""
@@ -95,8 +106,16 @@ SERIAL_SAMPLES = 8
 """The serial time is the median of this many recent serial calls: the first calls after a reset
 ran up to 7 x the later ones, and a running average started from them let threads that ran
 2.5 x serial pass for faster."""
-_SMOOTHING = 0.03
-"""While threaded, the running sums keep 1 - this of their past at each call."""
+_SMOOTHING = 0.004
+"""While threaded, the running sums keep 1 - this of their past at each call (a memory of about 250
+calls). With 0.03 (about 33 calls), and each call counted whole, one stall of 15-20 x in threaded calls
+that ran 0.57-0.86 x serial crossed the sums: on the idle 2-core VM, over 15 s runs of the 1024-farm
+vector env, ``"auto"`` then ran threaded 10-33 % of its calls (1.5-2.0 M farm steps/s), against 74-92 %
+(2.0-2.8 M) with this memory and :data:`CLIP_ABOVE`, serial 1.6-1.9 M and 2 threads fixed 2.4-2.7 M
+(the three alternated, three runs each)."""
+CLIP_ABOVE = 10.0
+"""While threaded, a call counts in the running sums as at most this many times serial: a stall of the
+machine moves them little, cores taken for good (every call slow) still cross them within a dozen calls."""
 GOMP_SPINCOUNT = "30000"
 """How long numba's OpenMP workers spin after a parallel loop before they sleep, set (only if unset)
 for the call in which numba starts its pool, and removed after it. libgomp's default, 300,000, spun about 10 ms of a core after
@@ -277,6 +296,7 @@ class _Mode:
     placed: set = field(default_factory=set)  # kernels whose first threaded call since a new start has run
     countdown: int = REFRESH_CALLS  # threaded calls until the next serial refresh
     refresh_left: int = 0  # serial calls left in the running refresh
+    since_strike: int = STRIKE_WINDOW  # threaded calls judged since the last strike (the window: none)
 
 
 class ThreadChooser:
@@ -376,20 +396,23 @@ class ThreadChooser:
         if mode.threaded and family not in mode.placed:  # its first threaded call on new arrays: page faults
             mode.placed.add(family)
             return
-        if known and not mode.threaded and per_farm_s > ABORT_ABOVE * times.median_s:  # a probe on taken cores
+        judged = mode.threaded and mode.grace_left == 0
+        if known and not judged and self._second_strike(per_farm_s, times.median_s):  # taken cores, not a stall
             self._drop(now_s)
             return
+        clip = CLIP_ABOVE if mode.threaded else ABORT_ABOVE  # a stall counts as at most this many times serial
+        counted_s = min(per_farm_s, clip * times.median_s) if known else per_farm_s
         if mode.threaded:
             if mode.grace_left > 0:
                 mode.grace_left -= 1
             elif known:
-                mode.counted_s = (1.0 - _SMOOTHING) * mode.counted_s + per_farm_s  # sums that forget
+                mode.counted_s = (1.0 - _SMOOTHING) * mode.counted_s + counted_s  # sums that forget
                 mode.serial_equiv_s = (1.0 - _SMOOTHING) * mode.serial_equiv_s + times.median_s
                 if mode.counted_s > mode.serial_equiv_s:
                     self._drop(now_s)
             return
         if known and mode.probe_left <= PROBE_CALLS // 2:
-            mode.counted_s += per_farm_s
+            mode.counted_s += counted_s
             mode.serial_equiv_s += times.median_s
         mode.probe_left -= 1
         if mode.probe_left > 0:
@@ -419,7 +442,18 @@ class ThreadChooser:
         if self.auto:
             self._monitor.others_cores(self._timer())
 
+    def _second_strike(self, per_farm_s: float, serial_s: float) -> bool:
+        """Count a judged threaded call: True if it is over :data:`ABORT_ABOVE` x serial and another was, within
+        :data:`STRIKE_WINDOW` threaded calls (one alone is a stall, which serial calls show as often)."""
+        mode = self._mode
+        mode.since_strike += 1
+        if per_farm_s <= ABORT_ABOVE * serial_s:
+            return False
+        second = mode.since_strike <= STRIKE_WINDOW
+        mode.since_strike = 0
+        return second
+
     def _drop(self, now_s: float) -> None:
         """A failed probe, or threads slower than serial of late: serial, and the next probe waits longer."""
-        self._mode.threaded, self._mode.probe_left = False, 0
+        self._mode.threaded, self._mode.probe_left, self._mode.since_strike = False, 0, STRIKE_WINDOW
         self._clock.failed(now_s)
