@@ -161,6 +161,28 @@ def vector_env(num_envs: int, steps: int, num_threads: int | str | None = None) 
     return _rate(lambda: num_envs * sum(1 for a in actions if env.step(a)))
 
 
+def vector_env_pair(num_envs: int, steps: int, chunk: int = 10) -> float:
+    """The default vector env's farm steps/s over the serial one's, the two stepped in turn ``chunk`` steps at
+    a time in this process (``steps`` each): both see the same minute and the same cores. Beside busy cores
+    the scheduler's placement of a process moves separate figures a lot (paired ratios of separate runs,
+    both serial, 0.53-1.46 in one minute); in turn, each chunk's two halves share it."""
+    from ..envs import WakedFarmVectorEnv
+
+    envs = [WakedFarmVectorEnv(num_envs, scenario="paper_13"), WakedFarmVectorEnv(num_envs, scenario="paper_13", num_threads=1)]
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *envs[0].action_space.shape)).astype(np.float32)
+    spent = [0.0, 0.0]
+    for env in envs:
+        env.reset(seed=0)
+        env.step(actions[0])  # warm: the first step loads the compiled kernels
+    for start in range(0, steps, chunk):
+        for i, env in enumerate(envs):
+            t0 = time.perf_counter()
+            for a in actions[start:start + chunk]:
+                env.step(a)
+            spent[i] += time.perf_counter() - t0
+    return spent[1] / spent[0]
+
+
 def auto_threaded_share(num_envs: int, steps: int) -> float:
     """The share of the compiled kernel calls that ``num_threads="auto"`` ran threaded over ``steps`` steps of
     a new vector env (as :func:`vector_env` steps it): on a busy machine it must be 0."""
@@ -344,7 +366,7 @@ def run_bench(quick: bool = False, repeats: int = 5) -> list[dict[str, Any]]:
         got = side_by_side(_vector_measures(big, nb, nv, threads), reps)
         row(f"CartPole-v1 vector env, {big} envs, beside the next rows (yardstick)", float(np.median(got["vec"])),
             "steps/s")
-        _vector_rows(row, got, big, "", threads, busy=False)
+        _vector_rows(row, got, big, "", threads)
         share = auto_threaded_share(big, nb)
         row(f"vector env, {big} farms: share of kernel calls num_threads='auto' ran threaded", 100.0 * share, "%")
 
@@ -424,10 +446,9 @@ def _vector_measures(big: int, nb: int, nv: int, threads: int) -> dict[str, Call
     return measures
 
 
-def _vector_rows(row: Callable[..., None], got: dict[str, list[float]], big: int, label: str, threads: int,
-                 busy: bool) -> None:
+def _vector_rows(row: Callable[..., None], got: dict[str, list[float]], big: int, label: str, threads: int) -> None:
     """The rows of :func:`_vector_measures`' figures: each against CartPole, and against serial in the same
-    repeat; busy, the default must not fall below serial (the 0.9 allows for the noise of two figures)."""
+    repeat."""
     ratio = {k: [v / c for v, c in zip(got[k], got["vec"])] for k in got}
 
     def vs_serial(key: str) -> float:
@@ -442,26 +463,25 @@ def _vector_rows(row: Callable[..., None], got: dict[str, list[float]], big: int
             continue
         row(f"vector env, {big} farms{label}, {names[key]}", float(np.median(got[key])), "farm steps/s", "", "",
             float(np.median(ratio[key])))
-        if key == "serial":
-            d = vs_serial("default")
-            if busy:
-                row(f"vector env, {big} farms{label}: default / serial", d, "x", ">= 0.9 (never below serial)",
-                    "yes" if d >= 0.9 else "NO")
-            else:
-                row(f"vector env, {big} farms{label}: default / serial", d, "x")
+        if key == "serial":  # busy, the check is on the figures stepped in turn (busy_rows)
+            row(f"vector env, {big} farms{label}: default / serial", vs_serial("default"), "x")
         else:
             row(f"vector env, {big} farms{label}: {names[key]} / serial", vs_serial(key), "x")
 
 
 def busy_rows(row: Callable[..., None], reps: int, big: int, nb: int, nv: int, threads: int) -> None:
     """The "busy machine" rows: with one CPU-bound process per core beside them, the measures of
-    :func:`_vector_measures` side by side. The default must not fall below the serial figure."""
+    :func:`_vector_measures` side by side. The default must not fall below serial: checked on the two
+    stepped in turn (:func:`vector_env_pair`; the 0.9 allows for the noise left)."""
     with busy_machine() as n:
         label = f", busy ({n} spinning processes)"
         got = side_by_side(_vector_measures(big, nb, nv, threads), reps)
         share = max(auto_threaded_share(big, nb) for _ in range(max(1, reps)))
+        paired = float(np.median([vector_env_pair(big, nb) for _ in range(max(1, reps))]))
     row(f"CartPole-v1 vector env, {big} envs{label} (yardstick)", float(np.median(got["vec"])), "steps/s")
-    _vector_rows(row, got, big, label, threads, busy=True)
+    _vector_rows(row, got, big, label, threads)
+    row(f"vector env, {big} farms{label}: default / serial, stepped in turn 10 steps at a time", paired, "x",
+        ">= 0.9 (never below serial)", "yes" if paired >= 0.9 else "NO")
     row(f"vector env, {big} farms{label}: share of kernel calls num_threads='auto' ran threaded, most of {reps} runs",
         100.0 * share, "%", "0 (never threads on busy cores)", "yes" if share == 0.0 else "NO")
 
