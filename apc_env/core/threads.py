@@ -108,11 +108,11 @@ ran up to 7 x the later ones, and a running average started from them let thread
 2.5 x serial pass for faster."""
 _SMOOTHING = 0.004
 """While threaded, the running sums keep 1 - this of their past at each call (a memory of about 250
-calls). With 0.03 (about 33 calls), and each call counted whole, one stall of 15-20 x in threaded calls
-that ran 0.57-0.86 x serial crossed the sums: on the idle 2-core VM, over 15 s runs of the 1024-farm
-vector env, ``"auto"`` then ran threaded 10-33 % of its calls (1.5-2.0 M farm steps/s), against 74-92 %
-(2.0-2.8 M) with this memory and :data:`CLIP_ABOVE`, serial 1.6-1.9 M and 2 threads fixed 2.4-2.7 M
-(the three alternated, three runs each)."""
+calls). With 0.03 (about 33 calls), each call counted whole, one stall of 15-20 x in threaded calls
+that ran 0.57-0.86 x serial crossed the sums: on the idle 2-core VM, in 15 s runs of the 1024-farm
+vector env, ``"auto"`` then ran threaded 0-26 % of its calls (1.40-1.82 M farm steps/s), against 62-91 %
+(1.67-2.12 M) with this memory and :data:`CLIP_ABOVE`; serial ran 1.30-1.64 M, 2 threads fixed 1.99-2.28 M
+(the four alternated, three rounds: docs/speed.md)."""
 CLIP_ABOVE = 10.0
 """While threaded, a call counts in the running sums as at most this many times serial: a stall of the
 machine moves them little, cores taken for good (every call slow) still cross them within a dozen calls."""
