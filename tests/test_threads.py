@@ -120,6 +120,26 @@ def test_a_probe_ends_at_its_second_strike(machine):
         assert chooser.threaded("control") is kept
 
 
+def test_strikes_far_apart_do_not_add_up(machine):
+    """A strike in a probe and one in the grace calls after the next refresh, a stretch of threaded calls
+    apart: two stalls, not taken cores (every threaded call moves the strikes' window)."""
+    first = max(threads.FIRST_PROBE, math.ceil(threads.LOAD_INTERVAL_S / (machine.serial_s * N_FARMS)))
+    chooser = _chooser(machine)
+    _calls(chooser, machine, first + 1 + threads.PROBE_CALLS - 2)
+    machine.threaded_s = 15.0 * machine.serial_s  # a stall near the end of the probe
+    _calls(chooser, machine, 1)
+    machine.threaded_s = 0.6e-6
+    while chooser._mode.probe_left > 0:
+        _calls(chooser, machine, 1)
+    assert chooser.threaded("control")
+    while chooser._mode.grace_left == 0:  # threaded, then the serial refresh, then its grace calls
+        _calls(chooser, machine, 1)
+    _calls(chooser, machine, 1)  # the kernel's first call after the refresh places the data (not judged)
+    machine.threaded_s = 15.0 * machine.serial_s
+    _calls(chooser, machine, 1)
+    assert chooser.threaded("control")
+
+
 def test_a_busy_machine_is_probed_rarely(machine):
     """Threads 15 x slower than serial (beside one busy process per core): every probe fails,
     each failure doubles the wait up to MAX_WAIT_S, and over a long run the probes cost well

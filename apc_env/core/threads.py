@@ -396,6 +396,8 @@ class ThreadChooser:
         if mode.threaded and family not in mode.placed:  # its first threaded call on new arrays: page faults
             mode.placed.add(family)
             return
+        if known:
+            mode.since_strike += 1  # every judged threaded call moves the strikes' window
         judged = mode.threaded and mode.grace_left == 0
         if known and not judged and self._second_strike(per_farm_s, times.median_s):  # taken cores, not a stall
             self._drop(now_s)
@@ -443,10 +445,9 @@ class ThreadChooser:
             self._monitor.others_cores(self._timer())
 
     def _second_strike(self, per_farm_s: float, serial_s: float) -> bool:
-        """Count a judged threaded call: True if it is over :data:`ABORT_ABOVE` x serial and another was, within
-        :data:`STRIKE_WINDOW` threaded calls (one alone is a stall, which serial calls show as often)."""
+        """Whether a probe's or a grace call's threaded call is a second strike: over :data:`ABORT_ABOVE` x serial,
+        with another within :data:`STRIKE_WINDOW` threaded calls (one alone is a stall, which serial calls show too)."""
         mode = self._mode
-        mode.since_strike += 1
         if per_farm_s <= ABORT_ABOVE * serial_s:
             return False
         second = mode.since_strike <= STRIKE_WINDOW
