@@ -19,7 +19,6 @@ The compensation and thrust loops are the paper's (eqs. 6-12), unchanged.
 
 from __future__ import annotations
 
-import math
 import numpy as np
 
 from apc_env.core import SimParams
@@ -37,7 +36,7 @@ class CCLTCLFFPolicy(CCLTCLPolicy):
         super().__init__(layout)
         sim = SimParams(control_dt_s=self.control_dt_s)
         self.gearbox = sim.turbine.gearbox_ratio
-        self.alpha = 1.0 - math.exp(-self.control_dt_s * sim.controller.speed_filter_corner_rad_s)  # as the core's
+        self.alpha = sim.controller.speed_filter_alpha(self.control_dt_s)  # the core's law, at the control step
         n = self.n_turbines
         self.loops_size = 1 + n
         self.state_size = 1 + 3 * n  # u_P, e_I, rebuilt filter w_f, previous rotor speed

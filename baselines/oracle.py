@@ -17,7 +17,6 @@ the state of each turbine's own torque controller. Each step it
 
 from __future__ import annotations
 
-import math
 import numpy as np
 
 from apc_env.core import SimParams
@@ -39,7 +38,7 @@ class OraclePolicy(BaselinePolicy):
             raise ValueError("oracle: needs the privileged observation (make the env with privileged=True)")
         sim = SimParams(control_dt_s=self.control_dt_s)
         self.gearbox = sim.turbine.gearbox_ratio
-        self.alpha = 1.0 - math.exp(-self.control_dt_s * sim.controller.speed_filter_corner_rad_s)  # as the core's
+        self.alpha = sim.controller.speed_filter_alpha(self.control_dt_s)  # the core's law, at the control step
         self.ccl = CompensationLoop(self.n_turbines, self.control_dt_s, self.rated_power_w)
         self.map = thrust_map()
         self.state_size = 1 + self.n_turbines  # u_P, previous rotor speed

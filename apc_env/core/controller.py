@@ -13,6 +13,8 @@ compiled kernels call its numba twin on scalars.
 
 from __future__ import annotations
 
+import math
+
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -48,6 +50,13 @@ class ControllerParams:
     @property
     def rated_gen_speed_rad_s(self) -> float:
         return self.rated_gen_speed_rpm * RPM_TO_RAD_S
+
+    def speed_filter_alpha(self, dt_s: float) -> float:
+        """The generator-speed filter's gain per step of ``dt_s``: 1 - exp(-dt omega_c), the recursive first-order
+        low-pass of Jonkman's controller (w_f <- w_f + gain (w - w_f)). The C library's exp (``math.exp``, the bits of
+        :func:`apc_env.core.ufuncs.exp` on every CPU); the core and the baselines that model the filter
+        take it here."""
+        return 1.0 - math.exp(-dt_s * self.speed_filter_corner_rad_s)
 
 
 class TorqueCurve(NamedTuple):

@@ -22,7 +22,6 @@ advances it in place (see :mod:`.state` for which arrays are new each step).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -297,7 +296,7 @@ class FarmModel:
         self.points = rotor_points(sim.wake, t.rotor_radius_m)
         self.diameter_m = 2.0 * t.rotor_radius_m
         dt = sim.physics_dt_s
-        self.filter_alpha = 1.0 - math.exp(-dt * c.speed_filter_corner_rad_s)  # the C library's exp (core/ufuncs.py)
+        self.filter_alpha = c.speed_filter_alpha(dt)
         self.torque_step = c.max_torque_rate_nm_s * dt
         self.q_coef = 0.5 * t.air_density_kg_m3 * t.rotor_area_m2
         self.dt_over_j = dt / t.drivetrain_inertia_kg_m2
