@@ -28,14 +28,7 @@ def constants(p) -> CrespoConstants:
 @generic
 def added_turbulence(c: CrespoConstants, ct, ambient_ti, dx_m, diameter_m: float):
     """Crespo-Hernandez wake-added turbulence intensity at dx behind a rotor of thrust Ct."""
-    return added_turbulence_scaled(c, ct, power(ambient_ti, c.ti_initial), dx_m, diameter_m)
-
-
-@generic
-def added_turbulence_scaled(c: CrespoConstants, ct, ambient_factor, dx_m, diameter_m: float):
-    """:func:`added_turbulence` given ``TI0 ** ti_initial``, which the compiled wake tick raises
-    once per farm rather than per pair (the same product, so the same bits)."""
-    return added_turbulence_factored(c, ct, ambient_factor, downstream_factor(c, dx_m, diameter_m))
+    return added_turbulence_factored(c, ct, power(ambient_ti, c.ti_initial), downstream_factor(c, dx_m, diameter_m))
 
 
 @generic
@@ -47,8 +40,9 @@ def downstream_factor(c: CrespoConstants, dx_m, diameter_m: float):
 
 @generic
 def added_turbulence_factored(c: CrespoConstants, ct, ambient_factor, distance_factor):
-    """:func:`added_turbulence` from ``TI0 ** ti_initial`` and :func:`downstream_factor`: the product in
-    the order the whole law multiplies it, so the same bits."""
+    """:func:`added_turbulence` from ``TI0 ** ti_initial`` and :func:`downstream_factor`, which the compiled
+    wake tick takes once per farm and once per pair of a fixed farm (the product in the order the whole law
+    multiplies it, so the same bits)."""
     a = 0.5 * (1.0 - np.sqrt(1.0 - np.minimum(np.maximum(ct, 0.0), 0.9999)))
     return c.ti_constant * power(a, c.ti_ai) * ambient_factor * distance_factor
 
