@@ -36,6 +36,16 @@ def _rate(loop: Callable[[], int]) -> float:
     return n / (time.perf_counter() - t0)
 
 
+def _reset_with_actions(env: Any, steps: int, warm: bool = True) -> np.ndarray:
+    """Reset ``env`` (seed 0) and draw ``steps`` random actions (seed 0); with ``warm``, one step taken first
+    (the first step loads the compiled kernels, and a Gymnasium env's checker runs)."""
+    env.reset(seed=0)
+    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
+    if warm:
+        env.step(actions[0])
+    return actions
+
+
 def cartpole(steps: int) -> float:
     """Raw CartPole-v1 steps/s: the unwrapped env, as Gymnasium's own speed floor."""
     import gymnasium as gym
@@ -143,21 +153,23 @@ def single_env(steps: int) -> float:
     import apc_env  # noqa: F401  (registers the id)
 
     env = gym.make(ENV_ID, scenario="paper_13")
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (steps, env.action_space.shape[0])).astype(np.float32)
-    env.step(actions[0])  # warm: the first step loads the compiled kernels and runs the env checker
+    actions = _reset_with_actions(env, steps)
     return _rate(lambda: sum(1 for a in actions if env.step(a)))
+
+
+def _paper_vector_env(num_envs: int, num_threads: int | str | None = None) -> Any:
+    """The bench's vector env: ``num_envs`` farms of ``paper_13``, every info key built; ``num_threads`` None:
+    the default (``SimParams.num_threads``)."""
+    from ..envs import WakedFarmVectorEnv
+
+    return WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if num_threads is None else {"num_threads": num_threads}))
 
 
 def vector_env(num_envs: int, steps: int, num_threads: int | str | None = None) -> float:
     """Farm steps/s of the vector env on ``paper_13`` with random actions, every info key built;
     ``num_threads`` None: the default (``SimParams.num_threads``)."""
-    from ..envs import WakedFarmVectorEnv
-
-    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", **({} if num_threads is None else {"num_threads": num_threads}))
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
-    env.step(actions[0])  # warm: the first step loads the compiled kernels
+    env = _paper_vector_env(num_envs, num_threads)
+    actions = _reset_with_actions(env, steps)
     return _rate(lambda: num_envs * sum(1 for a in actions if env.step(a)))
 
 
@@ -166,18 +178,13 @@ def vector_env_pair(num_envs: int, steps: int, chunk: int = 10) -> float:
     a time in this process (``steps`` each): both see the same minute and the same cores. Beside busy cores
     the scheduler's placement of a process moves separate figures a lot (paired ratios of separate runs,
     both serial, 0.53-1.46 in one minute); in turn, each chunk's two halves share it."""
-    from ..envs import WakedFarmVectorEnv
-
-    envs = [WakedFarmVectorEnv(num_envs, scenario="paper_13"), WakedFarmVectorEnv(num_envs, scenario="paper_13", num_threads=1)]
-    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *envs[0].action_space.shape)).astype(np.float32)
+    envs = [_paper_vector_env(num_envs), _paper_vector_env(num_envs, num_threads=1)]
+    actions = [_reset_with_actions(env, steps) for env in envs]
     spent = [0.0, 0.0]
-    for env in envs:
-        env.reset(seed=0)
-        env.step(actions[0])  # warm: the first step loads the compiled kernels
     for start in range(0, steps, chunk):
         for i, env in enumerate(envs):
             t0 = time.perf_counter()
-            for a in actions[start:start + chunk]:
+            for a in actions[i][start:start + chunk]:
                 env.step(a)
             spent[i] += time.perf_counter() - t0
     return spent[1] / spent[0]
@@ -186,14 +193,10 @@ def vector_env_pair(num_envs: int, steps: int, chunk: int = 10) -> float:
 def auto_threaded_share(num_envs: int, steps: int) -> float:
     """The share of the compiled kernel calls that ``num_threads="auto"`` ran threaded over ``steps`` steps of
     a new vector env (as :func:`vector_env` steps it): on a busy machine it must be 0."""
-    from ..envs import WakedFarmVectorEnv
-
-    env = WakedFarmVectorEnv(num_envs, scenario="paper_13", num_threads="auto")
+    env = _paper_vector_env(num_envs, num_threads="auto")
     calls = env.model.thread_chooser.calls  # the model's (envs of equal SimParams share one): counted from here
     before = dict(calls)
-    env.reset(seed=0)
-    actions = np.random.default_rng(0).uniform(-1, 1, (steps, *env.action_space.shape)).astype(np.float32)
-    for a in actions:
+    for a in _reset_with_actions(env, steps, warm=False):
         env.step(a)
     threaded, serial = calls["threaded"] - before["threaded"], calls["serial"] - before["serial"]
     return threaded / max(1, threaded + serial)
